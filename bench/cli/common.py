@@ -1,0 +1,28 @@
+"""Argument helpers shared by several subcommands."""
+
+from __future__ import annotations
+
+import argparse
+
+from bench.offline import CONTROLLERS, PLANTS, STATE_MODES
+from rac_core.trajectory import TRAJECTORIES
+
+
+def add_config_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="FILE", help="TOML file merged over the defaults")
+
+
+def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None:
+    """Options that choose an offline closed-loop run."""
+    p.add_argument("--plant", choices=PLANTS, default="full", help="plant model (default full)")
+    if controller:
+        p.add_argument("--controller", choices=CONTROLLERS, default="rac")
+    p.add_argument(
+        "--state", choices=STATE_MODES, default="estimated",
+        help="full: true v, a and pressures (the paper); estimated: Kalman filter (the bench)",
+    )
+    p.add_argument("--trajectory", choices=sorted(TRAJECTORIES), default=None,
+                   help="reference (default from the config: paper-sine)")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    add_config_arg(p)

@@ -1,0 +1,253 @@
+"""One TOML file into validated, frozen dataclasses; a bad file fails here, naming the key.
+
+The shipped defaults are ``bench/data/default.toml`` (the parameter table of rac-notes). A user
+file only lists what it changes: it is merged over the defaults table by table.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+import types
+import typing
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+from bench.errors import ConfigError
+from rac_core.baselines import PidGains
+from rac_core.estimator import EstimatorParams
+from rac_core.model import CylinderModel
+from rac_core.rac import RacGains
+from sim_bus.params import PlantParams
+
+PLANT_KINDS = ("full", "control")
+
+
+@dataclass(frozen=True, slots=True)
+class Estimates:
+    """Physical parameter values: the controller's prior (initial estimates) or nominal data."""
+
+    eta: float = 2.545e-7
+    beta: float = 1.7e9
+    b: float = 400.0
+
+    def __post_init__(self) -> None:
+        for name in ("eta", "beta", "b"):
+            v = getattr(self, name)
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name} must be finite and > 0, got {v}")
+
+
+@dataclass(frozen=True, slots=True)
+class Bounds:
+    """Projection bounds of eq. (10) as factors of the nominal thetas."""
+
+    lower_factor: float = 0.3
+    upper_factor: float = 3.0
+
+    def __post_init__(self) -> None:
+        if not 0.0 < self.lower_factor < 1.0 < self.upper_factor:
+            raise ValueError("bounds need 0 < lower_factor < 1 < upper_factor")
+
+
+@dataclass(frozen=True, slots=True)
+class ReferenceConfig:
+    """The reference trajectory: name, its parameters, and the start-up blend [s]."""
+
+    trajectory: str = "paper-sine"
+    blend_s: float = 0.0
+    params: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.blend_s < 0.0:
+            raise ValueError("blend_s must be >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class LoopConfig:
+    """Sample rate and the command sent whenever the loop is not in control."""
+
+    rate_hz: float = 1000.0
+    safe_command: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not 10.0 <= self.rate_hz <= 10000.0:
+            raise ValueError("rate_hz must be within 10..10000")
+
+    @property
+    def dt(self) -> float:
+        return 1.0 / self.rate_hz
+
+
+@dataclass(frozen=True, slots=True)
+class BusConfig:
+    """Which python-can interface and channel; anything else goes to the backend as kwargs."""
+
+    interface: str = "virtual"
+    channel: str = "rac"
+    bitrate: int = 1_000_000
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, slots=True)
+class BenchConfig:
+    """Everything a run needs; built only through :func:`load_config`."""
+
+    cylinder: CylinderModel
+    plant: PlantParams
+    nominal: Estimates
+    initial: Estimates
+    bounds: Bounds
+    rac: dict[str, RacGains]
+    pid: dict[str, PidGains]
+    estimator: EstimatorParams
+    reference: ReferenceConfig
+    loop: LoopConfig
+    bus: BusConfig
+    source: str = "defaults"
+
+    def rac_gains(self, plant_kind: str) -> RacGains:
+        """Gains belong to the plant: no single set served both (rac-notes)."""
+        return self.rac[plant_kind]
+
+    def pid_gains(self, plant_kind: str) -> PidGains:
+        return self.pid[plant_kind]
+
+
+_SECTIONS: dict[str, type] = {
+    "cylinder": CylinderModel,
+    "plant": PlantParams,
+    "nominal": Estimates,
+    "initial": Estimates,
+    "bounds": Bounds,
+    "estimator": EstimatorParams,
+    "reference": ReferenceConfig,
+    "loop": LoopConfig,
+    "bus": BusConfig,
+}
+_PER_PLANT: dict[str, type] = {"rac": RacGains, "pid": PidGains}
+
+
+def default_toml() -> str:
+    """The shipped defaults file as text."""
+    return resources.files("bench").joinpath("data/default.toml").read_text(encoding="utf-8")
+
+
+def load_config(path: str | Path | None = None) -> BenchConfig:
+    """Load the defaults, merge a user file over them, validate everything."""
+    table = tomllib.loads(default_toml())
+    source = "defaults"
+    if path is not None:
+        p = Path(path)
+        try:
+            user = tomllib.loads(p.read_text(encoding="utf-8"))
+        except FileNotFoundError as exc:
+            raise ConfigError(f"config file not found: {p}") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
+        table = merge_tables(table, user)
+        source = str(p)
+    return config_from_table(table, source)
+
+
+def merge_tables(base: dict[str, Any], over: dict[str, Any], where: str = "") -> dict[str, Any]:
+    """Recursive merge: tables merge, any other value replaces."""
+    out = dict(base)
+    for key, value in over.items():
+        if isinstance(value, dict) and isinstance(base.get(key), dict):
+            out[key] = merge_tables(base[key], value, f"{where}{key}.")
+        else:
+            out[key] = value
+    return out
+
+
+def config_from_table(table: dict[str, Any], source: str = "<table>") -> BenchConfig:
+    """Validate a merged table into a :class:`BenchConfig`."""
+    known = set(_SECTIONS) | set(_PER_PLANT)
+    for key in table:
+        if key not in known:
+            raise ConfigError(f"{source}: unknown section [{key}]; expected one of {sorted(known)}")
+    built: dict[str, Any] = {
+        name: build_dataclass(cls, table.get(name, {}), name) for name, cls in _SECTIONS.items()
+    }
+    for name, cls in _PER_PLANT.items():
+        sub = table.get(name, {})
+        if not isinstance(sub, dict):
+            raise ConfigError(f"[{name}] must be a table")
+        for kind in sub:
+            if kind not in PLANT_KINDS:
+                raise ConfigError(f"[{name}.{kind}]: unknown plant kind; expected {PLANT_KINDS}")
+        built[name] = {k: build_dataclass(cls, sub.get(k, {}), f"{name}.{k}") for k in PLANT_KINDS}
+    return BenchConfig(source=source, **built)
+
+
+def build_dataclass(cls: type, table: Any, where: str) -> Any:
+    """Build a (possibly nested) frozen dataclass from a TOML table, checking every key."""
+    if not isinstance(table, dict):
+        raise ConfigError(f"[{where}] must be a table, got {type(table).__name__}")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name for f in dataclasses.fields(cls) if f.init}
+    kwargs: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in fields:
+            raise ConfigError(f"{where}.{key}: unknown key; expected one of {sorted(fields)}")
+        kwargs[key] = _convert(hints[key], value, f"{where}.{key}")
+    try:
+        return cls(**kwargs)
+    except (ValueError, TypeError) as exc:
+        raise ConfigError(f"[{where}]: {exc}") from exc
+
+
+def _convert(hint: Any, value: Any, where: str) -> Any:
+    """Check one value against its annotation; ints are accepted where floats are expected."""
+    origin = typing.get_origin(hint)
+    if dataclasses.is_dataclass(hint):
+        return build_dataclass(hint, value, where)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None and len(args) < len(typing.get_args(hint)):
+            return None
+        errors = []
+        for arg in args:
+            try:
+                return _convert(arg, value, where)
+            except ConfigError as exc:
+                errors.append(str(exc))
+        raise ConfigError(errors[0])
+    if hint is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise ConfigError(f"{where}: expected a number, got {value!r}")
+        if not math.isfinite(value):
+            raise ConfigError(f"{where}: must be finite, got {value!r}")
+        return float(value)
+    if hint is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise ConfigError(f"{where}: expected an integer, got {value!r}")
+        return value
+    if hint is bool:
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where}: expected true or false, got {value!r}")
+        return value
+    if hint is str:
+        if not isinstance(value, str):
+            raise ConfigError(f"{where}: expected a string, got {value!r}")
+        return value
+    if origin is tuple:
+        args = typing.get_args(hint)
+        if not isinstance(value, list):
+            raise ConfigError(f"{where}: expected a list, got {value!r}")
+        if len(args) == 2 and args[1] is Ellipsis:
+            return tuple(_convert(args[0], v, f"{where}[{i}]") for i, v in enumerate(value))
+        if len(value) != len(args):
+            raise ConfigError(f"{where}: expected {len(args)} values, got {len(value)}")
+        return tuple(_convert(a, v, f"{where}[{i}]") for i, (a, v) in enumerate(zip(args, value)))
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise ConfigError(f"{where}: expected a table, got {value!r}")
+        return dict(value)
+    if hint is typing.Any:
+        return value
+    raise ConfigError(f"{where}: unsupported field type {hint!r}")

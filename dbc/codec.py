@@ -1,0 +1,556 @@
+"""The one codec: SI signal values <-> ``can.Message``, with E2E protection, from the DBC.
+
+Nothing else in the project builds or parses frame bytes. The DBC (``rac_bench.dbc``) is the
+truth: it is loaded once with ``strict=True``, each frame's cantools message (whose codec
+cantools builds at load) is looked up once, and the per-frame E2E constants are derived from it.
+
+Sending (``Codec``, one per sending node: it owns the per-frame alive counters):
+
+1. ``message.encode(signals + counter + crc=0, scaling=True, strict=True)`` (range-checked);
+2. CRC-8 SAE J1850 over the frame's data ID and the encoded bytes except the CRC byte;
+3. the CRC value is OR-ed in as the DBC's ``crc`` signal, packed by cantools: the 256 possible
+   packings are computed with cantools at load (one table per frame), so no second encode.
+
+Receiving (``Receiver``, one per receiving node: it keeps the last counter per frame ID) never
+raises; it returns ``Decoded(name, status, counter, signals, frame_id)`` with a ``Status``.
+Physical values in the DBC are SI (m, Pa, V, s), so there is no unit conversion here: scaled
+signals decode to ``float``, enumerations, flags and counts to ``int``.
+
+``python -m dbc.codec`` prints the frame, signal and bus-load tables that ``docs/can.md`` embeds.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, NamedTuple
+
+import can
+import cantools
+from cantools.database.can import Database, Message
+from cantools.database.errors import DecodeError as _CantoolsDecodeError
+from cantools.database.errors import Error as _CantoolsError
+from cantools.database.utils import create_encode_decode_formats, encode_data
+
+from dbc import e2e
+
+DEFAULT_DBC = Path(__file__).with_name("rac_bench.dbc")
+CRC_SIGNAL = "crc"
+COUNTER_SIGNAL = "counter"
+E2E_SIGNALS = frozenset({CRC_SIGNAL, COUNTER_SIGNAL})
+DATA_ID_ATTRIBUTE = "E2EDataID"
+MAX_DELTA_ATTRIBUTE = "E2EMaxDeltaCounter"
+DEFAULT_BITRATE = 1_000_000
+MAX_CLASSIC_DLC = 8
+
+SignalValue = float | int
+
+
+class CodecError(Exception):
+    """Base of the codec's errors."""
+
+
+class DatabaseError(CodecError):
+    """The DBC does not meet the codec's rules (E2E signals, data IDs, cycle times, ...)."""
+
+
+class EncodeError(CodecError, ValueError):
+    """Signals that cannot be encoded: unknown frame, missing, non-finite or out of range."""
+
+
+class Status(enum.IntEnum):
+    """Outcome of ``Receiver.decode``; only ``OK`` means "use it"."""
+
+    OK = 0
+    CRC_ERROR = 1
+    COUNTER_REPEAT = 2
+    COUNTER_JUMP = 3
+    WRONG_LENGTH = 4
+    UNKNOWN_ID = 5
+    OUT_OF_RANGE = 6
+    NOT_FINITE = 7
+
+
+class ControllerState(enum.IntEnum):
+    """``CTRL_STATUS.state`` (VAL_ table)."""
+
+    INIT = 0
+    READY = 1
+    ARMED = 2
+    RUNNING = 3
+    STOPPING = 4
+    SAFE = 5
+    FAULT = 6
+
+
+class FaultCode(enum.IntEnum):
+    """``CTRL_STATUS.fault_code`` (VAL_ table)."""
+
+    NONE = 0
+    RX_TIMEOUT = 1
+    E2E_ERROR = 2
+    OVERRUN = 3
+    POSITION_LIMIT = 4
+    PRESSURE_LIMIT = 5
+    SENSOR_FAULT = 6
+    NOT_FINITE = 7
+    OPERATOR_STOP = 8
+    INTERNAL = 9
+
+
+class ValveMode(enum.IntEnum):
+    """``VALVE_CMD.mode`` (VAL_ table)."""
+
+    NORMAL = 0
+    HOLD = 1
+    FAILSAFE = 2
+
+
+class SensorStatus(enum.IntEnum):
+    """``status`` of ``POS_FB``, ``PRES_FB`` and ``PRES_TANK_FB`` (VAL_ tables)."""
+
+    OK = 0
+    NOT_READY = 1
+    OUT_OF_RANGE = 2
+    FAULT = 3
+
+
+class SimMode(enum.IntEnum):
+    """``SIM_STATUS.mode`` (VAL_ table)."""
+
+    STOPPED = 0
+    RUNNING = 1
+    PAUSED = 2
+    FAULT = 3
+
+
+class PlantModel(enum.IntEnum):
+    """``SIM_STATUS.plant_model`` (VAL_ table)."""
+
+    CONTROL_MODEL = 0
+    FULL_MODEL = 1
+
+
+#: Which enum mirrors which DBC VAL_ table (the tests hold them equal).
+ENUM_SIGNALS: tuple[tuple[str, str, type[enum.IntEnum]], ...] = (
+    ("CTRL_STATUS", "state", ControllerState),
+    ("CTRL_STATUS", "fault_code", FaultCode),
+    ("VALVE_CMD", "mode", ValveMode),
+    ("POS_FB", "status", SensorStatus),
+    ("PRES_FB", "status", SensorStatus),
+    ("PRES_TANK_FB", "status", SensorStatus),
+    ("SIM_STATUS", "mode", SimMode),
+    ("SIM_STATUS", "plant_model", PlantModel),
+)
+
+
+@dataclass(frozen=True, slots=True)
+class FrameSpec:
+    """One frame of the DBC with the constants the hot path needs, computed at load."""
+
+    name: str
+    frame_id: int
+    length: int
+    cycle_time: float  # [s]
+    senders: frozenset[str]
+    receivers: frozenset[str]
+    data_id: int
+    max_delta: int
+    message: Message
+    payload: tuple[str, ...]  # the signals a caller supplies (all but crc and counter)
+    crc_start: int  # CRC register after the data ID bytes
+    crc_index: int  # byte holding the CRC
+    crc_bits: tuple[int, ...]  # cantools' packing of each CRC value, as a big-endian int
+    limits: tuple[tuple[str, float, float], ...]  # (signal, min, max) with cantools' tolerance
+    clamps: tuple[tuple[str, float, float], ...]  # (signal, min, max) of non-enum signals
+    to_float: tuple[str, ...]  # scaled integer signals, decoded as float
+    ieee: tuple[str, ...]  # IEEE float signals, checked for finiteness
+
+
+class Decoded(NamedTuple):
+    """Result of ``Receiver.decode``.
+
+    ``signals`` (SI, without crc and counter) is filled once the CRC has passed, i.e. for
+    ``OK``, ``COUNTER_*``, ``OUT_OF_RANGE`` and ``NOT_FINITE`` (for diagnosis: use only ``OK``);
+    it is empty for ``CRC_ERROR``, ``WRONG_LENGTH`` and ``UNKNOWN_ID``. ``counter`` is -1 when
+    not read; ``name`` is "" for an unknown ID.
+    """
+
+    name: str
+    status: Status
+    counter: int
+    signals: dict[str, SignalValue]
+    frame_id: int
+
+    @property
+    def ok(self) -> bool:
+        """True when the frame may be used."""
+        return self.status is Status.OK
+
+
+def _attribute(message: Message, name: str, *, default: bool) -> int:
+    """Integer message attribute ``name``; its BA_DEF_DEF_ default only if ``default``."""
+    dbc = message.dbc
+    if dbc is not None and name in dbc.attributes:
+        return int(dbc.attributes[name].value)
+    definition = dbc.attribute_definitions.get(name) if dbc is not None and default else None
+    if definition is None or definition.default_value is None:
+        raise DatabaseError(f"{message.name}: no {name} attribute")
+    return int(definition.default_value)
+
+
+def _e2e_byte(message: Message, signal_name: str, length: int) -> int:
+    """Byte index of a byte-aligned E2E signal of ``length`` bits, or DatabaseError."""
+    try:
+        signal = message.get_signal_by_name(signal_name)
+    except KeyError:
+        raise DatabaseError(f"{message.name}: no {signal_name} signal") from None
+    aligned = signal.start % 8 == (0 if signal.byte_order == "little_endian" else 7)
+    identity = signal.conversion.scale == 1 and signal.conversion.offset == 0
+    if signal.length != length or signal.is_signed or not identity or not aligned:
+        raise DatabaseError(
+            f"{message.name}.{signal_name}: must be an unsigned, unscaled, byte-aligned "
+            f"{length}-bit signal"
+        )
+    return signal.start // 8
+
+
+def _frame_spec(message: Message) -> FrameSpec:
+    name = message.name
+    if message.is_container or message.is_multiplexed():
+        raise DatabaseError(f"{name}: containers and multiplexed frames are not supported")
+    if message.is_extended_frame or message.is_fd or message.length > MAX_CLASSIC_DLC:
+        raise DatabaseError(f"{name}: only classic CAN frames with 11-bit IDs are supported")
+    if not message.cycle_time:
+        raise DatabaseError(f"{name}: no GenMsgCycleTime")
+    crc_index = _e2e_byte(message, CRC_SIGNAL, 8)
+    _e2e_byte(message, COUNTER_SIGNAL, 4)
+    data_id = _attribute(message, DATA_ID_ATTRIBUTE, default=False)
+    max_delta = _attribute(message, MAX_DELTA_ATTRIBUTE, default=True)
+    if not 1 <= max_delta < e2e.COUNTER_MODULO:
+        raise DatabaseError(f"{name}: {MAX_DELTA_ATTRIBUTE} must be 1..15, not {max_delta}")
+
+    crc_signal = message.get_signal_by_name(CRC_SIGNAL)
+    formats = create_encode_decode_formats([crc_signal], message.length)
+    crc_bits = tuple(
+        encode_data({CRC_SIGNAL: value}, [crc_signal], formats, False) for value in range(256)
+    )
+    signals = [s for s in message.signals if s.name not in E2E_SIGNALS]
+    limits, clamps = [], []
+    for s in signals:
+        if s.minimum is None or s.maximum is None:
+            continue
+        tolerance = abs(s.conversion.scale) * 1e-6  # as cantools' own range check
+        limits.append((s.name, s.minimum - tolerance, s.maximum + tolerance))
+        if not s.choices:
+            clamps.append((s.name, s.minimum, s.maximum))
+    return FrameSpec(
+        name=name,
+        frame_id=message.frame_id,
+        length=message.length,
+        cycle_time=message.cycle_time / 1000.0,
+        senders=frozenset(message.senders),
+        receivers=frozenset(message.receivers),
+        data_id=data_id,
+        max_delta=max_delta,
+        message=message,
+        payload=tuple(s.name for s in signals),
+        crc_start=e2e.data_id_start(data_id),
+        crc_index=crc_index,
+        crc_bits=crc_bits,
+        limits=tuple(limits),
+        clamps=tuple(clamps),
+        to_float=tuple(
+            s.name
+            for s in signals
+            if not s.conversion.is_float and (s.conversion.scale != 1 or s.conversion.offset != 0)
+        ),
+        ieee=tuple(s.name for s in signals if s.conversion.is_float),
+    )
+
+
+class Codec:
+    """The database's frames, and the sender side: per-frame alive counters, encode."""
+
+    def __init__(self, database: Database) -> None:
+        specs = [_frame_spec(m) for m in database.messages]
+        data_ids = [f.data_id for f in specs]
+        if len(set(data_ids)) != len(data_ids):
+            raise DatabaseError(f"E2E data IDs are not unique: {sorted(data_ids)}")
+        self.database = database
+        self.frames: dict[str, FrameSpec] = {f.name: f for f in specs}
+        self.by_id: dict[int, FrameSpec] = {f.frame_id: f for f in specs}
+        self._tx_counter: dict[int, int] = dict.fromkeys(self.by_id, 0)
+        self._valve_range = (-math.inf, math.inf)
+        if "VALVE_CMD" in self.frames:  # a test database may have no valve
+            command = self.frames["VALVE_CMD"].message.get_signal_by_name("command")
+            self._valve_range = (float(command.minimum), float(command.maximum))
+
+    @classmethod
+    def load(cls, path: str | Path | None = None) -> Codec:
+        """Load the packaged DBC (or ``path``) strictly."""
+        db = cantools.database.load_file(
+            str(path or DEFAULT_DBC), database_format="dbc", strict=True
+        )
+        if not isinstance(db, Database):
+            raise DatabaseError(f"{path or DEFAULT_DBC}: not a CAN database")
+        return cls(db)
+
+    def frame(self, name: str) -> FrameSpec:
+        """The frame called ``name``; KeyError names the known frames."""
+        try:
+            return self.frames[name]
+        except KeyError:
+            raise KeyError(f"no frame {name!r}; known: {sorted(self.frames)}") from None
+
+    def ids_sent_by(self, *nodes: str) -> frozenset[int]:
+        """IDs that any of ``nodes`` transmits: the frames a node must ignore when echoed."""
+        wanted = set(nodes)
+        return frozenset(f.frame_id for f in self.by_id.values() if f.senders & wanted)
+
+    def ids_received_by(self, *nodes: str) -> frozenset[int]:
+        """IDs that any of ``nodes`` receives (signal receivers in the DBC)."""
+        wanted = set(nodes)
+        return frozenset(f.frame_id for f in self.by_id.values() if f.receivers & wanted)
+
+    def receiver(self) -> Receiver:
+        """A new receiver with its own counter history."""
+        return Receiver(self.by_id)
+
+    # -- sending ---------------------------------------------------------------------------
+
+    def encode(
+        self, name: str, signals: Mapping[str, Any], *, saturate: bool = False
+    ) -> can.Message:
+        """Encode ``signals`` (SI, every payload signal, no crc/counter) as frame ``name``.
+
+        Raises ``EncodeError`` on an unknown frame, a missing, extra or non-finite signal,
+        or an out-of-range value, unless ``saturate``: that clamps every signal but the
+        enumerations to its DBC range (telemetry, saturating counts).
+        """
+        spec = self.frames.get(name)
+        if spec is None:
+            raise EncodeError(f"no frame {name!r}; known: {sorted(self.frames)}")
+        if E2E_SIGNALS & signals.keys():
+            raise EncodeError(f"{name}: crc and counter are set by the codec")
+        values = dict(signals)
+        for key, value in values.items():
+            if isinstance(value, float) and not math.isfinite(value):
+                raise EncodeError(f"{name}.{key} is not finite: {value}")
+        if saturate:
+            for key, lo, hi in spec.clamps:
+                value = values.get(key)
+                if isinstance(value, int | float):
+                    values[key] = min(max(value, lo), hi)
+        return self._pack(spec, values)
+
+    def encode_valve_command(
+        self, u: float, enable: bool = True, mode: int = ValveMode.NORMAL
+    ) -> can.Message:
+        """``VALVE_CMD`` with command ``u`` [V], saturated to the DBC's range; NaN raises."""
+        if u != u:
+            raise EncodeError("VALVE_CMD.command is not finite: nan")
+        lo, hi = self._valve_range
+        u = lo if u < lo else hi if u > hi else u
+        values = {"enable": enable, "mode": mode, "command": u}
+        return self._pack(self.frame("VALVE_CMD"), values)
+
+    def encode_position(self, y: float, status: int = SensorStatus.OK) -> can.Message:
+        """``POS_FB`` with position ``y`` [m]."""
+        return self.encode("POS_FB", {"status": status, "position": y})
+
+    def encode_pressures(
+        self, p1: float, p2: float, ps: float, status: int = SensorStatus.OK
+    ) -> can.Message:
+        """``PRES_FB`` with chamber and supply pressures [Pa]."""
+        return self.encode("PRES_FB", {"status": status, "p1": p1, "p2": p2, "ps": ps})
+
+    def _pack(self, spec: FrameSpec, values: dict[str, Any]) -> can.Message:
+        counter = self._tx_counter[spec.frame_id]
+        values[COUNTER_SIGNAL] = counter
+        values[CRC_SIGNAL] = 0
+        try:
+            data = spec.message.encode(values, scaling=True, padding=False, strict=True)
+        except (_CantoolsError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise EncodeError(f"{spec.name}: {exc}") from exc
+        crc = e2e.frame_crc(spec.crc_start, data, spec.crc_index)
+        data = (int.from_bytes(data, "big") | spec.crc_bits[crc]).to_bytes(spec.length, "big")
+        self._tx_counter[spec.frame_id] = (counter + 1) % e2e.COUNTER_MODULO
+        return can.Message(
+            arbitration_id=spec.frame_id, is_extended_id=False, dlc=spec.length, data=data
+        )
+
+
+class Receiver:
+    """Receiving side: checks ID, length, CRC, counter and ranges; never raises."""
+
+    def __init__(self, frames: Mapping[int, FrameSpec]) -> None:
+        self._frames = frames
+        self._last: dict[int, int] = {}
+
+    def reset(self) -> None:
+        """Forget the counter history (after a timeout or a restart of the sender)."""
+        self._last.clear()
+
+    def decode(self, msg: can.Message) -> Decoded:
+        """Check and decode one frame."""
+        frame_id = msg.arbitration_id
+        spec = self._frames.get(frame_id)
+        if spec is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+            return Decoded("", Status.UNKNOWN_ID, -1, {}, frame_id)
+        name = spec.name
+        data = msg.data
+        if data is None or len(data) != spec.length or msg.dlc != spec.length:
+            return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
+        data = bytes(data)
+        try:
+            signals = spec.message.decode(
+                data, decode_choices=False, scaling=True, allow_excess=False
+            )
+        except (_CantoolsDecodeError, ValueError):  # only on a length the check above let by
+            return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
+        if signals.pop(CRC_SIGNAL) != e2e.frame_crc(spec.crc_start, data, spec.crc_index):
+            return Decoded(name, Status.CRC_ERROR, -1, {}, frame_id)
+        counter = int(signals.pop(COUNTER_SIGNAL))
+
+        status = Status.OK
+        last = self._last.get(frame_id)
+        if last is not None:
+            delta = e2e.counter_delta(counter, last)
+            if delta == 0:
+                status = Status.COUNTER_REPEAT
+            elif delta > spec.max_delta:
+                status = Status.COUNTER_JUMP  # resynchronise on it, as E2E Profile 1 does
+        self._last[frame_id] = counter
+
+        for key in spec.to_float:
+            signals[key] = float(signals[key])  # type: ignore[arg-type]
+        if status is Status.OK:
+            for key in spec.ieee:
+                if not math.isfinite(signals[key]):  # type: ignore[arg-type]
+                    status = Status.NOT_FINITE
+                    break
+        if status is Status.OK:
+            for key, lo, hi in spec.limits:
+                if not lo <= signals[key] <= hi:  # type: ignore[operator]
+                    status = Status.OUT_OF_RANGE
+                    break
+        return Decoded(name, status, counter, signals, frame_id)  # type: ignore[arg-type]
+
+
+# -- bus load and the tables of docs/can.md -------------------------------------------------
+
+
+def frame_bits(dlc: int, extended: bool = False) -> int:
+    """Worst-case bits of one classic CAN data frame, stuffing and 3-bit interframe space in.
+
+    Stuffing applies from SOF to the end of the CRC field (34 + 8*dlc bits for an 11-bit ID,
+    54 + 8*dlc for 29-bit), at most one stuff bit per 4 bits after the first; then 13 fixed
+    bits: CRC delimiter, ACK slot and delimiter, 7 EOF, 3 IFS. ``frame_bits(8) == 135``.
+    """
+    stuffed = (54 if extended else 34) + 8 * dlc
+    return stuffed + 13 + (stuffed - 1) // 4
+
+
+class LoadRow(NamedTuple):
+    """One frame's share of the bus."""
+
+    name: str
+    frame_id: int
+    dlc: int
+    period: float  # [s]
+    bits: int  # worst case per frame
+    load: float  # fraction of the bit rate
+
+
+class BusLoad(NamedTuple):
+    """Worst-case bus load of every cyclic frame at its GenMsgCycleTime."""
+
+    bitrate: int
+    rows: tuple[LoadRow, ...]
+    total: float  # fraction of the bit rate
+
+
+def bus_load(database: Database, bitrate: int | None = None) -> BusLoad:
+    """Worst-case load from the DBC's cycle times; ``bitrate`` defaults to its Baudrate."""
+    if bitrate is None:
+        bus_rates = [b.baudrate for b in database.buses if b.baudrate]
+        bitrate = bus_rates[0] if bus_rates else DEFAULT_BITRATE
+    rows = []
+    for m in sorted(database.messages, key=lambda m: m.frame_id):
+        if not m.cycle_time:
+            raise DatabaseError(f"{m.name}: no GenMsgCycleTime")
+        bits = frame_bits(m.length, m.is_extended_frame)
+        period = m.cycle_time / 1000.0
+        rows.append(LoadRow(m.name, m.frame_id, m.length, period, bits, bits / period / bitrate))
+    return BusLoad(bitrate, tuple(rows), sum(r.load for r in rows))
+
+
+def _names(nodes: Iterable[str]) -> str:
+    return ", ".join(sorted(nodes))
+
+
+def _signal_type(signal: Any) -> str:
+    if signal.conversion.is_float:
+        return f"float{signal.length}"
+    return f"{'s' if signal.is_signed else 'u'}{signal.length}"
+
+
+def markdown_tables(codec: Codec) -> str:
+    """Frame, signal and bus-load tables (Markdown), as embedded in ``docs/can.md``."""
+    database = codec.database
+    messages = sorted(database.messages, key=lambda m: m.frame_id)
+    lines = [
+        "| ID | Frame | DLC | Period | E2E data ID | Max counter delta | Senders | Receivers |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for m in messages:
+        spec = codec.by_id[m.frame_id]
+        lines.append(
+            f"| 0x{m.frame_id:03X} | {m.name} | {m.length} | {m.cycle_time} ms "
+            f"| 0x{spec.data_id:04X} | {spec.max_delta} | {_names(m.senders)} "
+            f"| {_names(m.receivers)} |"
+        )
+    lines += [
+        "",
+        "| Frame | Signal | Start bit | Type | Scale | Offset | Min | Max | Unit | Meaning |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for m in messages:
+        for s in m.signals:
+            if s.name in E2E_SIGNALS:
+                continue
+            c = s.conversion
+            meaning = s.comment or ""
+            if s.choices:
+                meaning += " " + ", ".join(f"{int(k)} {v}" for k, v in s.choices.items())
+            lines.append(
+                f"| {m.name} | {s.name} | {s.start} | {_signal_type(s)} | {c.scale:.10g} "
+                f"| {c.offset:.10g} | {s.minimum:.10g} | {s.maximum:.10g} | {s.unit or ''} "
+                f"| {meaning.strip()} |"
+            )
+    load = bus_load(database)
+    lines += [
+        "",
+        f"| ID | Frame | DLC | Period | Worst-case bits | Load at {load.bitrate / 1e6:g} Mbit/s |",
+        "|---|---|---|---|---|---|",
+    ]
+    for r in load.rows:
+        lines.append(
+            f"| 0x{r.frame_id:03X} | {r.name} | {r.dlc} | {r.period * 1e3:g} ms | {r.bits} "
+            f"| {100 * r.load:.2f} % |"
+        )
+    lines.append(f"| | **total** | | | | **{100 * load.total:.2f} %** |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    """Print the tables of ``docs/can.md`` for the packaged DBC."""
+    print(markdown_tables(Codec.load()), end="")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,132 @@
+"""The paper's control model, eqs. (1)-(4) (equivalently eq. (6)), as a plant.
+
+State (y, v, p1, p2). Ideal valve: the flow is eta*psi_j*u with u saturated at +-u_max
+(eq. (3), x = Ksv*u folded into alpha); no block; constant supply pp and exhaust pT (eq. (4));
+chambers per eq. (2) with V1 = V0 + S*y, V2 = V0 - S*y; load per eq. (1) with viscous b and
+the smooth dry friction h = Fc*tanh(v/v_tanh) (the paper: "a tanh instead of the sign").
+Horizontal by default (gravity = 0 in eq. (1)).
+
+Deviations, each only active outside the paper's domain:
+- end stops at +-l/2 (the paper states |y| <= l/2; without them V2 -> 0 at y = c);
+- the cavitation floor of ``sim_bus.plant`` (eq. (4) is undefined for p_j outside (5)).
+"""
+
+from __future__ import annotations
+
+import math
+
+from rac_core.model import psi1, psi2
+from sim_bus.params import PlantParams
+from sim_bus.plant import CROSSING_GAIN, Derivative, PlantBase, end_stop_force
+
+# What the control model reads; set_param refuses the rest (they would silently do nothing).
+CONTROL_MODEL_PARAMS = frozenset({
+    "mass", "area", "dead_volume", "stroke", "eta", "alpha", "beta", "b", "gravity",
+    "supply_pressure", "tank_pressure", "cavitation_pressure", "valve.u_max",
+    "friction.coulomb", "friction.tanh_velocity", "end_stops.stiffness", "end_stops.damping",
+    "sensors.position_resolution", "sensors.position_noise_std", "sensors.pressure_noise_std",
+})
+
+
+def make_derivative(p: PlantParams) -> Derivative:
+    """Right-hand side of eqs. (1)-(4) with constants hoisted; same signature as the full model.
+
+    The valve input x is the saturated command u; zs, zt (pp, pT) are constants (zero rates).
+    lam: stiffness estimate [1/s]: chamber rate beta/V*dQ/dp (dQ/dp = eta*|u|*alpha^2/(2*|psi|),
+    unbounded at the sqrt of eq. (4), |psi| floored at alpha*sqrt(1 Pa)) and friction.
+    """
+    inv_m = 1.0 / p.mass
+    area = p.area
+    v0 = p.cylinder().v0  # V0 = VD + S*l/2, eq. (2)
+    beta = p.beta
+    v_min = 0.1 * p.dead_volume  # volume floor, reached only by unphysical stop penetration
+    eta, alpha = p.eta, p.alpha
+    ga2 = 0.5 * eta * alpha * alpha
+    pp, ptk = p.supply_pressure, p.tank_pressure
+    pcav = p.cavitation_pressure
+    half = 0.5 * p.stroke
+    ks, cs = p.end_stops.stiffness, p.end_stops.damping
+    lam_stop = math.sqrt(ks * inv_m) + cs * inv_m
+    b = p.b
+    fc = p.friction.coulomb
+    vt = p.friction.tanh_velocity
+    inv_vt = 1.0 / vt
+    g_load = p.gravity
+    tanh = math.tanh
+
+    def f(y: float, v: float, z1: float, z2: float, zs: float, zt: float, u: float,
+          mode: int = 0) -> tuple[float, ...]:
+        p1 = z1 if z1 > pcav else pcav
+        p2 = z2 if z2 > pcav else pcav
+        s1 = psi1(p1, pp, ptk, u, alpha)  # eq. (4)
+        s2 = psi2(p2, pp, ptk, u, alpha)
+        q1 = eta * s1 * u  # eq. (3)
+        q2 = -eta * s2 * u
+        vol1 = v0 + area * y  # eq. (2): V1 = V0 + S*y, V2 = V0 - S*y
+        if vol1 < v_min:
+            vol1 = v_min
+        vol2 = v0 - area * y
+        if vol2 < v_min:
+            vol2 = v_min
+        sv = area * v
+        bv1 = beta / vol1
+        bv2 = beta / vol2
+        dz1 = bv1 * (q1 - sv)  # eq. (2)
+        dz2 = bv2 * (q2 + sv)
+        th = tanh(v * inv_vt)
+        ff = b * v + fc * th  # b*v + h(t), eq. (1)
+        fst = end_stop_force(y, v, half, ks, cs) if (y > half or y < -half) else 0.0
+        a = (area * (p1 - p2) - ff + fst) * inv_m - g_load  # eq. (1)
+        if not mode:
+            return a, dz1, dz2, 0.0, 0.0, 0.0
+        # stiffness estimate: friction slope and reversal, end stop, chambers (dQ/dp of eq. (3))
+        lam = (fc * inv_vt * (1.0 - th * th) + b) * inv_m
+        lc = CROSSING_GAIN * (a if a > 0.0 else -a) / ((v if v > 0.0 else -v) + vt)
+        if lc > lam:
+            lam = lc
+        if (y > half or y < -half) and lam_stop > lam:
+            lam = lam_stop
+        if u != 0.0:
+            au = ga2 * (u if u > 0.0 else -u)
+            lc = bv1 * au / (s1 if s1 > alpha else (-s1 if s1 < -alpha else alpha))
+            if lc > lam:
+                lam = lc
+            lc = bv2 * au / (s2 if s2 > alpha else (-s2 if s2 < -alpha else alpha))
+            if lc > lam:
+                lam = lc
+        if mode == 1:
+            return a, dz1, dz2, 0.0, 0.0, lam
+        qs = q1 if u >= 0.0 else q2  # supply side of the valve
+        qt = -q2 if u >= 0.0 else -q1
+        void = 0.0
+        if z1 < pcav:
+            void += vol1 / beta * (pcav - z1)
+        if z2 < pcav:
+            void += vol2 / beta * (pcav - z2)
+        return (a, dz1, dz2, 0.0, 0.0, lam, p1, p2, pp, ptk, q1, q2, qs, qt, 0.0, ff, fst, void)
+
+    return f
+
+
+class ControlModelPlant(PlantBase):
+    """The paper's control model (module docstring); implements ``sim_bus.plant.Plant``."""
+
+    KIND = "control"
+    IDEAL_VALVE = True
+    DEFAULT_SUBSTEPS = 5  # from the convergence study in docs/plant.md
+    SETTABLE = CONTROL_MODEL_PARAMS
+
+    def _make_derivative(self, params: PlantParams) -> Derivative:
+        return make_derivative(params)
+
+    def _initial_state(self, y0: float) -> tuple[float, float, float, float, float, float]:
+        p = self._params
+        pp, pt = p.supply_pressure, p.tank_pressure
+        dp = p.mass * p.gravity / p.area  # holds a vertical load, if any
+        pm = 0.5 * (pp + pt)
+        return y0, 0.0, pm + 0.5 * dp, pm - 0.5 * dp, pp, pt
+
+    def _retuned_state(self, state: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
+        """pp and pT are constants of this model: a new setting applies at once."""
+        y, v, z1, z2, _, _ = state
+        return y, v, z1, z2, self._params.supply_pressure, self._params.tank_pressure
