@@ -50,7 +50,8 @@ def time_plant(kind: str, command: Callable[[float], float], ticks: int, substep
 
 def timing(ticks: int, repeat: int, substeps: int | None) -> None:
     print(f"per simulated ms [us], {ticks} ticks, best of {repeat} runs")
-    print(f"{'plant':8s} {'input':6s} {'call':22s} {'N':>3s} {'median':>8s} {'p99':>8s} {'mean':>8s}")
+    print(f"{'plant':8s} {'input':6s} {'call':22s} {'N':>3s} "
+          f"{'median':>8s} {'p99':>8s} {'mean':>8s}")
     for kind in ("full", "control"):
         n = substeps or make_plant(kind).substeps  # type: ignore[arg-type]
         for name, cmd in _inputs().items():

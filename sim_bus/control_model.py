@@ -17,7 +17,12 @@ import math
 
 from rac_core.model import psi1, psi2
 from sim_bus.params import PlantParams
-from sim_bus.plant import CROSSING_GAIN, Derivative, PlantBase, end_stop_force
+from sim_bus.plant import CROSSING_GAIN, Derivative, PlantBase, State, end_stop_force
+
+# The ideal orifice's dQ/dp is infinite at dp = 0 (eq. (4)), which happens where (5) fails (a
+# chamber at pp, e.g. at an end stop). The guard evaluates it at |dp| >= 0.1 bar: this bounds
+# the split there (<= 7 micro-steps at 10 V) and leaves a chatter of about 0.05 bar.
+GUARD_DP_MIN = 1.0e4  # Pa
 
 # What the control model reads; set_param refuses the rest (they would silently do nothing).
 CONTROL_MODEL_PARAMS = frozenset({
@@ -33,7 +38,7 @@ def make_derivative(p: PlantParams) -> Derivative:
 
     The valve input x is the saturated command u; zs, zt (pp, pT) are constants (zero rates).
     lam: stiffness estimate [1/s]: chamber rate beta/V*dQ/dp (dQ/dp = eta*|u|*alpha^2/(2*|psi|),
-    unbounded at the sqrt of eq. (4), |psi| floored at alpha*sqrt(1 Pa)) and friction.
+    unbounded at the sqrt of eq. (4), so evaluated at |dp| >= GUARD_DP_MIN), friction.
     """
     inv_m = 1.0 / p.mass
     area = p.area
@@ -42,6 +47,7 @@ def make_derivative(p: PlantParams) -> Derivative:
     v_min = 0.1 * p.dead_volume  # volume floor, reached only by unphysical stop penetration
     eta, alpha = p.eta, p.alpha
     ga2 = 0.5 * eta * alpha * alpha
+    s_min = alpha * math.sqrt(GUARD_DP_MIN)
     pp, ptk = p.supply_pressure, p.tank_pressure
     pcav = p.cavitation_pressure
     half = 0.5 * p.stroke
@@ -88,10 +94,10 @@ def make_derivative(p: PlantParams) -> Derivative:
             lam = lam_stop
         if u != 0.0:
             au = ga2 * (u if u > 0.0 else -u)
-            lc = bv1 * au / (s1 if s1 > alpha else (-s1 if s1 < -alpha else alpha))
+            lc = bv1 * au / (s1 if s1 > s_min else (-s1 if s1 < -s_min else s_min))
             if lc > lam:
                 lam = lc
-            lc = bv2 * au / (s2 if s2 > alpha else (-s2 if s2 < -alpha else alpha))
+            lc = bv2 * au / (s2 if s2 > s_min else (-s2 if s2 < -s_min else s_min))
             if lc > lam:
                 lam = lc
         if mode == 1:
@@ -113,20 +119,20 @@ class ControlModelPlant(PlantBase):
 
     KIND = "control"
     IDEAL_VALVE = True
-    DEFAULT_SUBSTEPS = 5  # from the convergence study in docs/plant.md
+    DEFAULT_SUBSTEPS = 4  # from the convergence study in docs/plant.md
     SETTABLE = CONTROL_MODEL_PARAMS
 
     def _make_derivative(self, params: PlantParams) -> Derivative:
         return make_derivative(params)
 
-    def _initial_state(self, y0: float) -> tuple[float, float, float, float, float, float]:
+    def _initial_state(self, y0: float) -> State:
         p = self._params
         pp, pt = p.supply_pressure, p.tank_pressure
         dp = p.mass * p.gravity / p.area  # holds a vertical load, if any
         pm = 0.5 * (pp + pt)
         return y0, 0.0, pm + 0.5 * dp, pm - 0.5 * dp, pp, pt
 
-    def _retuned_state(self, state: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
+    def _retuned_state(self, state: State) -> State:
         """pp and pT are constants of this model: a new setting applies at once."""
         y, v, z1, z2, _, _ = state
         return y, v, z1, z2, self._params.supply_pressure, self._params.tank_pressure

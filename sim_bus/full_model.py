@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 
 from sim_bus.params import PlantParams
-from sim_bus.plant import CROSSING_GAIN, Derivative, PlantBase, end_stop_force
+from sim_bus.plant import CROSSING_GAIN, Derivative, PlantBase, State, end_stop_force
 
 
 def series_orifice_flow(g: float, dp: float, rl: float, rt: float) -> float:
@@ -60,7 +60,6 @@ def make_derivative(p: PlantParams) -> Derivative:
     ga = p.eta * p.alpha
     rl = p.block.scale * p.block.laminar
     rt = p.block.scale * p.block.turbulent
-    rl2 = rl * rl
     leak = p.leakage
     pcav = p.cavitation_pressure
     half = 0.5 * p.stroke
@@ -199,7 +198,7 @@ def make_derivative(p: PlantParams) -> Derivative:
 
 
 def supply_equilibrium(p: PlantParams) -> float:
-    """Supply pressure with no demand: pump flow = relief flow (the setting if relief is above it)."""
+    """Supply pressure at zero demand: pump flow = relief flow (the setting if relief is higher)."""
     sl = p.supply_line
     pset, prel = p.supply_pressure, sl.relief_pressure
     if prel >= pset:
@@ -220,12 +219,12 @@ class FullModelPlant(PlantBase):
     """The full nonlinear plant (see module docstring); implements ``sim_bus.plant.Plant``."""
 
     KIND = "full"
-    DEFAULT_SUBSTEPS = 5  # from the convergence study in docs/plant.md
+    DEFAULT_SUBSTEPS = 4  # from the convergence study in docs/plant.md
 
     def _make_derivative(self, params: PlantParams) -> Derivative:
         return make_derivative(params)
 
-    def _initial_state(self, y0: float) -> tuple[float, float, float, float, float, float]:
+    def _initial_state(self, y0: float) -> State:
         p = self._params
         ps = supply_equilibrium(p)
         pt = p.tank_pressure

@@ -40,16 +40,19 @@ class _Params:
             if isinstance(value, _Params):
                 continue
             if isinstance(value, bool) or not isinstance(value, (int, float)):
-                raise ParamError(f"{type(self).__name__}.{f.name}: expected a number, got {value!r}")
+                raise ParamError(f"{self._who(f.name)}: expected a number, got {value!r}")
             if not math.isfinite(value):
-                raise ParamError(f"{type(self).__name__}.{f.name}: must be finite, got {value!r}")
+                raise ParamError(f"{self._who(f.name)}: must be finite, got {value!r}")
             object.__setattr__(self, f.name, float(value))
         for name in self._POSITIVE:
             if getattr(self, name) <= 0.0:
-                raise ParamError(f"{type(self).__name__}.{name}: must be > 0, got {getattr(self, name)}")
+                raise ParamError(f"{self._who(name)}: must be > 0, got {getattr(self, name)}")
         for name in self._NONNEGATIVE:
             if getattr(self, name) < 0.0:
-                raise ParamError(f"{type(self).__name__}.{name}: must be >= 0, got {getattr(self, name)}")
+                raise ParamError(f"{self._who(name)}: must be >= 0, got {getattr(self, name)}")
+
+    def _who(self, name: str) -> str:
+        return f"{type(self).__name__}.{name}"
 
     @classmethod
     def from_dict(cls, overrides: Mapping[str, Any], _prefix: str = "") -> Self:
@@ -59,9 +62,8 @@ class _Params:
         kwargs: dict[str, Any] = {}
         for key, value in overrides.items():
             if key not in names:
-                raise ParamError(
-                    f"{cls.__name__}: unknown key '{_prefix}{key}' (valid: {', '.join(sorted(names))})"
-                )
+                raise ParamError(f"{cls.__name__}: unknown key '{_prefix}{key}' "
+                                 f"(valid: {', '.join(sorted(names))})")
             default = getattr(defaults, key)
             if isinstance(default, _Params) and isinstance(value, Mapping):
                 value = type(default).from_dict(value, f"{_prefix}{key}.")
@@ -140,7 +142,7 @@ class BlockParams(_Params):
 
 @dataclass(frozen=True, slots=True)
 class SupplyLineParams(_Params):
-    """Hydraulic power unit and supply line (full model; the setting is ``PlantParams.supply_pressure``).
+    """Power unit and supply line (full model; the setting is ``PlantParams.supply_pressure``).
 
     Pressure-compensated pump: flow = pump_flow_max * clip((setting - ps)/compensator_droop, 0, 1),
     i.e. zero flow at the setting (dead-head) and full flow ``compensator_droop`` below it.
@@ -188,8 +190,9 @@ class TankLineParams(_Params):
 class FrictionParams(_Params):
     """Dry friction (viscous b is ``PlantParams.b``): Coulomb, static (Stribeck peak), velocities.
 
-    Full model: F = (coulomb + (static - coulomb)*exp(-(v/stribeck_velocity)^2))*tanh(v/tanh_velocity);
-    control model (paper's h, eq. (1)): F = coulomb*tanh(v/tanh_velocity). Both smooth at v = 0.
+    Full model: F = (coulomb + (static - coulomb)*exp(-(v/v_s)^2))*tanh(v/v_t) with
+    v_s = stribeck_velocity, v_t = tanh_velocity; control model (the paper's h, eq. (1)):
+    F = coulomb*tanh(v/v_t). Both smooth at v = 0.
     """
 
     coulomb: float = 30.0

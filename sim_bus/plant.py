@@ -22,7 +22,7 @@ Everything on the per-step path is plain Python floats (numpy scalars cost about
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from typing import ClassVar, Literal, Protocol, runtime_checkable
 
@@ -32,15 +32,16 @@ from sim_bus.sensors import SensorModel
 STIFF_LIMIT = 2.0  # max lambda*h per RK4 step (RK4 is stable to 2.78 on the negative real axis)
 MAX_SPLIT = 64  # smallest guarded step is h/MAX_SPLIT (bounds the cost of a stiff episode)
 # Friction reversals: the tanh band (v_tanh = 0.5 mm/s) is crossed in microseconds under high
-# acceleration; the derivative adds lambda_x = CROSSING_GAIN*|a|/(|v| + v_tanh), so a guarded
-# step changes v by at most about (|v| + v_tanh) near v = 0.
-CROSSING_GAIN = STIFF_LIMIT
+# acceleration; the derivative adds lambda_x = CROSSING_GAIN*|a|/(|v| + v_tanh), so near v = 0 a
+# guarded step changes v by at most (|v| + v_tanh)*STIFF_LIMIT/CROSSING_GAIN (half of it).
+CROSSING_GAIN = 2.0 * STIFF_LIMIT
 
 # f(y, v, z1, z2, zs, zt, x, mode=0) -> (a, dz1, dz2, dzs, dzt, lam). mode 0: lam = 0 (RK4
 # stages 2-4); mode 1: lam = stiffness estimate [1/s] for the guard (the fastest decay rate of
 # the state, or the friction-reversal rate); mode 2: appends (p1, p2, ps, pt, q1, q2,
 # q_supply, q_tank, q_leak, f_friction, f_stop, void_volume) for ``truth``.
 Derivative = Callable[..., tuple[float, ...]]
+State = tuple[float, float, float, float, float, float]  # (y, v, z1, z2, zs, zt)
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,7 +106,8 @@ def spool_transition(omega: float, zeta: float, tau: float) -> tuple[float, floa
     return ex * (c + s * sn), ex * sn, -omega * omega * ex * sn, ex * (c - s * sn)
 
 
-def end_stop_force(y: float, v: float, half_stroke: float, stiffness: float, damping: float) -> float:
+def end_stop_force(y: float, v: float, half_stroke: float, stiffness: float,
+                   damping: float) -> float:
     """Force of the end stops at +-half_stroke on the piston [N] (spring-damper, never pulls).
 
     The damper acts only in contact and the sum is clipped so the stop cannot hold the piston
@@ -123,7 +125,7 @@ def end_stop_force(y: float, v: float, half_stroke: float, stiffness: float, dam
 def rk4_step(
     f: Derivative, h: float, y: float, v: float, z1: float, z2: float, zs: float, zt: float,
     x0: float, xm: float, x1: float, k1: tuple[float, ...],
-) -> tuple[float, float, float, float, float, float]:
+) -> State:
     """One classical RK4 step of (y, v, z1, z2, zs, zt); x0, xm, x1: valve input at t, t+h/2, t+h.
 
     k1 is f at the start (already evaluated by the caller for the stiffness guard).
@@ -202,25 +204,26 @@ class PlantBase:
         that does not exist or that this model does not use, or for a bad value.
         """
         if self.SETTABLE is not None and name not in self.SETTABLE:
-            known = name in PlantParams.param_names()
-            why = f"is not used by the {self.KIND} model" if known else "is unknown"
-            raise ParamError(f"parameter '{name}' {why}; settable: {', '.join(sorted(self.SETTABLE))}")
+            what = (f"parameter '{name}' is not used by the {self.KIND} model"
+                    if name in PlantParams.param_names() else f"unknown parameter '{name}'")
+            raise ParamError(f"{what} (settable: {', '.join(sorted(self.SETTABLE))})")
         self.params = self._params.with_value(name, value)
 
     # -- subclass hooks ---------------------------------------------------------------------
     def _make_derivative(self, params: PlantParams) -> Derivative:
         raise NotImplementedError
 
-    def _initial_state(self, y0: float) -> tuple[float, float, float, float, float, float]:
+    def _initial_state(self, y0: float) -> State:
         raise NotImplementedError
 
-    def _retuned_state(self, state: tuple[float, ...]) -> tuple[float, float, float, float, float, float]:
+    def _retuned_state(self, state: State) -> State:
         """State after a parameter change (default: unchanged; states evolve physically)."""
-        return state  # type: ignore[return-value]
+        return state
 
     # -- Plant API ----------------------------------------------------------------------------
     def reset(self, y0: float = 0.0) -> None:
-        """Rest at y0 (|y0| <= l/2), pressures at equilibrium, spool centred, t = 0, sensors reseeded."""
+        """At rest at y0 (|y0| <= l/2), pressures at equilibrium, spool centred, t = 0, sensors
+        reseeded."""
         half = 0.5 * self._params.stroke
         if not -half <= y0 <= half:
             raise ValueError(f"y0 = {y0} m is outside the stroke +-{half} m")
@@ -281,7 +284,7 @@ class PlantBase:
         self.t += dt
 
     def _split_step(self, k1: tuple[float, ...], h: float, state: tuple[float, ...], u: float,
-                    e: float, ed: float) -> tuple[float, float, float, float, float, float]:
+                    e: float, ed: float) -> State:
         """The guard: sub-step h as adaptive RK4 micro-steps of STIFF_LIMIT/lambda (>= h/MAX_SPLIT).
 
         lambda is re-evaluated at every micro-step (its k1 is needed anyway); the spool stays
@@ -315,7 +318,7 @@ class PlantBase:
             kk = f(y, v, z1, z2, zs, zt, x0, 1)
 
     def spool(self) -> float:
-        """Effective spool position [V-equivalent], saturated at +-u_max (== u for the ideal valve)."""
+        """Effective spool position [V-equiv.], saturated at +-u_max (u for the ideal valve)."""
         if self.IDEAL_VALVE:
             return self._u
         return min(self._umax, max(-self._umax, self._xs))
@@ -343,8 +346,8 @@ def make_plant(kind: Literal["full", "control"] = "full", params: PlantParams | 
     substeps: RK4 sub-steps per 1 ms (None: the model's DEFAULT_SUBSTEPS from the study in
     docs/plant.md); seed: sensor noise seed.
     """
-    from sim_bus.control_model import ControlModelPlant  # noqa: PLC0415 (modules import this one)
-    from sim_bus.full_model import FullModelPlant  # noqa: PLC0415
+    from sim_bus.control_model import ControlModelPlant
+    from sim_bus.full_model import FullModelPlant
 
     classes: dict[str, type[PlantBase]] = {"full": FullModelPlant, "control": ControlModelPlant}
     if kind not in classes:

@@ -26,3 +26,20 @@ def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None
     p.add_argument("--duration", type=float, default=10.0, metavar="S")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     add_config_arg(p)
+
+
+def add_bus_args(p: argparse.ArgumentParser) -> None:
+    """--interface and --channel override the config's [bus] section."""
+    p.add_argument("--interface", help="python-can interface: socketcan, virtual, udp_multicast")
+    p.add_argument("--channel", help="channel: can0, vcan0, a multicast group, a virtual name")
+    p.add_argument("--bitrate", type=int, help="bit rate [bit/s] where the backend sets it")
+
+
+def bus_settings(cfg, args: argparse.Namespace) -> dict:
+    """The bus mapping for bench.bus.open_bus: config [bus], overridden by the flags."""
+    b = cfg.bus
+    interface = args.interface or b.interface
+    channel = args.channel if args.channel is not None else (
+        b.channel if interface == b.interface else None)
+    return {"interface": interface, "channel": channel,
+            "bitrate": args.bitrate or b.bitrate, "options": dict(b.options)}

@@ -1,0 +1,99 @@
+"""`rac run`: the 1 kHz controller over CAN, against the bench (can0) or a simulator."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import signal
+import sys
+from pathlib import Path
+
+from bench.bus import open_bus
+from bench.cli.common import add_bus_args, add_config_arg, bus_settings
+from bench.config import load_config
+from bench.control_step import CONTROLLERS
+from bench.errors import BenchError
+from bench.loop import MODES, ControllerNode, LoopOptions, print_status
+from bench.report import report
+from bench.rt import NoGc, describe, setup_realtime
+from bench.trace import CanTrace
+from rac_core.trajectory import TRAJECTORIES
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the controller over CAN (1 kHz, or lockstep)")
+    add_bus_args(p)
+    add_config_arg(p)
+    p.add_argument("--mode", choices=MODES, default="realtime")
+    p.add_argument("--controller", choices=CONTROLLERS, default="rac")
+    p.add_argument("--gains", choices=("full", "control"), default="full",
+                   help="gain set: 'full' for the bench and the full model (default)")
+    p.add_argument("--trajectory", choices=sorted(TRAJECTORIES), default=None)
+    p.add_argument("--duration", type=float, default=10.0, metavar="S")
+    p.add_argument("--log", metavar="DIR", default="runs/run", help="log directory")
+    p.add_argument("--trace", metavar="FILE", help="raw CAN trace (.log candump, .asc, .blf)")
+    p.add_argument("--no-rt", action="store_true", help="skip SCHED_FIFO/mlockall set-up")
+    p.add_argument("--rt-priority", type=int, default=80)
+    p.add_argument("--cpu", type=int, action="append", default=[], help="pin to CPU (repeat)")
+    p.add_argument("--no-report", action="store_true", help="skip figures and summary")
+    p.set_defaults(func=run)
+
+
+def _terminate(signum: int, frame: object) -> None:
+    """SIGTERM takes the same path as Ctrl-C: safe command, final status, complete log."""
+    raise KeyboardInterrupt
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    opts = LoopOptions(mode=args.mode, duration_s=args.duration, controller=args.controller,
+                       plant_kind=args.gains, trajectory=args.trajectory)
+    if args.mode == "realtime" and not args.no_rt:
+        print("real-time set-up: " + describe(setup_realtime(args.rt_priority, tuple(args.cpu))),
+              file=sys.stderr)
+    signal.signal(signal.SIGTERM, _terminate)
+    bus = open_bus(bus_settings(cfg, args))
+    trace = CanTrace(args.trace) if args.trace else None
+    node = ControllerNode(bus, cfg, opts, args.log, status=print_status,
+                          trace=trace.record if trace else None)
+    code = 0
+    try:
+        with NoGc():
+            result = node.run()
+    except KeyboardInterrupt:
+        result, code = node.result, 130
+    except BenchError:
+        result, code = node.result, 3
+        raise
+    finally:
+        with contextlib.suppress(Exception):
+            bus.shutdown()
+        if trace is not None:
+            trace.close()
+        _write_meta(Path(args.log), cfg, opts, node)
+    print(file=sys.stderr)
+    print(f"{result.reason}: {result.ticks} ticks, {result.overruns} overruns, "
+          f"{result.stale_ticks} ticks without fresh feedback, rx errors {result.rx_bad or 0}"
+          f" -> {args.log}")
+    if not args.no_report and result.ticks > 0:
+        s = report(Path(args.log))
+        print(f"RMS error {s['rms_error_um']:.2f} um, second half "
+              f"{s['rms_error_second_half_um']:.2f} um, max |u| {s['max_abs_u']:.2f} V")
+    return code
+
+
+def _write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode) -> None:
+    r = node.result
+    meta = {
+        "truth": {"eta": cfg.nominal.eta, "beta": cfg.nominal.beta, "b": cfg.nominal.b},
+        "extra": {
+            "mode": opts.mode, "controller": opts.controller, "gains": opts.plant_kind,
+            "duration_s": opts.duration_s, "config": cfg.source, "ticks": r.ticks,
+            "overruns": r.overruns, "stale_ticks": r.stale_ticks, "rx_ok": r.rx_ok,
+            "rx_bad": r.rx_bad, "wall_time_s": r.wall_s, "reason": r.reason,
+            "real_time_factor": (r.ticks * cfg.loop.dt / r.wall_s) if r.wall_s > 0 else None,
+        },
+    }
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")

@@ -1,0 +1,104 @@
+"""One control tick, the same offline and on the bus: estimate, reference, control law, log row.
+
+Building the pieces from the config lives here too, so `rac simulate` and `rac run` cannot
+drift apart.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+from bench.config import BenchConfig
+from rac_core.baselines import PidController
+from rac_core.estimator import StateEstimator
+from rac_core.model import physical_from_theta, theta_from_physical
+from rac_core.rac import RacController, ThetaBounds
+from rac_core.trajectory import StartupBlend, make_trajectory
+
+CONTROLLERS = ("rac", "pid", "nominal")
+
+Reference = Callable[[float], tuple[float, float, float, float]]
+
+
+def build_controller(cfg: BenchConfig, kind: str, plant_kind: str) -> Any:
+    """The RAC, the nominal law (the RAC with adaptation off, at the initial estimates) or PID."""
+    m = cfg.cylinder
+    if kind == "pid":
+        return PidController(cfg.pid_gains(plant_kind), m)
+    if kind not in CONTROLLERS:
+        raise ValueError(f"controller must be one of {CONTROLLERS}, not {kind!r}")
+    gains = cfg.rac_gains(plant_kind)
+    if kind == "nominal":
+        gains = dataclasses.replace(gains, adapt=False)
+    nominal = theta_from_physical(cfg.nominal.eta, cfg.nominal.beta, cfg.nominal.b, m)
+    bounds = ThetaBounds.around(nominal, cfg.bounds.lower_factor, cfg.bounds.upper_factor)
+    theta0 = theta_from_physical(cfg.initial.eta, cfg.initial.beta, cfg.initial.b, m)
+    return RacController(
+        m, gains, bounds, theta0,
+        supply_nominal=cfg.plant.supply_pressure, tank_nominal=cfg.plant.tank_pressure,
+    )
+
+
+def build_reference(cfg: BenchConfig, name: str | None, y0: float) -> Reference:
+    """The configured trajectory, blended in from the measured start position."""
+    rc = cfg.reference
+    name = name or rc.trajectory
+    traj = make_trajectory(name, **rc.params.get(name, {}))
+    if rc.blend_s > 0.0:
+        traj = StartupBlend(traj, y0, rc.blend_s)
+    return traj
+
+
+class ControlStep:
+    """Estimator + reference + controller for one run; call once per tick.
+
+    ``__call__`` returns the valve command and leaves the tick's log values (the first
+    columns of ``LOG_COLUMNS`` up to ``b_hat``) in ``row``.
+    """
+
+    def __init__(
+        self,
+        cfg: BenchConfig,
+        controller: str,
+        plant_kind: str,
+        y0: float,
+        trajectory: str | None = None,
+    ) -> None:
+        self.dt = cfg.loop.dt
+        self.model = cfg.cylinder
+        self.controller = build_controller(cfg, controller, plant_kind)
+        self.controller.reset(y0)
+        self.estimator = StateEstimator(cfg.estimator, cfg.cylinder, self.dt)
+        self.estimator.reset(y0)
+        self.reference = build_reference(cfg, trajectory, y0)
+        self.row: tuple[float, ...] = ()
+        self._nan = float("nan")
+
+    def __call__(
+        self,
+        t: float,
+        ym: float,
+        p: tuple[float, float, float, float],
+        x_true: tuple[float, float, float] | None = None,
+    ) -> float:
+        """Command for time t from the measured position ym and pressures p = (p1, p2, ps, pt).
+
+        With x_true (full-state mode, the paper's assumption) the estimator is bypassed.
+        """
+        dt = self.dt
+        x = self.estimator.update(ym, p[0], p[1], dt) if x_true is None else x_true
+        ref = self.reference(t)
+        u = self.controller.update(ref, x, p, dt)
+        sigma, th1, th2, th3 = self.controller.telemetry()
+        if th2 > 0.0:  # baselines report nan thetas, and nan > 0 is False
+            eta_h, beta_h, b_h = physical_from_theta(th1, th2, th3, self.model)
+            self.estimator.set_damping(b_h)
+        else:
+            eta_h = beta_h = b_h = self._nan
+        self.row = (
+            t, ref[0], x[0], ref[1], x[1], ref[2], x[2], u, p[0], p[1], p[2], p[3],
+            sigma, th1, th2, th3, eta_h, beta_h, b_h,
+        )
+        return u

@@ -1,0 +1,335 @@
+"""The controller node: a fixed-step 1 kHz loop over CAN (or lockstep with the simulator).
+
+Each tick: drain the newest valid feedback frames without blocking, check their age, run the
+estimator and the control law (:class:`ControlStep`), send VALVE_CMD; CTRL_STATUS and the
+telemetry frames go out at their DBC cycle times. The per-tick log is appended to a
+preallocated buffer and written by a background thread (:class:`LogWriter`).
+
+Feedback that is missing or older than ``max_feedback_age_s`` puts out the safe command instead
+of a control step (the supervisor of bench/supervisor.py refines this).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import can
+
+from bench.bus import drain, recv_foreign
+from bench.config import BenchConfig
+from bench.control_step import ControlStep
+from bench.errors import BenchError
+from bench.logfile import LOG_COLUMNS
+from bench.logwriter import LogWriter
+from bench.rate import FixedRate
+from dbc.codec import Codec, ControllerState, Decoded, FaultCode
+
+TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state")
+BUS_LOG_COLUMNS = (*LOG_COLUMNS[: LOG_COLUMNS.index("b_hat") + 1], *TIMING_COLUMNS)
+MODES = ("realtime", "lockstep")
+
+
+@dataclass(frozen=True, slots=True)
+class LoopOptions:
+    """How `rac run` runs: mode, duration, controller, trajectory, limits."""
+
+    mode: str = "realtime"
+    duration_s: float = 10.0
+    controller: str = "rac"
+    plant_kind: str = "full"  # which gain set; the real bench uses the full-model set
+    trajectory: str | None = None
+    max_feedback_age_s: float = 0.003
+    start_timeout_s: float = 5.0  # wait this long for the first feedback
+    lockstep_timeout_s: float = 2.0  # lockstep: the simulator must answer within this
+    status_period_s: float = 0.2  # console status line
+
+    def __post_init__(self) -> None:
+        if self.mode not in MODES:
+            raise ValueError(f"mode must be one of {MODES}, not {self.mode!r}")
+        if not self.duration_s > 0.0:
+            raise ValueError("duration_s must be > 0")
+
+
+@dataclass
+class LoopResult:
+    """What a run did: ticks, counters, where the log went."""
+
+    ticks: int = 0
+    overruns: int = 0
+    stale_ticks: int = 0
+    rx_ok: int = 0
+    rx_bad: dict[str, int] = field(default_factory=dict)
+    wall_s: float = 0.0
+    log_path: Path | None = None
+    reason: str = "completed"
+
+
+class ControllerNode:
+    """The bench-side loop; talks only to ``can.BusABC`` and the codec."""
+
+    def __init__(
+        self,
+        bus: can.BusABC,
+        cfg: BenchConfig,
+        opts: LoopOptions,
+        log_dir: str | Path,
+        *,
+        codec: Codec | None = None,
+        clock: Callable[[], float] = time.perf_counter,
+        sleep: Callable[[float], None] = time.sleep,
+        status: Callable[[str], None] | None = None,
+        trace: Callable[[can.Message], None] | None = None,
+    ) -> None:
+        self.bus = bus
+        self.cfg = cfg
+        self.opts = opts
+        self.codec = codec or Codec.load()
+        self.rx = self.codec.receiver()
+        self.own_ids = self.codec.ids_sent_by("CONTROLLER")
+        self.clock = clock
+        self.sleep = sleep
+        self.status = status
+        self.trace = trace
+        self.dt = cfg.loop.dt
+        self.n_ticks = round(opts.duration_s / self.dt)
+        self.writer = LogWriter(log_dir, BUS_LOG_COLUMNS, self.n_ticks + 1)
+        self.result = LoopResult()
+        self.state = ControllerState.INIT
+        self.fault = FaultCode.NONE
+        # newest valid feedback: values and arrival time (our clock)
+        self.y = self.p1 = self.p2 = self.ps = math.nan
+        self.pt = cfg.plant.tank_pressure  # PRES_TANK_FB is slow; until it comes, the nominal
+        self.pos_counter = 0
+        self.t_pos = self.t_pres = -math.inf
+        self.sim_time: float | None = None
+        self.u = cfg.loop.safe_command
+        self.step: ControlStep | None = None
+        self._periods = {
+            name: max(1, round(self.codec.frame(name).cycle_time / self.dt))
+            for name in ("CTRL_STATUS", "CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS")
+        }
+
+    # -- frames ------------------------------------------------------------------------------
+
+    def _take(self, r: Decoded, now: float) -> None:
+        """Keep a decoded frame's values if valid; count it either way."""
+        if not r.ok:
+            key = r.status.name
+            self.result.rx_bad[key] = self.result.rx_bad.get(key, 0) + 1
+            return
+        self.result.rx_ok += 1
+        s = r.signals
+        name = r.name
+        if name == "POS_FB":
+            self.y = s["position"]
+            self.pos_counter = r.counter
+            self.t_pos = now
+        elif name == "PRES_FB":
+            self.p1, self.p2, self.ps = s["p1"], s["p2"], s["ps"]
+            self.t_pres = now
+        elif name == "PRES_TANK_FB":
+            self.pt = s["pt"]
+        elif name == "SIM_STATUS":
+            self.sim_time = s["sim_time"]
+
+    def _drain(self) -> None:
+        now = self.clock()
+        decode = self.rx.decode
+        trace = self.trace
+        for msg in drain(self.bus, self.own_ids):
+            if trace is not None:
+                trace(msg)
+            self._take(decode(msg), now)
+
+    def _send(self, msg: can.Message) -> None:
+        self.bus.send(msg)
+        if self.trace is not None:
+            msg.timestamp = time.time()
+            self.trace(msg)
+
+    def _send_command(self, u: float) -> None:
+        enable = self.state == ControllerState.RUNNING
+        self._send(self.codec.encode_valve_command(u, enable=enable, fb_counter=self.pos_counter))
+
+    def _send_slow(self, k: int, e_y: float) -> None:
+        """CTRL_STATUS and telemetry on their decimations."""
+        p = self._periods
+        enc = self.codec.encode
+        if k % p["CTRL_STATUS"] == 0:
+            self._send(enc("CTRL_STATUS", {
+                "state": int(self.state), "fault_code": int(self.fault),
+                "overrun_count": self.result.overruns,
+                "rx_error_count": sum(self.result.rx_bad.values()),
+            }, saturate=True))
+        if self.step is None:
+            return
+        sigma, th1, th2, th3 = self.step.controller.telemetry()
+        if k % p["CTRL_TELEM_TRACK"] == 1 % p["CTRL_TELEM_TRACK"]:
+            self._send(enc("CTRL_TELEM_TRACK", {"tracking_error": _finite(e_y),
+                                                "sigma": _finite(sigma)}, saturate=True))
+        if th2 > 0.0 and k % p["CTRL_TELEM_THETA"] == 2 % p["CTRL_TELEM_THETA"]:
+            self._send(enc("CTRL_TELEM_THETA", {"theta1_hat": th1, "theta2_hat": th2,
+                                                "theta3_hat": th3}, saturate=True))
+        row = self.step.row
+        if th2 > 0.0 and k % p["CTRL_TELEM_PHYS"] == 3 % p["CTRL_TELEM_PHYS"]:
+            self._send(enc("CTRL_TELEM_PHYS", {"eta_hat": row[16], "beta_hat": row[17],
+                                               "b_hat": row[18]}, saturate=True))
+
+    # -- one tick ----------------------------------------------------------------------------
+
+    def _tick(self, k: int, late: float) -> None:
+        t0 = self.clock()
+        t = k * self.dt
+        age = t0 - min(self.t_pos, self.t_pres)
+        fresh = age <= self.opts.max_feedback_age_s
+        if self.step is None and fresh:
+            self.step = ControlStep(
+                self.cfg, self.opts.controller, self.opts.plant_kind, self.y, self.opts.trajectory
+            )
+            self.state = ControllerState.RUNNING
+        if fresh and self.step is not None:
+            self.state = ControllerState.RUNNING
+            u = self.step(t, self.y, (self.p1, self.p2, self.ps, self.pt))
+            row = self.step.row
+        else:
+            self.result.stale_ticks += 1
+            if self.state == ControllerState.RUNNING:
+                self.state = ControllerState.SAFE
+                self.fault = FaultCode.RX_TIMEOUT
+            u = self.cfg.loop.safe_command
+            nan = math.nan
+            row = (t, nan, self.y, nan, nan, nan, nan, u, self.p1, self.p2, self.ps, self.pt,
+                   nan, nan, nan, nan, nan, nan, nan)
+        self.u = u
+        self._send_command(u)
+        self._send_slow(k, row[2] - row[1])
+        compute = self.clock() - t0
+        self.writer.append((*row, late, compute, age if age < 1e9 else math.nan,
+                            float(self.state)))
+        self.result.ticks += 1
+
+    # -- the two ways to run -----------------------------------------------------------------
+
+    def _wait_first_feedback(self) -> None:
+        deadline = self.clock() + self.opts.start_timeout_s
+        while self.clock() < deadline:
+            msg = recv_foreign(self.bus, self.own_ids, 0.01)
+            if msg is not None:
+                self._take(self.rx.decode(msg), self.clock())
+            if self.t_pos > -math.inf and self.t_pres > -math.inf:
+                self.state = ControllerState.READY
+                return
+        raise BenchError(
+            f"no valid POS_FB and PRES_FB within {self.opts.start_timeout_s:g} s: "
+            "is the simulator (or the bench) on this bus?"
+        )
+
+    def run(self) -> LoopResult:
+        """Run for the configured duration; the log is complete whatever ends the run."""
+        start = self.clock()
+        try:
+            if self.opts.mode == "lockstep":
+                self._run_lockstep()
+            else:
+                self._run_realtime()
+        except KeyboardInterrupt:
+            self.result.reason = "interrupted"
+            raise
+        finally:
+            self.state = ControllerState.SAFE if self.fault == FaultCode.NONE else self.state
+            self._send_final()
+            self.result.wall_s = self.clock() - start
+            self.result.log_path = self.writer.close()
+        return self.result
+
+    def _send_final(self) -> None:
+        """The safe command and a last status frame, whatever ended the run."""
+        try:
+            self.state = ControllerState.SAFE if self.state != ControllerState.FAULT else self.state
+            self._send(self.codec.encode_valve_command(self.cfg.loop.safe_command, enable=False,
+                                                       fb_counter=self.pos_counter))
+            self._send_slow(0, math.nan)
+        except can.CanError:
+            pass
+
+    def _run_realtime(self) -> None:
+        self._wait_first_feedback()
+        rate = FixedRate(self.dt, clock=self.clock, sleep=self.sleep)
+        next_status = self.clock()
+        while True:
+            k = rate.wait()
+            if k >= self.n_ticks:
+                break
+            self.result.overruns = rate.overruns
+            self._drain()
+            self._tick(k, rate.lateness)
+            if self.status is not None and self.clock() >= next_status:
+                next_status += self.opts.status_period_s
+                self.status(self.status_line())
+
+    def _run_lockstep(self) -> None:
+        """One step per new SIM_STATUS sim_time, once that tick's POS_FB and PRES_FB are in."""
+        self._wait_first_feedback()
+        t_first: float | None = None
+        last_time: float | None = None
+        pending = self.sim_time
+        got_pos = got_pres = pending is not None
+        k = 0
+        next_status = self.clock()
+        timeout = self.opts.lockstep_timeout_s
+        while k < self.n_ticks:
+            if pending is not None and got_pos and got_pres:
+                if pending == last_time:  # the simulator re-sent a tick: answer, don't step
+                    self._send_command(self.u)
+                else:
+                    if t_first is None:
+                        t_first = pending
+                    # virtual time: the feedback is as fresh as the simulator's tick
+                    self.t_pos = self.t_pres = self.clock()
+                    self._tick(round((pending - t_first) / self.dt), 0.0)
+                    last_time = pending
+                    k += 1
+                pending = None
+                if self.status is not None and self.clock() >= next_status:
+                    next_status += self.opts.status_period_s
+                    self.status(self.status_line())
+                continue
+            msg = recv_foreign(self.bus, self.own_ids, timeout)
+            if msg is None:
+                raise BenchError(f"lockstep: no frame from the simulator for {timeout:g} s")
+            if self.trace is not None:
+                self.trace(msg)
+            r = self.rx.decode(msg)
+            self._take(r, self.clock())
+            if not r.ok:
+                continue
+            if r.name == "SIM_STATUS":
+                pending, got_pos, got_pres = self.sim_time, False, False
+            elif r.name == "POS_FB":
+                got_pos = True
+            elif r.name == "PRES_FB":
+                got_pres = True
+
+    def status_line(self) -> str:
+        r = self.result
+        return (
+            f"t {self.result.ticks * self.dt:7.2f} s  {self.state.name:<8} y {1e3 * self.y:8.3f} mm"
+            f"  p1 {self.p1 / 1e5:6.1f} p2 {self.p2 / 1e5:6.1f} bar  u {self.u:+6.2f} V"
+            f"  overruns {r.overruns}  rx bad {sum(r.rx_bad.values())}"
+        )
+
+
+def _finite(x: float) -> float:
+    return x if math.isfinite(x) else 0.0
+
+
+def print_status(line: str) -> None:
+    """Status line on stderr, rewritten in place on a terminal."""
+    end = "\r" if sys.stderr.isatty() else "\n"
+    sys.stderr.write(line + end)
+    sys.stderr.flush()

@@ -1,0 +1,74 @@
+"""The TOML config: defaults match the code's defaults, bad files fail naming the key."""
+
+import dataclasses
+import tomllib
+from pathlib import Path
+
+import pytest
+
+from bench.config import default_toml, load_config
+from bench.errors import ConfigError
+from rac_core.model import CylinderModel
+from sim_bus.params import PlantParams
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "bench.toml"
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+def test_defaults_load_and_match_the_dataclass_defaults() -> None:
+    cfg = load_config()
+    assert cfg.cylinder == CylinderModel()
+    assert cfg.plant == PlantParams()
+    assert cfg.rac["control"].k == 300.0 and cfg.rac["full"].k == 150.0
+    assert cfg.loop.dt == pytest.approx(1e-3)
+
+
+def test_every_default_key_is_a_known_key() -> None:
+    # The shipped file must only hold keys the loader accepts (it is the user's template).
+    table = tomllib.loads(default_toml())
+    assert set(table) >= {"cylinder", "plant", "rac", "pid", "estimator", "reference", "bus"}
+
+
+def test_user_file_merges_over_defaults(tmp_path: Path) -> None:
+    cfg = load_config(_write(tmp_path, "[plant.friction]\ncoulomb = 10\n[rac.full]\nk = 120\n"))
+    assert cfg.plant.friction.coulomb == 10.0
+    assert cfg.plant.friction.static == PlantParams().friction.static
+    assert cfg.rac["full"].k == 120.0
+    assert cfg.rac["full"].h == 3500.0
+
+
+@pytest.mark.parametrize(
+    ("text", "names"),
+    [
+        ("[plant]\nbeta_x = 1.0\n", "plant.beta_x"),
+        ("[plant.valve]\nfrequency = 100\n", "plant.valve.frequency"),
+        ("[rac.full]\nk = 'fast'\n", "rac.full.k"),
+        ("[rac.full]\nk = -1.0\n", "rac.full"),
+        ("[rac.fast]\nk = 1.0\n", "rac.fast"),
+        ("[controller]\nk = 1.0\n", "controller"),
+        ("[plant]\nsupply_pressure = 1.0e4\n", "supply_pressure"),
+        ("[loop]\nrate_hz = true\n", "loop.rate_hz"),
+        ("[bounds]\nlower_factor = 2.0\n", "bounds"),
+        ("[initial]\neta = 0.0\n", "initial"),
+        ("[bus]\nbitrate = 1.5\n", "bus.bitrate"),
+    ],
+)
+def test_bad_values_name_the_key(tmp_path: Path, text: str, names: str) -> None:
+    with pytest.raises(ConfigError, match=names.replace(".", r"\.")):
+        load_config(_write(tmp_path, text))
+
+
+def test_unparsable_and_missing_files(tmp_path: Path) -> None:
+    with pytest.raises(ConfigError, match="not valid TOML"):
+        load_config(_write(tmp_path, "[plant\n"))
+    with pytest.raises(ConfigError, match="not found"):
+        load_config(tmp_path / "nope.toml")
+
+
+def test_config_is_frozen() -> None:
+    cfg = load_config()
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        cfg.loop = None  # type: ignore[misc]
