@@ -7,7 +7,8 @@ Timing: ``step(u, 1 ms)`` alone and ``step + measure + truth`` (what a closed lo
 tick), per call with ``perf_counter_ns``, median and p99 over ``--ticks`` calls, best of
 ``--repeat`` runs (the machine is shared and noisy; the best run is the least disturbed).
 Inputs: 'sine' = 3 V at 10 rad/s (what tracking the reference needs), 'study' = the
-convergence-study command (sine then steps: friction reversals, the guard at work).
+convergence-study command repeated every 1 s (sine then steps: friction reversals, the guard
+at work).
 Not a test: timing never goes in tests.
 """
 
@@ -23,7 +24,7 @@ from sim_bus.plant import convergence_study, make_plant, study_command
 
 
 def _inputs() -> dict[str, Callable[[float], float]]:
-    return {"sine": lambda t: 3.0 * math.sin(10.0 * t), "study": study_command}
+    return {"sine": lambda t: 3.0 * math.sin(10.0 * t), "study": lambda t: study_command(t % 1.0)}
 
 
 def time_plant(kind: str, command: Callable[[float], float], ticks: int, substeps: int | None,

@@ -316,6 +316,10 @@ class Codec:
         wanted = set(nodes)
         return frozenset(f.frame_id for f in self.by_id.values() if f.receivers & wanted)
 
+    def next_counter(self, name: str) -> int:
+        """Alive counter (0..15) the next frame ``name`` encoded by this codec will carry."""
+        return self._tx_counter[self.frame(name).frame_id]
+
     def receiver(self) -> Receiver:
         """A new receiver with its own counter history."""
         return Receiver(self.by_id)
@@ -348,14 +352,18 @@ class Codec:
         return self._pack(spec, values)
 
     def encode_valve_command(
-        self, u: float, enable: bool = True, mode: int = ValveMode.NORMAL
+        self, u: float, enable: bool = True, mode: int = ValveMode.NORMAL, fb_counter: int = 0
     ) -> can.Message:
-        """``VALVE_CMD`` with command ``u`` [V], saturated to the DBC's range; NaN raises."""
+        """``VALVE_CMD`` with command ``u`` [V], saturated to the DBC's range; NaN raises.
+
+        ``fb_counter`` is the alive counter (0..15) of the ``POS_FB`` frame the command was
+        computed from (``Decoded.counter``); the lockstep simulator steps only on a match.
+        """
         if u != u:
             raise EncodeError("VALVE_CMD.command is not finite: nan")
         lo, hi = self._valve_range
         u = lo if u < lo else hi if u > hi else u
-        values = {"enable": enable, "mode": mode, "command": u}
+        values = {"enable": enable, "mode": mode, "command": u, "fb_counter": fb_counter}
         return self._pack(self.frame("VALVE_CMD"), values)
 
     def encode_position(self, y: float, status: int = SensorStatus.OK) -> can.Message:

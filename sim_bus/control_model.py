@@ -20,8 +20,9 @@ from sim_bus.params import PlantParams
 from sim_bus.plant import CROSSING_GAIN, Derivative, PlantBase, State, end_stop_force
 
 # The ideal orifice's dQ/dp is infinite at dp = 0 (eq. (4)), which happens where (5) fails (a
-# chamber at pp, e.g. at an end stop). The guard evaluates it at |dp| >= 0.1 bar: this bounds
-# the split there (<= 7 micro-steps at 10 V) and leaves a chatter of about 0.05 bar.
+# chamber at pp or pT, e.g. on an end stop with the valve open). The guard evaluates it at
+# |dp| >= 0.1 bar: this bounds the split there (<= 7 micro-steps at 10 V) at the price of a
+# spurious RK4 steady offset of that order (0.06-0.09 bar measured) in the pinned chamber.
 GUARD_DP_MIN = 1.0e4  # Pa
 
 # What the control model reads; set_param refuses the rest (they would silently do nothing).

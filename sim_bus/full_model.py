@@ -96,8 +96,8 @@ def make_derivative(p: PlantParams) -> Derivative:
         ps = zs if zs > pcav else pcav
         pt = zt if zt > pcav else pcav
         # valve orifices (eqs. (3)-(4) form) in series with the block pipes: series_orifice_flow
-        if x != 0.0:
-            g = ga * x if x > 0.0 else -ga * x
+        g = ga * x if x > 0.0 else -ga * x
+        if g > 0.0:  # then rl*g > 0, so the denominators below are > 0
             rlg = rl * g
             rlg2 = rlg * rlg
             c4 = 4.0 + 4.0 * rt * g * g
@@ -170,14 +170,14 @@ def make_derivative(p: PlantParams) -> Derivative:
         if (y > half or y < -half) and lam_stop > lam:
             lam = lam_stop
         gs = kpump + (krel if ps > prel else 0.0)
-        if x != 0.0:
-            lc = bv1 * g / r1
+        if g > 0.0:  # path slope g/r (r >= rl*g; the max() only guards an underflow of r)
+            lc = bv1 * g / (r1 if r1 > rlg else rlg)
             if lc > lam:
                 lam = lc
-            lc = bv2 * g / r2
+            lc = bv2 * g / (r2 if r2 > rlg else rlg)
             if lc > lam:
                 lam = lc
-            gs += g / rs
+            gs += g / (rs if rs > rlg else rlg)
         lc = gs / cap
         if lc > lam:
             lam = lc

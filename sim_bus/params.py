@@ -114,8 +114,9 @@ class _Params:
 class ValveParams(_Params):
     """Servo-valve: 2nd-order spool in volts-equivalent (full model only), command saturation.
 
-    natural_frequency_hz: spool bandwidth (150 Hz, above the ~160 Hz hydraulic mode only just,
-    as on the bench); damping: zeta; u_max: command and spool saturation [V].
+    natural_frequency_hz: spool natural frequency (150 Hz: close to the 159 Hz hydraulic mode,
+    so the valve lag matters, see rac-notes); damping: zeta; u_max: command and spool
+    saturation [V].
     """
 
     natural_frequency_hz: float = 150.0
@@ -152,8 +153,10 @@ class SupplyLineParams(_Params):
     accumulator. Relief valve (safety, above the compensator): cracks at relief_pressure and
     passes the full pump flow relief_override higher (linear). Accumulator (gas-charged, on the
     valve manifold): accumulator_volume of gas at accumulator_precharge, polytropic
-    accumulator_exponent (1.4: fast cycles are adiabatic); precharge 45 bar is the usual
-    ~0.65 x working pressure. line_volume: oil in hose and manifold [m^3] (compressed with beta).
+    accumulator_exponent (1.4: fast cycles are adiabatic); precharge 45 bar = 0.9 x a 50 bar
+    minimum working pressure (the usual bladder rule), 1 L: between 70 and 50 bar it delivers
+    0.2 L, the valve's rated 24 L/min for 0.5 s. line_volume: oil in hose and manifold [m^3]
+    (compressed with beta).
     """
 
     pump_flow_max: float = 30.0 * L_PER_MIN
@@ -236,8 +239,8 @@ class PlantParams(_Params):
     supply_pressure: pp of eq. (4) (control model) / pump compensator setting (full model);
     tank_pressure: pT (control model) / reservoir pressure (full model);
     leakage: cross-piston leakage coefficient [m^3/(s*Pa)] (full model);
-    cavitation_pressure: absolute pressure floor where the oil cavitates (0.1 bar: air release
-    well below atmospheric; see the chamber model in plant.md).
+    cavitation_pressure: absolute pressure floor where the oil cavitates (0.1 bar: dissolved
+    air comes out well below atmospheric; method in ``sim_bus.plant`` and docs/plant.md).
     """
 
     mass: float = 17.0

@@ -4,11 +4,12 @@ Integration (both plants): the command u is held over each ``step(u, dt)`` (ZOH)
 state is advanced by classical RK4 with ``n = ceil(dt / (1 ms / substeps))`` equal sub-steps.
 The servo-valve spool (full model) is linear with a constant input over the step, so it is
 propagated exactly (transition matrix ``spool_transition``) and only sampled by RK4.
-A stiffness guard splits a sub-step when the local stiffness estimate lambda (returned by the
-derivative; fastest real decay rate of the state, 1/s) gives ``lambda*h > STIFF_LIMIT``: this
-happens only when an open valve path is nearly at zero pressure drop in a small chamber (end
-stops) or in the ideal-valve control model at the sqrt singularity of eq. (4); it is a
-deterministic function of the state, so runs stay reproducible.
+A guard splits a sub-step into adaptive micro-steps when the derivative's estimate lambda
+[1/s] gives ``lambda*h > STIFF_LIMIT``. lambda is the fastest local rate: chamber and supply
+node decay (an open valve path near zero pressure drop, e.g. at an end stop; the sqrt of
+eq. (4) in the ideal-valve model), the friction slope at v = 0, the end-stop contact, and the
+rate at which a fast velocity reversal sweeps the tanh friction band. In normal tracking it
+never fires; it is a deterministic function of the state, so runs stay reproducible.
 
 State of the RK4 integrator: (y, v, z1, z2, zs, zt). z are "volume-equivalent pressures": the
 physical pressure is ``max(z, cavitation_pressure)``; below the floor, z keeps integrating
@@ -161,7 +162,7 @@ class PlantBase:
     """
 
     IDEAL_VALVE: ClassVar[bool] = False
-    DEFAULT_SUBSTEPS: ClassVar[int] = 5
+    DEFAULT_SUBSTEPS: ClassVar[int] = 4
     SETTABLE: ClassVar[frozenset[str] | None] = None
     KIND: ClassVar[str] = ""
 

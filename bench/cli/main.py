@@ -6,10 +6,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench.cli import compare, report, simulate
+from bench.cli import compare, report, sim, simulate
 from bench.errors import BenchError
 
-SUBCOMMANDS = (simulate, report, compare)
+SUBCOMMANDS = (simulate, report, compare, sim)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -104,7 +104,7 @@ def test_scaled_signals_decode_as_float_and_enumerations_as_int(codec: Codec) ->
 def test_hot_path_helpers(codec: Codec) -> None:
     rx = codec.receiver()
     valve = rx.decode(codec.encode_valve_command(2.5, enable=False, mode=ValveMode.HOLD))
-    assert valve.ok and valve.signals == {"enable": 0, "mode": 1, "command": 2.5}
+    assert valve.ok and valve.signals == {"enable": 0, "mode": 1, "command": 2.5, "fb_counter": 0}
     pos = rx.decode(codec.encode_position(-0.123456))
     assert pos.ok and pos.signals["position"] == pytest.approx(-0.123456, abs=5e-8)
 
@@ -115,6 +115,30 @@ def test_valve_command_saturates_and_refuses_nan(codec: Codec) -> None:
     assert rx.decode(codec.encode_valve_command(-math.inf)).signals["command"] == -10.0
     with pytest.raises(EncodeError, match="not finite"):
         codec.encode_valve_command(math.nan)
+
+
+def test_valve_command_carries_the_feedback_counter(codec: Codec) -> None:
+    rx = codec.receiver()
+    spec = codec.frame("VALVE_CMD")
+    fb = spec.message.get_signal_by_name("fb_counter")
+    assert (spec.length, fb.start, fb.length, fb.is_signed) == (5, 32, 4, False)  # byte 4 low
+    for n in (0, 7, 15):
+        result = rx.decode(codec.encode_valve_command(1.0, fb_counter=n))
+        assert result.ok and result.signals["fb_counter"] == n
+        assert type(result.signals["fb_counter"]) is int
+    with pytest.raises(EncodeError, match="VALVE_CMD"):
+        codec.encode_valve_command(1.0, fb_counter=16)
+
+
+def test_next_counter_is_the_counter_the_next_frame_carries(codec: Codec) -> None:
+    rx = codec.receiver()
+    for _ in range(20):
+        expected = codec.next_counter("POS_FB")
+        assert rx.decode(codec.encode_position(0.0)).counter == expected
+    assert codec.next_counter("POS_FB") == 20 % 16
+    assert codec.next_counter("PRES_FB") == 0
+    with pytest.raises(KeyError, match="no frame"):
+        codec.next_counter("NOPE")
 
 
 def test_counters_are_per_frame_and_wrap_15_to_0(codec: Codec) -> None:
@@ -140,7 +164,8 @@ def test_corrupted_bit_anywhere_gives_crc_error(codec: Codec) -> None:
 
 def test_frame_under_another_id_gives_crc_error(codec: Codec) -> None:
     """The data ID is in the CRC: a frame sent under the wrong ID does not pass."""
-    msg = codec.encode("PRES_TANK_FB", {"status": 0, "pt": 1e5})
+    msg = codec.encode_position(0.01)  # same length as VALVE_CMD
+    assert msg.dlc == codec.frame("VALVE_CMD").length
     moved = can.Message(
         arbitration_id=codec.frame("VALVE_CMD").frame_id, is_extended_id=False, data=msg.data
     )
@@ -183,7 +208,7 @@ def test_reset_forgets_counters(codec: Codec) -> None:
     "change",
     [
         {"data": b"\x00\x00\x00"},
-        {"data": bytes(5)},
+        {"data": bytes(6)},
         {"dlc": 3},
     ],
 )

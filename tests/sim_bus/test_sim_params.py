@@ -47,7 +47,8 @@ def test_cylinder_matches_controller_model() -> None:
 
 
 def test_from_dict_applies_nested_overrides() -> None:
-    p = PlantParams.from_dict({"beta": 1.2e9, "friction": {"coulomb": 20}, "block": BlockParams(scale=2)})
+    p = PlantParams.from_dict(
+        {"beta": 1.2e9, "friction": {"coulomb": 20}, "block": BlockParams(scale=2)})
     assert p.beta == 1.2e9
     assert p.friction == FrictionParams(coulomb=20.0)
     assert p.block.scale == 2.0

@@ -227,17 +227,18 @@ def test_spool_transition_is_the_exact_second_order_step_response() -> None:
         assert x == pytest.approx(exact, abs=1e-12)
         assert -f21 == pytest.approx(w * w * math.exp(-z * w * tau) * math.sin(wd * tau) / wd)
     for zeta in (1.0, 2.0):  # critically and over-damped: compare with fine RK4 of the ODE
+        def acc(e_: float, ed_: float, zeta: float = zeta) -> float:
+            return -w * w * e_ - 2 * zeta * w * ed_
+
         e, ed, h = -1.0, 0.0, 1e-6
         for _ in range(1000):
-            def acc(e_: float, ed_: float) -> float:
-                return -w * w * e_ - 2 * zeta * w * ed_
             k1e, k1v = ed, acc(e, ed)
             k2e, k2v = ed + h / 2 * k1v, acc(e + h / 2 * k1e, ed + h / 2 * k1v)
             k3e, k3v = ed + h / 2 * k2v, acc(e + h / 2 * k2e, ed + h / 2 * k2v)
             k4e, k4v = ed + h * k3v, acc(e + h * k3e, ed + h * k3v)
             e += h / 6 * (k1e + 2 * k2e + 2 * k3e + k4e)
             ed += h / 6 * (k1v + 2 * k2v + 2 * k3v + k4v)
-        f11, f12, f21, f22 = spool_transition(w, zeta, 1e-3)
+        f11, _, f21, _ = spool_transition(w, zeta, 1e-3)
         assert -f11 == pytest.approx(e, abs=1e-9) and -f21 == pytest.approx(ed, rel=1e-6)
 
 

@@ -1,0 +1,153 @@
+"""`rac sim`: the plant simulator as a CAN node (real time or lockstep), until stopped."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import math
+import signal
+import sys
+import threading
+from collections.abc import Iterator
+from typing import Any, TextIO
+
+from bench.bus import open_bus
+from bench.cli.common import add_config_arg
+from bench.config import PLANT_KINDS, BusConfig, load_config
+from bench.errors import ConfigError
+from dbc.codec import Codec
+from sim_bus.node import MODES, SimNode
+from sim_bus.plant import make_plant
+
+STATUS_PERIOD_TTY_S = 0.2  # the '\r' status line on a terminal (~5 Hz)
+STATUS_PERIOD_LOG_S = 5.0  # one full line every so often when stderr is a file or a pipe
+
+
+def _seconds(minimum: float, strict: bool) -> Any:
+    def parse(text: str) -> float:
+        value = float(text)
+        if not (value > minimum if strict else value >= minimum) or not math.isfinite(value):
+            raise argparse.ArgumentTypeError(
+                f"must be {'>' if strict else '>='} {minimum:g} s, not {text}")
+        return value
+    return parse
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "sim",
+        help="run the plant simulator as a CAN node (valve and sensors), real time or lockstep",
+        description="Stand in for the valve, the cylinder and the sensors on the bus: apply "
+        "VALVE_CMD, step the plant, publish POS_FB, PRES_FB, PRES_TANK_FB and SIM_STATUS "
+        "(docs/architecture.md, 'The bench on the bus'). Runs until --duration or Ctrl-C.",
+    )
+    p.add_argument("--interface", help="python-can interface (default: the config's [bus]); "
+                   "a different one than the config's drops its channel and options")
+    p.add_argument("--channel", help="channel (default: the config's, or the interface's)")
+    add_config_arg(p)
+    p.add_argument("--mode", choices=MODES, default="realtime",
+                   help="realtime: own 1 kHz clock; lockstep: one tick per answered command")
+    p.add_argument("--plant", choices=PLANT_KINDS, default="full", help="plant model")
+    p.add_argument("--duration", type=_seconds(0.0, True), default=None, metavar="S",
+                   help="simulated time to run (default: until Ctrl-C / SIGTERM)")
+    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--sensor-delay", type=_seconds(0.0, False), default=0.0, metavar="S",
+                   help="feedback reports the measurement this long ago (whole ticks)")
+    p.add_argument("--watchdog", type=_seconds(0.0, True), default=0.05, metavar="S",
+                   help="realtime: no valid command for this long drives the valve to 0 V")
+    p.set_defaults(func=run)
+
+
+def bus_mapping(bus: BusConfig, interface: str | None, channel: str | None) -> dict[str, Any]:
+    """The config's [bus] overridden by the flags, as the mapping ``open_bus`` takes.
+
+    A different interface than the config's keeps neither its channel (None: the factory's
+    default for that interface) nor its options (they are that backend's keyword arguments).
+    """
+    same = interface is None or interface == bus.interface
+    return {
+        "interface": bus.interface if interface is None else interface,
+        "channel": channel if channel is not None else (bus.channel if same else None),
+        "bitrate": bus.bitrate,
+        "options": dict(bus.options) if same else {},
+    }
+
+
+@contextlib.contextmanager
+def stop_on_signals(stop: threading.Event) -> Iterator[None]:
+    """SIGTERM and the first SIGINT set ``stop``; a second Ctrl-C raises KeyboardInterrupt."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        stop.set()
+        if signum == signal.SIGINT:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def status_printer(node: SimNode, stream: TextIO) -> Iterator[None]:
+    """The node's status line on ``stream`` from a side thread, never from the hot path:
+    rewritten with '\\r' at ~5 Hz on a terminal, one line every few seconds otherwise."""
+    tty = stream.isatty()
+    period = STATUS_PERIOD_TTY_S if tty else STATUS_PERIOD_LOG_S
+    done = threading.Event()
+    width = 0
+
+    def loop() -> None:
+        nonlocal width
+        while not done.wait(period):
+            line = node.status_line()
+            if tty:
+                stream.write("\r" + line.ljust(width))
+                width = len(line)
+            else:
+                stream.write(line + "\n")
+            stream.flush()
+
+    thread = threading.Thread(target=loop, name="rac-sim-status", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        done.set()
+        thread.join()
+        if tty and width:
+            stream.write("\n")
+            stream.flush()
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    plant = make_plant(args.plant, cfg.plant, seed=args.seed)
+    codec = Codec.load()
+    bus = open_bus(bus_mapping(cfg.bus, args.interface, args.channel))
+    stop = threading.Event()
+    try:
+        try:
+            node = SimNode(bus, plant, codec, mode=args.mode, dt=cfg.loop.dt,
+                           sensor_delay_s=args.sensor_delay, valve_watchdog_s=args.watchdog)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from exc
+        print(f"rac sim: {args.plant} plant, {args.mode}, {bus.channel_info}, dt "
+              f"{cfg.loop.dt * 1e3:g} ms; Ctrl-C to stop", file=sys.stderr)
+        with stop_on_signals(stop), status_printer(node, sys.stderr):
+            reason = node.run(duration_s=args.duration, stop_event=stop)
+    finally:
+        bus.shutdown()
+    s = node.stats()
+    print(f"rac sim: {reason}; {node.status_line()}", file=sys.stderr)
+    print(f"rac sim: ticks {s['ticks']}, commands ok {s['commands_ok']}, rejected "
+          f"{s['commands_rejected']}, stale {s['commands_stale']}, ignored "
+          f"{s['frames_ignored']}, watchdog trips {s['watchdog_trips']}, overruns "
+          f"{s['overruns']}, resends {s['resends']}, tx errors {s['tx_errors']}",
+          file=sys.stderr)
+    return 0

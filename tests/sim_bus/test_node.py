@@ -1,0 +1,569 @@
+"""The simulator node over python-can's in-process `virtual` bus.
+
+Lockstep: a scripted controller thread closes a loop over the bus (commands carry the
+``fb_counter`` of the feedback they answer); the positions it received must equal an offline
+plant stepped with the same commands. The other tests drive the node's tick core directly in
+one thread (the virtual bus delivers on ``send``), realtime in virtual time. No test asserts
+timing.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import threading
+import uuid
+from pathlib import Path
+from typing import Any
+
+import can
+import pytest
+
+from bench.bus import drain
+from bench.cli.main import main
+from bench.cli.sim import bus_mapping
+from bench.config import BusConfig
+from bench.rate import VirtualClock
+from dbc.codec import Codec, Decoded, PlantModel, SensorStatus, Status, ValveMode
+from sim_bus.node import SimNode, fault_flag
+from sim_bus.params import ParamError
+from sim_bus.plant import make_plant
+
+DT = 1e-3
+POS_TOL = 0.5e-7 + 1e-12  # half the POS_FB step (0.1 um)
+PRES_TOL = 500.0 + 1e-6  # half the PRES_FB step (1000 Pa)
+ROOT = Path(__file__).resolve().parents[2]
+
+
+_BUSES: list[can.BusABC] = []
+
+
+@pytest.fixture(autouse=True)
+def _shutdown_buses() -> Any:
+    yield
+    while _BUSES:
+        _BUSES.pop().shutdown()
+
+
+@pytest.fixture
+def channel() -> str:
+    return f"test-node-{uuid.uuid4().hex[:8]}"
+
+
+def open_virtual(channel: str, **kwargs: Any) -> can.BusABC:
+    bus = can.Bus(interface="virtual", channel=channel, ignore_config=True, **kwargs)
+    _BUSES.append(bus)
+    return bus
+
+
+class Ctrl:
+    """The controller's side: its own codec, receiver and bus."""
+
+    def __init__(self, channel: str) -> None:
+        self.codec = Codec.load()
+        self.rx = self.codec.receiver()
+        self.bus = open_virtual(channel)
+        self.own = self.codec.ids_sent_by("CONTROLLER")
+
+    def send(self, u: float, fb_counter: int = 0, **kw: Any) -> can.Message:
+        msg = self.codec.encode_valve_command(u, fb_counter=fb_counter, **kw)
+        self.bus.send(msg)
+        return msg
+
+    def frames(self) -> list[Decoded]:
+        """Every queued feedback frame, decoded (all must pass the E2E checks)."""
+        out = [self.rx.decode(m) for m in drain(self.bus, self.own, limit=100_000)]
+        assert all(r.ok for r in out), out
+        return out
+
+
+def make_node(channel: str, mode: str = "realtime", kind: str = "control", seed: int = 0,
+              **kw: Any) -> SimNode:
+    bus = open_virtual(channel, receive_own_messages=kw.pop("echo", False))
+    return SimNode(bus, make_plant(kind, seed=seed), Codec.load(), mode=mode, dt=DT, **kw)
+
+
+def named(frames: list[Decoded], name: str) -> list[Decoded]:
+    return [r for r in frames if r.name == name]
+
+
+def offline_feedback(commands: list[float], kind: str = "control", seed: int = 0
+                     ) -> list[tuple[float, float, float, float, float]]:
+    """measure() at each tick of a plant stepped with ``commands`` (as bench/offline.py)."""
+    plant = make_plant(kind, seed=seed)
+    out = []
+    for u in commands:
+        out.append(plant.measure())
+        plant.step(u, DT)
+    return out
+
+
+def assert_feedback_equal(got: tuple[float, ...], want: tuple[float, ...]) -> None:
+    assert abs(got[0] - want[0]) <= POS_TOL
+    for g, w in zip(got[1:], want[1:], strict=True):
+        assert abs(g - w) <= PRES_TOL
+
+
+# -- lockstep ---------------------------------------------------------------------------------
+
+
+def test_lockstep_closed_loop_over_the_bus_matches_the_offline_plant(channel: str) -> None:
+    """One plant step per matching command; wrong fb_counters ignored; a silence re-sent."""
+    n_ticks, skip_tick = 60, 10
+    node = make_node(channel, "lockstep", resend_s=0.1)
+    ctrl = Ctrl(channel)
+    runner = threading.Thread(target=node.run, kwargs={"max_ticks": n_ticks}, daemon=True)
+    runner.start()
+
+    ticks: dict[float, dict[str, Any]] = {}  # sim_time -> first copy of that tick's values
+    copies: dict[float, list[tuple[int, tuple[float, ...]]]] = {}  # every (POS counter, values)
+    applied: list[float] = []  # the command each tick was answered with (decoded)
+    wrong = 0
+    cur: dict[str, Any] = {}
+    last_time: float | None = None
+    last_u = 0.0
+    skipped = False
+    while len(applied) < n_ticks:
+        msg = ctrl.bus.recv(5.0)
+        assert msg is not None, "the simulator went silent"
+        r = ctrl.rx.decode(msg)
+        assert r.ok, r
+        s = r.signals
+        if r.name == "SIM_STATUS":
+            cur = {"t": s["sim_time"]}
+        elif r.name == "PRES_TANK_FB":
+            cur["pt"] = s["pt"]
+        elif r.name == "POS_FB":
+            cur["y"], cur["counter"] = s["position"], r.counter
+        elif r.name == "PRES_FB":
+            t = cur["t"]
+            values = (cur["y"], s["p1"], s["p2"], s["ps"], cur.get("pt", math.nan))
+            copies.setdefault(t, []).append((cur["counter"], values))
+            ticks.setdefault(t, {"values": values})
+            if t == last_time:  # a re-sent tick: answer again, with the new counter, no step
+                ctrl.send(last_u, cur["counter"])
+                continue
+            k = len(applied)
+            if k == skip_tick and not skipped:
+                skipped = True  # stay silent: the simulator must re-send this tick
+                continue
+            if k % 7 == 3:  # a command for another POS_FB first: must be ignored
+                ctrl.send(-9.0, (cur["counter"] + 5) % 16)
+                wrong += 1
+            u = max(-10.0, min(10.0, 400.0 * (2e-3 * math.sin(0.2 * k) - cur["y"])))
+            sent = ctrl.send(u, cur["counter"])
+            applied.append(ctrl.codec.receiver().decode(sent).signals["command"])
+            last_time, last_u = t, u
+    runner.join(5.0)
+    assert not runner.is_alive()
+
+    assert node.ticks == n_ticks and node.plant.t == pytest.approx(n_ticks * DT)
+    assert node.commands_stale >= wrong > 0  # re-sends may add stale answers, never steps
+    assert node.commands_rejected == {}
+    assert node.resends >= 1
+    times = sorted(ticks)
+    assert times == pytest.approx([k * DT for k in range(n_ticks)], abs=1e-9)
+    want = offline_feedback(applied)
+    for k, t in enumerate(times):
+        got = ticks[t]["values"]
+        assert_feedback_equal((*got[:4], want[k][4]), want[k])
+        if k % 10 == 0:  # PRES_TANK_FB on its DBC decimation (10 ms)
+            assert abs(got[4] - want[k][4]) <= PRES_TOL
+    y = [ticks[t]["values"][0] for t in times]
+    assert max(y) - min(y) > 1e-5  # the loop moved the piston
+    resent = copies[times[skip_tick]]
+    assert len(resent) >= 2
+    assert len({c for c, _ in resent}) == len(resent)  # new alive counters ...
+    assert all(v == resent[0][1] for _, v in resent)  # ... same values
+
+
+def test_lockstep_steps_only_on_the_fb_counter_of_the_last_pos_fb(channel: str) -> None:
+    """Single thread: answers are queued before the simulator waits for them."""
+    node = make_node(channel, "lockstep", resend_s=0.02)
+    ctrl = Ctrl(channel)
+    c0 = node.codec.next_counter("POS_FB")  # the POS_FB of tick 0 will carry it
+    ctrl.send(4.0, (c0 + 1) % 16)  # answers a POS_FB not sent yet: stale
+
+    def on_wait() -> bool:
+        if node.resends == 1 and node.commands_ok == 0 and node.commands_stale == 1:
+            ctrl.send(4.0, c0)  # answers the first copy: stale after the re-send
+            ctrl.send(2.0, (c0 + 1) % 16)  # answers the re-sent POS_FB
+        return False
+
+    assert node.lockstep_tick(on_wait)
+    assert (node.ticks, node.commands_ok, node.commands_stale, node.resends) == (1, 1, 2, 1)
+    assert node.command == 2.0 and node.plant.t == pytest.approx(DT)
+    frames = ctrl.frames()
+    assert [r.name for r in frames] == ["SIM_STATUS", "PRES_TANK_FB", "POS_FB", "PRES_FB"] * 2
+    status, pos, pres = (named(frames, n) for n in ("SIM_STATUS", "POS_FB", "PRES_FB"))
+    assert [r.signals["sim_time"] for r in status] == [0.0, 0.0]
+    assert [r.counter for r in pos] == [c0, (c0 + 1) % 16]
+    assert pos[0].signals == pos[1].signals and pres[0].signals == pres[1].signals
+
+    # tick 1: a stop request while waiting returns without stepping
+    assert not node.lockstep_tick(lambda: True)
+    assert node.ticks == 1 and node.plant.t == pytest.approx(DT)
+    status = named(ctrl.frames(), "SIM_STATUS")
+    assert status[0].signals["sim_time"] == pytest.approx(DT)
+
+
+def drive(node: SimNode, ctrl: Ctrl, commands: list[float], **kw: Any) -> list[Decoded]:
+    """Step ``node`` once per command (lockstep: answered in advance); the frames it sent."""
+    frames: list[Decoded] = []
+    for k, u in enumerate(commands):
+        ctrl.send(u, node.codec.next_counter("POS_FB"), **kw)
+        if node.lockstep:
+            assert node.lockstep_tick()
+        else:
+            node.realtime_tick(k * DT)
+        frames += ctrl.frames()
+    return frames
+
+
+@pytest.mark.parametrize("mode", ["realtime", "lockstep"])
+def test_sensor_delay_shifts_the_feedback_by_whole_ticks(mode: str) -> None:
+    commands = [3.0 * math.sin(0.3 * k) for k in range(40)]
+    got = {}
+    for delay in (0.0, 3e-3):
+        channel = f"test-node-delay-{uuid.uuid4().hex[:8]}"
+        node = make_node(channel, mode, sensor_delay_s=delay)
+        ctrl = Ctrl(channel)
+        assert node.delay_ticks == round(delay / DT)
+        frames = drive(node, ctrl, commands)
+        pos = named(frames, "POS_FB")
+        pres = named(frames, "PRES_FB")
+        got[delay] = [(p.signals["position"], q.signals["p1"], q.signals["p2"], q.signals["ps"])
+                      for p, q in zip(pos, pres, strict=True)]
+    prompt, late = got[0.0], got[3e-3]
+    assert len(prompt) == len(late) == len(commands)
+    assert late[:3] == [prompt[0]] * 3  # the first sample until the ring has filled
+    assert late[3:] == prompt[:-3]
+    assert len(set(prompt)) > 30  # the feedback does change from tick to tick
+
+
+def test_lockstep_needs_dt_on_the_sim_time_grid(channel: str) -> None:
+    with pytest.raises(ValueError, match="sim_time"):
+        SimNode(open_virtual(channel), make_plant("control"), Codec.load(), mode="lockstep",
+                dt=0.5e-3)
+    SimNode(open_virtual(channel), make_plant("control"), Codec.load(), dt=0.5e-3)  # realtime
+
+
+# -- realtime ---------------------------------------------------------------------------------
+
+
+def test_realtime_feedback_matches_the_offline_plant_and_the_command_is_held(channel: str) -> None:
+    node = make_node(channel, kind="full", seed=3)
+    ctrl = Ctrl(channel)
+    commands = [2.0 if k < 20 else -1.5 for k in range(50)]
+    sent = {k: u for k, u in enumerate(commands) if k % 5 == 0}  # a command every 5th tick
+    frames: list[Decoded] = []
+    for k in range(len(commands)):
+        if k in sent:
+            ctrl.send(sent[k])
+        node.realtime_tick(k * DT)
+        frames += ctrl.frames()
+    held = [sent[k - k % 5] for k in range(len(commands))]  # ZOH between commands
+    pos, pres = named(frames, "POS_FB"), named(frames, "PRES_FB")
+    want = offline_feedback(held, "full", seed=3)
+    for p, q, w in zip(pos, pres, want, strict=True):
+        got = (p.signals["position"], q.signals["p1"], q.signals["p2"], q.signals["ps"])
+        assert_feedback_equal(got, w[:4])
+    assert node.commands_ok == len(sent) and node.watchdog_trips == 0
+
+
+def test_fb_counter_gives_the_realtime_loop_latency(channel: str) -> None:
+    node = make_node(channel)
+    ctrl = Ctrl(channel)
+    for k in range(40):
+        node.realtime_tick(k * DT)
+        pos = named(ctrl.frames(), "POS_FB")[-1]
+        if k % 2 == 0:
+            ctrl.send(1.0, pos.counter)  # answered before the next tick: 1 tick old there
+    assert node.commands_ok == 20
+    assert node.command_age_ticks == 1 and node.max_command_age_ticks == 1
+
+
+def test_watchdog_drives_the_valve_to_zero_when_commands_stop(channel: str) -> None:
+    node = make_node(channel, valve_watchdog_s=0.05)
+    ctrl = Ctrl(channel)
+    applied = []
+    for k in range(200):
+        if k < 30 or k >= 150:
+            ctrl.send(3.0)
+        node.realtime_tick(k * DT)
+        applied.append(node.command)
+    assert applied[:70] == [3.0] * 70  # 40 ms without a command: still held
+    assert applied[90:150] == [0.0] * 60  # 60 ms without: the valve is at 0 V
+    assert applied[150:] == [3.0] * 50  # and follows again
+    assert node.watchdog_trips == 1
+    assert node.plant.truth().spool == 3.0  # control model: spool == command
+
+
+def test_no_command_yet_means_zero_volts_without_a_trip(channel: str) -> None:
+    node = make_node(channel)
+    for k in range(100):
+        node.realtime_tick(k * DT)
+    assert node.command == 0.0 and node.watchdog_trips == 0 and node.commands_ok == 0
+
+
+@pytest.mark.parametrize(
+    ("kw", "volts"),
+    [
+        ({}, 5.0),
+        ({"enable": False}, 0.0),
+        ({"mode": ValveMode.HOLD}, 0.0),
+        ({"mode": ValveMode.FAILSAFE}, 0.0),
+    ],
+)
+def test_enable_and_mode_decide_the_valve_voltage(channel: str, kw: dict, volts: float) -> None:
+    node = make_node(channel)
+    ctrl = Ctrl(channel)
+    ctrl.send(5.0, **kw)
+    node.realtime_tick(0.0)
+    assert node.commands_ok == 1 and node.command == volts
+
+
+def test_invalid_commands_are_rejected_and_counted(channel: str) -> None:
+    node = make_node(channel)
+    ctrl = Ctrl(channel)
+    t = 0.0
+
+    def tick() -> None:
+        nonlocal t
+        node.realtime_tick(t)
+        t += DT
+
+    ctrl.send(1.0)
+    tick()
+    assert node.command == 1.0
+    good = ctrl.codec.encode_valve_command(-7.0)
+    bad_crc = bytearray(good.data)
+    bad_crc[2] ^= 0x01  # one flipped bit of the command
+    ctrl.bus.send(can.Message(arbitration_id=good.arbitration_id, is_extended_id=False,
+                              data=bad_crc))
+    ctrl.bus.send(can.Message(arbitration_id=good.arbitration_id, is_extended_id=False,
+                              data=good.data[:4], check=False))
+    tick()
+    ctrl.bus.send(good)  # counter 1 follows 0: accepted
+    ctrl.bus.send(good)  # the same frame again: COUNTER_REPEAT
+    tick()
+    assert node.command == -7.0
+    for _ in range(4):
+        ctrl.codec.encode_valve_command(6.0)  # four frames lost: a counter jump
+    ctrl.send(6.0)
+    tick()
+    assert node.command == -7.0
+    assert node.commands_rejected == {Status.CRC_ERROR: 1, Status.WRONG_LENGTH: 1,
+                                      Status.COUNTER_REPEAT: 1, Status.COUNTER_JUMP: 1}
+    assert node.commands_rejected_total == 4 and node.commands_ok == 2
+    ctrl.send(6.0)  # the receiver resynchronised on the jump
+    tick()
+    assert node.command == 6.0 and node.stats()["rejected_CRC_ERROR"] == 1
+
+
+def test_frames_from_other_ids_are_ignored(channel: str) -> None:
+    node = make_node(channel)
+    ctrl = Ctrl(channel)
+    rogue = Codec.load()  # another node on the bus, with its own counters
+    valve = rogue.encode_valve_command(8.0)
+    for msg in (
+        rogue.encode("CTRL_TELEM_TRACK", {"tracking_error": 0.0, "sigma": 0.0}),  # not for us
+        can.Message(arbitration_id=0x7FF, is_extended_id=False, data=valve.data),  # unknown ID
+        can.Message(arbitration_id=valve.arbitration_id, is_extended_id=True, data=valve.data),
+        can.Message(arbitration_id=valve.arbitration_id + 1, is_extended_id=False,
+                    data=valve.data),  # next to VALVE_CMD, not in the DBC
+    ):
+        ctrl.bus.send(msg)
+    node.realtime_tick(0.0)
+    assert node.frames_ignored == 4 and node.rx_frames == 4
+    assert node.commands_ok == 0 and node.commands_rejected == {} and node.command == 0.0
+    ctrl.bus.send(rogue.encode("CTRL_STATUS", {"state": 3, "fault_code": 0, "overrun_count": 0,
+                                               "rx_error_count": 0}))
+    node.realtime_tick(DT)
+    assert node.controller_state == 3 and node.frames_ignored == 4
+
+
+def test_own_echoes_are_ignored(channel: str) -> None:
+    node = make_node(channel, echo=True)  # the bus hands every sent frame back (udp_multicast)
+    ctrl = Ctrl(channel)
+    for k in range(30):
+        ctrl.send(1.0)
+        node.realtime_tick(k * DT)
+    assert node.tx_frames > 60 and node.rx_frames == 30 and node.frames_ignored == 0
+    assert node.commands_ok == 30
+    left = list(iter(lambda: node.bus.recv(0.0), None))  # the echoes of the last tick
+    assert left and {m.arbitration_id for m in left} <= node.codec.ids_sent_by("SIMULATOR")
+
+
+# -- run(), counters, status, parameters ----------------------------------------------------
+
+
+def count_by_name(frames: list[Decoded]) -> dict[str, int]:
+    out: dict[str, int] = {}
+    for r in frames:
+        out[r.name] = out.get(r.name, 0) + 1
+    return out
+
+
+def test_realtime_run_in_virtual_time_sends_at_the_dbc_cycle_times(channel: str) -> None:
+    vc = VirtualClock()
+    node = make_node(channel, clock=vc, sleep=vc.sleep, spin_s=0.0)
+    ctrl = Ctrl(channel)
+    assert node.run(max_ticks=200) == "done"
+    frames = ctrl.frames()
+    codec = ctrl.codec
+    assert count_by_name(frames) == {
+        name: round(200 * DT / codec.frame(name).cycle_time)
+        for name in ("POS_FB", "PRES_FB", "PRES_TANK_FB", "SIM_STATUS")
+    }  # 200, 200, 20, 2
+    status = named(frames, "SIM_STATUS")
+    assert [r.signals["sim_time"] for r in status] == [0.0, 0.1]
+    assert status[0].signals["plant_model"] == PlantModel.CONTROL_MODEL
+    assert all(r.signals["status"] == SensorStatus.OK for r in named(frames, "POS_FB"))
+    assert node.overruns == 0 and vc.t == pytest.approx(199 * DT)
+    assert node.run(duration_s=0.05) == "done" and node.ticks == 200  # limit already reached
+
+
+def test_realtime_run_counts_overruns_and_stops_on_request(channel: str) -> None:
+    vc = VirtualClock()
+    stop = threading.Event()
+    calls = 0
+
+    def sleep(s: float) -> None:
+        nonlocal calls
+        calls += 1
+        vc.sleep(s)
+        if calls == 20:
+            vc.advance(3.5e-3)  # woke 3.5 ms late: three deadlines are gone
+        if calls == 60:
+            stop.set()
+
+    node = make_node(channel, clock=vc, sleep=sleep, spin_s=0.0)
+    assert node.run(stop_event=stop) == "stopped"
+    assert node.overruns == 3 and node.max_lateness == pytest.approx(0.5e-3)
+    assert node.ticks == 61  # one plant step per executed tick (the 61st saw the stop)
+    assert node.stats()["overruns"] == 3
+
+
+def test_realtime_run_returns_on_ctrl_c(channel: str) -> None:
+    vc = VirtualClock()
+
+    def sleep(s: float) -> None:
+        vc.sleep(s)
+        if vc.t > 0.01:
+            raise KeyboardInterrupt
+
+    node = make_node(channel, clock=vc, sleep=sleep, spin_s=0.0)
+    assert node.run() == "interrupted"
+    node.stop()
+    assert node.run() == "stopped"
+
+
+def test_set_param_reaches_the_plant_and_raises_the_fault_flag(channel: str) -> None:
+    node = make_node(channel, "realtime", kind="full")
+    ctrl = Ctrl(channel)
+    beta = node.plant.params.beta
+    node.set_param("beta", 0.5 * beta)
+    assert node.plant.params.beta == 0.5 * beta and node.changed_params == {"beta": 0.5 * beta}
+    node.realtime_tick(0.0)
+    flags = named(ctrl.frames(), "SIM_STATUS")[0].signals
+    assert flags["fault_beta"] == 1 and flags["fault_friction"] == 0
+    node.set_param("beta", beta)  # back to the initial value: the flag clears
+    assert node.changed_params == {}
+    with pytest.raises(ParamError):
+        node.set_param("no_such_param", 1.0)
+
+
+@pytest.mark.parametrize(
+    ("name", "flag"),
+    [("beta", "fault_beta"), ("b", "fault_friction"), ("friction.coulomb", "fault_friction"),
+     ("block.scale", "fault_block"), ("supply_pressure", "fault_supply"),
+     ("supply_line.relief_pressure", "fault_supply"), ("valve.damping", "fault_valve"),
+     ("sensors.position_noise_std", "fault_pos_sensor"),
+     ("sensors.pressure_noise_std", "fault_pres_sensor"), ("mass", None), ("beta2", None)],
+)
+def test_fault_flag_of_a_parameter(name: str, flag: str | None) -> None:
+    assert fault_flag(name) == flag
+
+
+def test_out_of_range_feedback_is_clamped_with_its_status(channel: str) -> None:
+    node = make_node(channel)
+    ctrl = Ctrl(channel)
+    node._send_tick((0.5, 600e5, 1e5, 70e5, 1e5))  # beyond the DBC's +-0.2 m and 500 bar
+    frames = ctrl.frames()
+    pos, pres = named(frames, "POS_FB")[0].signals, named(frames, "PRES_FB")[0].signals
+    assert pos["status"] == SensorStatus.OUT_OF_RANGE and pos["position"] == pytest.approx(0.2)
+    assert pres["status"] == SensorStatus.OUT_OF_RANGE and pres["p1"] == pytest.approx(500e5)
+
+
+def test_status_line_and_stats_are_numbers(channel: str) -> None:
+    vc = VirtualClock()
+    node = make_node(channel, clock=vc, sleep=vc.sleep, spin_s=0.0)
+    node.run(max_ticks=100)
+    line = node.status_line()
+    assert "\n" not in line and "mm" in line and "bar" in line and "Hz" in line
+    stats = node.stats()
+    assert all(isinstance(v, int | float) for v in stats.values())
+    assert stats["ticks"] == 100 and stats["tx_rate_hz"] > 0.0
+
+
+@pytest.mark.parametrize(
+    "kw",
+    [{"mode": "fast"}, {"dt": 0.0}, {"sensor_delay_s": -1e-3}, {"valve_watchdog_s": 0.0},
+     {"resend_s": -1.0}],
+)
+def test_bad_arguments_raise(channel: str, kw: dict) -> None:
+    with pytest.raises(ValueError):
+        SimNode(open_virtual(channel), make_plant("control"), Codec.load(), **kw)
+
+
+# -- rac sim ----------------------------------------------------------------------------------
+
+
+def test_bus_mapping_overrides_the_config() -> None:
+    cfg = BusConfig(interface="socketcan", channel="can0", options={"fd": False})
+    assert bus_mapping(cfg, None, None) == {
+        "interface": "socketcan", "channel": "can0", "bitrate": 1_000_000, "options": {"fd": False}
+    }
+    assert bus_mapping(cfg, "socketcan", "can1")["channel"] == "can1"
+    other = bus_mapping(cfg, "udp_multicast", None)
+    assert other["channel"] is None and other["options"] == {}  # the factory's defaults
+    assert bus_mapping(cfg, "virtual", "x")["channel"] == "x"
+
+
+@pytest.mark.realtime
+def test_rac_sim_runs_for_a_duration(channel: str, capsys: pytest.CaptureFixture) -> None:
+    argv = ["sim", "--interface", "virtual", "--channel", channel, "--plant", "control",
+            "--duration", "0.02", "--sensor-delay", "0.002"]
+    assert main(argv) == 0
+    err = capsys.readouterr().err
+    assert "rac sim: done" in err and "ticks 20" in err
+
+
+def test_rac_sim_refuses_bad_values(capsys: pytest.CaptureFixture) -> None:
+    with pytest.raises(SystemExit):
+        main(["sim", "--watchdog", "0"])
+    assert "--watchdog" in capsys.readouterr().err
+
+
+@pytest.mark.realtime
+def test_rac_sim_exits_0_on_sigterm() -> None:
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "bench.cli.main", "sim", "--interface", "virtual", "--plant",
+         "control", "--mode", "lockstep"],
+        cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True,
+    )
+    try:
+        assert proc.stderr is not None
+        assert "Ctrl-C to stop" in proc.stderr.readline()  # running, handlers installed
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=20) == 0
+        assert "rac sim: stopped" in proc.stderr.read()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
