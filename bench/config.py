@@ -54,6 +54,24 @@ class Bounds:
 
 
 @dataclass(frozen=True, slots=True)
+class PredictorConfig:
+    """Delay compensation (rac_core/predictor.py): ticks of valve lag to predict over.
+
+    The horizon of a run is valve_lag_ticks plus the transport delay of the set-up
+    (0 offline and in lockstep, ``loop.transport_delay_ticks`` in real time over the bus).
+    """
+
+    valve_lag_ticks: int = 0
+    substeps: int = 8
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.valve_lag_ticks <= 10:
+            raise ValueError("valve_lag_ticks must be within 0..10")
+        if not 1 <= self.substeps <= 100:
+            raise ValueError("substeps must be within 1..100")
+
+
+@dataclass(frozen=True, slots=True)
 class ReferenceConfig:
     """The reference trajectory: name, its parameters, and the start-up blend [s]."""
 
@@ -72,10 +90,13 @@ class LoopConfig:
 
     rate_hz: float = 1000.0
     safe_command: float = 0.0
+    transport_delay_ticks: int = 1  # real time over the bus: a command acts one tick later
 
     def __post_init__(self) -> None:
         if not 10.0 <= self.rate_hz <= 10000.0:
             raise ValueError("rate_hz must be within 10..10000")
+        if not 0 <= self.transport_delay_ticks <= 10:
+            raise ValueError("transport_delay_ticks must be within 0..10")
 
     @property
     def dt(self) -> float:
@@ -103,6 +124,7 @@ class BenchConfig:
     bounds: Bounds
     rac: dict[str, RacGains]
     pid: dict[str, PidGains]
+    predictor: dict[str, PredictorConfig]
     estimator: EstimatorParams
     reference: ReferenceConfig
     loop: LoopConfig
@@ -116,6 +138,11 @@ class BenchConfig:
     def pid_gains(self, plant_kind: str) -> PidGains:
         return self.pid[plant_kind]
 
+    def predict_ticks(self, plant_kind: str, realtime: bool) -> int:
+        """Prediction horizon: the plant's valve lag plus the set-up's transport delay."""
+        lag = self.predictor[plant_kind].valve_lag_ticks
+        return lag + (self.loop.transport_delay_ticks if realtime else 0)
+
 
 _SECTIONS: dict[str, type] = {
     "cylinder": CylinderModel,
@@ -128,7 +155,7 @@ _SECTIONS: dict[str, type] = {
     "loop": LoopConfig,
     "bus": BusConfig,
 }
-_PER_PLANT: dict[str, type] = {"rac": RacGains, "pid": PidGains}
+_PER_PLANT: dict[str, type] = {"rac": RacGains, "pid": PidGains, "predictor": PredictorConfig}
 
 
 def default_toml() -> str:

@@ -14,6 +14,7 @@ from bench.config import BenchConfig
 from rac_core.baselines import PidController
 from rac_core.estimator import StateEstimator
 from rac_core.model import physical_from_theta, theta_from_physical
+from rac_core.predictor import StatePredictor
 from rac_core.rac import RacController, ThetaBounds
 from rac_core.trajectory import StartupBlend, make_trajectory
 
@@ -65,6 +66,7 @@ class ControlStep:
         plant_kind: str,
         y0: float,
         trajectory: str | None = None,
+        realtime: bool = False,
     ) -> None:
         self.dt = cfg.loop.dt
         self.model = cfg.cylinder
@@ -73,6 +75,14 @@ class ControlStep:
         self.estimator = StateEstimator(cfg.estimator, cfg.cylinder, self.dt)
         self.estimator.reset(y0)
         self.reference = build_reference(cfg, trajectory, y0)
+        delay_ticks = cfg.predict_ticks(plant_kind, realtime)
+        self.predictor = StatePredictor(
+            cfg.cylinder, self.dt, delay_ticks, cfg.predictor[plant_kind].substeps
+        )
+        self._lead = delay_ticks * self.dt
+        # the predictor runs on the data-sheet values: fed the adapting estimates, it and the
+        # adaptation chase each other (seen: theta to its lower bounds within seconds)
+        self._phys = (cfg.nominal.eta, cfg.nominal.beta, cfg.nominal.b)
         self.row: tuple[float, ...] = ()
         self._nan = float("nan")
 
@@ -89,8 +99,11 @@ class ControlStep:
         """
         dt = self.dt
         x = self.estimator.update(ym, p[0], p[1], dt) if x_true is None else x_true
-        ref = self.reference(t)
+        if self._lead:  # the command acts delay_ticks later: control the state it will meet
+            x, p = self.predictor.predict(x, p, *self._phys)
+        ref = self.reference(t + self._lead)
         u = self.controller.update(ref, x, p, dt)
+        self.predictor.push(u)
         sigma, th1, th2, th3 = self.controller.telemetry()
         if th2 > 0.0:  # baselines report nan thetas, and nan > 0 is False
             eta_h, beta_h, b_h = physical_from_theta(th1, th2, th3, self.model)

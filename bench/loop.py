@@ -47,6 +47,14 @@ class LoopOptions:
     start_timeout_s: float = 5.0  # wait this long for the first feedback
     lockstep_timeout_s: float = 2.0  # lockstep: the simulator must answer within this
     status_period_s: float = 0.2  # console status line
+    spin_s: float = 200e-6  # final busy-wait before a deadline; 0 when sharing a process
+    # Phase lock: nudge the tick grid so ticks fall sync_offset_s after the sensor's frames
+    # (their receive timestamps), so a command always reaches the valve before its next
+    # sample instant: a fixed one-tick transport delay, which the predictor expects.
+    sync_to_feedback: bool = True
+    sync_offset_s: float = 150e-6
+    sync_gain: float = 0.05  # fraction of the phase error corrected per tick
+    sync_max_step_s: float = 20e-6
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -106,7 +114,9 @@ class ControllerNode:
         self.pt = cfg.plant.tank_pressure  # PRES_TANK_FB is slow; until it comes, the nominal
         self.pos_counter = 0
         self.t_pos = self.t_pres = -math.inf
+        self.pos_stamp = math.nan  # receive timestamp of the newest POS_FB (time.time() base)
         self.sim_time: float | None = None
+        self._pos_fresh = False
         self.u = cfg.loop.safe_command
         self.step: ControlStep | None = None
         self._periods = {
@@ -129,6 +139,7 @@ class ControllerNode:
             self.y = s["position"]
             self.pos_counter = r.counter
             self.t_pos = now
+            self._pos_fresh = True
         elif name == "PRES_FB":
             self.p1, self.p2, self.ps = s["p1"], s["p2"], s["ps"]
             self.t_pres = now
@@ -144,7 +155,10 @@ class ControllerNode:
         for msg in drain(self.bus, self.own_ids):
             if trace is not None:
                 trace(msg)
+            self._pos_fresh = False
             self._take(decode(msg), now)
+            if self._pos_fresh:
+                self.pos_stamp = msg.timestamp
 
     def _send(self, msg: can.Message) -> None:
         self.bus.send(msg)
@@ -189,7 +203,8 @@ class ControllerNode:
         fresh = age <= self.opts.max_feedback_age_s
         if self.step is None and fresh:
             self.step = ControlStep(
-                self.cfg, self.opts.controller, self.opts.plant_kind, self.y, self.opts.trajectory
+                self.cfg, self.opts.controller, self.opts.plant_kind, self.y, self.opts.trajectory,
+                realtime=self.opts.mode == "realtime",
             )
             self.state = ControllerState.RUNNING
         if fresh and self.step is not None:
@@ -203,7 +218,8 @@ class ControllerNode:
                 self.fault = FaultCode.RX_TIMEOUT
             u = self.cfg.loop.safe_command
             nan = math.nan
-            row = (t, nan, self.y, nan, nan, nan, nan, u, self.p1, self.p2, self.ps, self.pt,
+            yd, vd, ad = self.step.reference(t)[:3] if self.step is not None else (nan,) * 3
+            row = (t, yd, self.y, vd, nan, ad, nan, u, self.p1, self.p2, self.ps, self.pt,
                    nan, nan, nan, nan, nan, nan, nan)
         self.u = u
         self._send_command(u)
@@ -259,7 +275,7 @@ class ControllerNode:
 
     def _run_realtime(self) -> None:
         self._wait_first_feedback()
-        rate = FixedRate(self.dt, clock=self.clock, sleep=self.sleep)
+        rate = FixedRate(self.dt, clock=self.clock, sleep=self.sleep, spin_s=self.opts.spin_s)
         next_status = self.clock()
         while True:
             k = rate.wait()
@@ -267,10 +283,22 @@ class ControllerNode:
                 break
             self.result.overruns = rate.overruns
             self._drain()
+            if self.opts.sync_to_feedback:
+                self._phase_lock(rate)
             self._tick(k, rate.lateness)
             if self.status is not None and self.clock() >= next_status:
                 next_status += self.opts.status_period_s
                 self.status(self.status_line())
+
+    def _phase_lock(self, rate: FixedRate) -> None:
+        """Shift the tick grid toward sync_offset_s after the newest POS_FB's arrival."""
+        age = time.time() - self.pos_stamp
+        o = self.opts
+        if not 0.0 <= age < 2.0 * self.dt:  # no recent frame: nothing to lock to
+            return
+        err = age - o.sync_offset_s  # > 0: we tick too long after the sample
+        step = -o.sync_gain * err
+        rate.shift(max(-o.sync_max_step_s, min(o.sync_max_step_s, step)))
 
     def _run_lockstep(self) -> None:
         """One step per new SIM_STATUS sim_time, once that tick's POS_FB and PRES_FB are in."""

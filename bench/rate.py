@@ -39,6 +39,10 @@ class FixedRate:
         self.lateness = 0.0  # of the last tick: wake-up time minus its deadline [s]
         self.max_lateness = 0.0
 
+    def shift(self, seconds: float) -> None:
+        """Move the deadline grid (phase-locking to a sensor's sample instants)."""
+        self.start += seconds
+
     def deadline(self, tick: int | None = None) -> float:
         return self.start + (self.tick if tick is None else tick) * self.period
 

@@ -1,7 +1,8 @@
 """Baseline controllers to compare the RAC against (same ``Controller`` interface).
 
 - ``PidController``: PID on position with velocity and acceleration feed-forward, conditional
-  integration anti-windup, optional flow-linearising velocity feed-forward.
+  integration anti-windup, optional flow-linearising velocity feed-forward (optionally net of
+  a known series-pipe drop), optional acceleration feedback.
 - The nominal (non-adaptive) law is ``RacController`` with ``adapt=False`` in ``rac.py``; it is
   not duplicated here.
 
@@ -34,10 +35,15 @@ def nominal_velocity_gain(
 class PidGains:
     """Gains of ``PidController``; e = y_d - y, e_v = v_d - v.
 
-    u = kff_v*v_d + kff_a*a_d + kp*e + ki*int(e) + kd*e_v, saturated to +-u_max.
+    u = kff_v*scale*v_d + kff_a*a_d + kp*e + ki*int(e) + kd*e_v + ka*e_a, saturated to +-u_max,
+    with e_a = a_d - a and scale from ``velocity_ff_scale`` (1 unless flow_linearise or a
+    block resistance is set).
 
     Attributes:
         kp: [V/m]. ki: [V/(m*s)]. kd: [V/(m/s)].
+        ka: acceleration-error gain [V/(m/s^2)]: the classic acceleration (load-pressure)
+            feedback that damps the hydraulic resonance; a is the estimator's pressure-derived
+            acceleration. 0 (default) leaves it out.
         kff_v: velocity feed-forward [V/(m/s)] (see ``nominal_velocity_gain``).
         kff_a: acceleration feed-forward [V/(m/s^2)].
         u_max: command limit [V].
@@ -51,6 +57,11 @@ class PidGains:
         nominal_drop: per-orifice drop at which kff_v holds [Pa] ((70 - 1)/2 bar by default).
         max_ff_scale: upper limit of that scale (a collapsing drop would demand unbounded u).
         drop_filter_tau: time constant of that low-pass [s], far slower than 1/omega_h.
+        block_laminar, block_turbulent: known resistance Rl [Pa*s/m^3], Rt [Pa*s^2/m^6] of a
+            pipe (the intermediate block) in series with each orifice: its drop
+            Rl*Q + Rt*Q^2 at the demanded flow Q = S*|v_d| is subtracted from the orifice drop
+            (the measured one with flow_linearise, else nominal_drop), because the orifice only
+            sees what the block leaves. 0 (default) leaves the feed-forward unchanged.
 
     Defaults are an untuned starting point: kp*v_per_volt ~ 100 rad/s position-loop crossover
     with the rac-notes valve (0.04 m/s per V), integral corner 10 rad/s, nominal kff_v. On the
@@ -61,6 +72,7 @@ class PidGains:
     kp: float = 2500.0
     ki: float = 2.5e4
     kd: float = 0.0
+    ka: float = 0.0
     kff_v: float = 24.9
     kff_a: float = 0.0
     u_max: float = 10.0
@@ -68,6 +80,8 @@ class PidGains:
     nominal_drop: float = 34.5 * BAR
     max_ff_scale: float = 3.0
     drop_filter_tau: float = 0.02
+    block_laminar: float = 0.0
+    block_turbulent: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.u_max > 0.0:
@@ -75,6 +89,8 @@ class PidGains:
         if not (self.nominal_drop > 0.0 and self.max_ff_scale >= 1.0
                 and self.drop_filter_tau >= 0.0):
             raise ValueError("need nominal_drop > 0, max_ff_scale >= 1, drop_filter_tau >= 0")
+        if not (self.block_laminar >= 0.0 and self.block_turbulent >= 0.0):
+            raise ValueError("need block_laminar >= 0 and block_turbulent >= 0")
 
 
 class PidController:
@@ -116,24 +132,33 @@ class PidController:
 
     def velocity_ff_scale(self, v_d: float, p: tuple[float, float, float, float],
                           dt: float = 0.0) -> float:
-        """sqrt(nominal_drop/drop) for the flow-linearised feed-forward (1 if off).
+        """sqrt(nominal_drop/orifice drop) for the velocity feed-forward (1 if neither is on).
 
-        drop = ((pp - pT) - sign(v_d)*(p1 - p2))/2 from low-passed p1 - p2 and pp - pT; the
-        filter advances by dt (0: evaluate only) and starts at the first measurement.
+        With flow_linearise, drop = ((pp - pT) - sign(v_d)*(p1 - p2))/2 from low-passed
+        p1 - p2 and pp - pT (the filter advances by dt, 0: evaluate only, and starts at the
+        first measurement); else drop = nominal_drop. The block drop Rl*Q + Rt*Q^2 at
+        Q = S*|v_d| is then subtracted. The scale is capped at max_ff_scale.
         """
         g = self.gains
-        if not g.flow_linearise:
+        rl, rt = g.block_laminar, g.block_turbulent
+        if g.flow_linearise:
+            p1, p2, pp, pt = p
+            load, supply = self._load, self._supply
+            if load != load:
+                load, supply = p1 - p2, pp - pt
+            elif dt > 0.0:
+                w = dt / (g.drop_filter_tau + dt)
+                load += w * (p1 - p2 - load)
+                supply += w * (pp - pt - supply)
+            self._load, self._supply = load, supply
+            drop = 0.5 * (supply - load) if v_d >= 0.0 else 0.5 * (supply + load)
+        elif rl == 0.0 and rt == 0.0:
             return 1.0
-        p1, p2, pp, pt = p
-        load, supply = self._load, self._supply
-        if load != load:
-            load, supply = p1 - p2, pp - pt
-        elif dt > 0.0:
-            w = dt / (g.drop_filter_tau + dt)
-            load += w * (p1 - p2 - load)
-            supply += w * (pp - pt - supply)
-        self._load, self._supply = load, supply
-        drop = 0.5 * (supply - load) if v_d >= 0.0 else 0.5 * (supply + load)
+        else:
+            drop = g.nominal_drop
+        if rl != 0.0 or rt != 0.0:
+            q = self.model.area * abs(v_d)
+            drop -= (rl + rt * q) * q
         lim = g.max_ff_scale
         if drop * lim * lim <= g.nominal_drop:
             return lim
@@ -149,10 +174,12 @@ class PidController:
         """Valve command u [V] for reference (y_d, v_d, a_d, j_d), state (y, v, a), pressures."""
         g = self.gains
         y_d, v_d, a_d, _ = ref
-        y, v, _ = x
+        y, v, a = x
         e = y_d - y
         ff = g.kff_v * self.velocity_ff_scale(v_d, p, dt) * v_d + g.kff_a * a_d
         u_rest = ff + g.kp * e + g.kd * (v_d - v)
+        if g.ka != 0.0:
+            u_rest += g.ka * (a_d - a)
         i_new = self._integral + e * dt
         u = u_rest + g.ki * i_new
         if abs(u) > g.u_max and e * u > 0.0:  # integrating would wind up: freeze

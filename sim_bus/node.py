@@ -166,7 +166,7 @@ class SimNode:
         self.commands_rejected: dict[Status, int] = {}
         self.commands_stale = 0  # lockstep: valid, but fb_counter of an older POS_FB
         self.ctrl_status_rejected = 0
-        self.frames_ignored = 0  # foreign frames not from the controller (rogue IDs)
+        self.frames_ignored = 0  # foreign frames not for us: telemetry, unknown or rogue IDs
         self.watchdog_trips = 0
         self.overruns = 0
         self.max_lateness = 0.0  # realtime: worst tick wake-up after its deadline [s]
@@ -330,7 +330,7 @@ class SimNode:
         self._send(self._encode("POS_FB", {"status": SensorStatus.OK, "position": y},
                                 self._pos_range))
         self._pos_tick[counter] = k
-        self.expected_fb = self.expected_fb if self.expected_fb >= 0 else counter
+        self.expected_fb = counter
         self._send(self._encode("PRES_FB", {"status": SensorStatus.OK, "p1": p1, "p2": p2,
                                             "ps": ps}, self._pres_range))
 

@@ -6,10 +6,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench.cli import compare, report, sim, simulate
+from bench.cli import check, compare, demo, report, run, sim, simulate
 from bench.errors import BenchError
 
-SUBCOMMANDS = (simulate, report, compare, sim)
+SUBCOMMANDS = (simulate, report, compare, sim, run, demo, check)
 
 
 def build_parser() -> argparse.ArgumentParser:

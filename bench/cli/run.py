@@ -71,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
             bus.shutdown()
         if trace is not None:
             trace.close()
-        _write_meta(Path(args.log), cfg, opts, node)
+        write_meta(Path(args.log), cfg, opts, node)
     print(file=sys.stderr)
     print(f"{result.reason}: {result.ticks} ticks, {result.overruns} overruns, "
           f"{result.stale_ticks} ticks without fresh feedback, rx errors {result.rx_bad or 0}"
@@ -83,10 +83,13 @@ def run(args: argparse.Namespace) -> int:
     return code
 
 
-def _write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode) -> None:
+def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=None) -> None:
+    """meta.json for the report: the reference values (nominal data, or the simulated plant's
+    true parameters when known) and the run's counters."""
     r = node.result
+    ref = truth or cfg.nominal
     meta = {
-        "truth": {"eta": cfg.nominal.eta, "beta": cfg.nominal.beta, "b": cfg.nominal.b},
+        "truth": {"eta": ref.eta, "beta": ref.beta, "b": ref.b},
         "extra": {
             "mode": opts.mode, "controller": opts.controller, "gains": opts.plant_kind,
             "duration_s": opts.duration_s, "config": cfg.source, "ticks": r.ticks,

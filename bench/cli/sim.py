@@ -11,7 +11,7 @@ import threading
 from collections.abc import Iterator
 from typing import Any, TextIO
 
-from bench.bus import open_bus
+from bench.bus import open_bus, resolve
 from bench.cli.common import add_config_arg
 from bench.config import PLANT_KINDS, BusConfig, load_config
 from bench.errors import ConfigError
@@ -129,20 +129,23 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     plant = make_plant(args.plant, cfg.plant, seed=args.seed)
     codec = Codec.load()
-    bus = open_bus(bus_mapping(cfg.bus, args.interface, args.channel))
     stop = threading.Event()
-    try:
+    with stop_on_signals(stop):  # from before the banner until the bus is shut down
+        mapping = bus_mapping(cfg.bus, args.interface, args.channel)
+        bus = open_bus(mapping)
+        where = resolve(mapping)
         try:
-            node = SimNode(bus, plant, codec, mode=args.mode, dt=cfg.loop.dt,
-                           sensor_delay_s=args.sensor_delay, valve_watchdog_s=args.watchdog)
-        except ValueError as exc:
-            raise ConfigError(str(exc)) from exc
-        print(f"rac sim: {args.plant} plant, {args.mode}, {bus.channel_info}, dt "
-              f"{cfg.loop.dt * 1e3:g} ms; Ctrl-C to stop", file=sys.stderr)
-        with stop_on_signals(stop), status_printer(node, sys.stderr):
-            reason = node.run(duration_s=args.duration, stop_event=stop)
-    finally:
-        bus.shutdown()
+            try:
+                node = SimNode(bus, plant, codec, mode=args.mode, dt=cfg.loop.dt,
+                               sensor_delay_s=args.sensor_delay, valve_watchdog_s=args.watchdog)
+            except ValueError as exc:
+                raise ConfigError(str(exc)) from exc
+            print(f"rac sim: {args.plant} plant, {args.mode}, {where.interface} {where.channel}, "
+                  f"dt {cfg.loop.dt * 1e3:g} ms; Ctrl-C to stop", file=sys.stderr, flush=True)
+            with status_printer(node, sys.stderr):
+                reason = node.run(duration_s=args.duration, stop_event=stop)
+        finally:
+            bus.shutdown()
     s = node.stats()
     print(f"rac sim: {reason}; {node.status_line()}", file=sys.stderr)
     print(f"rac sim: ticks {s['ticks']}, commands ok {s['commands_ok']}, rejected "

@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 import uuid
 from pathlib import Path
 from typing import Any
@@ -126,7 +127,9 @@ def test_lockstep_closed_loop_over_the_bus_matches_the_offline_plant(channel: st
     last_time: float | None = None
     last_u = 0.0
     skipped = False
+    give_up = time.monotonic() + 60.0  # a hang guard, not a timing assertion
     while len(applied) < n_ticks:
+        assert time.monotonic() < give_up, f"no progress after {len(applied)} ticks"
         msg = ctrl.bus.recv(5.0)
         assert msg is not None, "the simulator went silent"
         r = ctrl.rx.decode(msg)

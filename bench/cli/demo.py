@@ -1,0 +1,92 @@
+"""`rac demo`: simulator and controller together on python-can's in-process `virtual` bus.
+
+No root, no vcan0, no hardware: the simulator node runs its own 1 kHz clock in a thread, the
+controller its own in the main thread, each with its own Bus object on one virtual channel;
+then the report (summary and figures) is written to DIR.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import os
+import sys
+import threading
+from pathlib import Path
+
+from bench.bus import open_bus
+from bench.cli.common import add_config_arg
+from bench.config import PLANT_KINDS, load_config
+from bench.control_step import CONTROLLERS
+from bench.loop import ControllerNode, LoopOptions
+from bench.report import report
+from bench.rt import NoGc
+from dbc.codec import Codec
+from sim_bus.node import SimNode
+from sim_bus.plant import make_plant
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="the paper's experiment in real time: simulator + controller on a virtual bus",
+    )
+    p.add_argument("--duration", type=float, default=10.0, metavar="S")
+    p.add_argument("--out", metavar="DIR", default="runs/demo")
+    p.add_argument("--plant", choices=PLANT_KINDS, default="control",
+                   help="simulated plant (default: the paper's control model)")
+    p.add_argument("--controller", choices=CONTROLLERS, default="rac")
+    p.add_argument("--seed", type=int, default=0)
+    add_config_arg(p)
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg = load_config(args.config)
+    channel = f"rac-demo-{os.getpid()}"
+    bus_cfg = {"interface": "virtual", "channel": channel, "bitrate": cfg.bus.bitrate}
+    codec = Codec.load()
+    sim_bus = open_bus(bus_cfg)
+    ctl_bus = open_bus(bus_cfg)
+    plant = make_plant(args.plant, cfg.plant, seed=args.seed)
+    # Two 1 kHz loops in one interpreter: a busy-wait would hold the GIL from the other
+    # thread, so both only sleep, and the interpreter switches threads every 100 us.
+    sys.setswitchinterval(1e-4)
+    sim = SimNode(sim_bus, plant, codec, mode="realtime", dt=cfg.loop.dt, spin_s=0.0)
+    stop = threading.Event()
+    sim_thread = threading.Thread(target=sim.run, kwargs={"stop_event": stop}, name="sim",
+                                  daemon=True)
+    opts = LoopOptions(mode="realtime", duration_s=args.duration, controller=args.controller,
+                       plant_kind=args.plant, spin_s=0.0)
+    out = Path(args.out)
+    node = ControllerNode(ctl_bus, cfg, opts, out, codec=Codec.load(),
+                          status=lambda line: _status(line, sim))
+    print(f"demo: {args.controller} on the {args.plant} model, {args.duration:g} s in real time"
+          f" on the virtual bus {channel!r}", file=sys.stderr)
+    sim_thread.start()
+    try:
+        with NoGc():
+            result = node.run()
+    finally:
+        stop.set()
+        sim_thread.join(timeout=2.0)
+        for bus in (sim_bus, ctl_bus):
+            with contextlib.suppress(Exception):
+                bus.shutdown()
+    sys.stderr.write("\n")
+    from bench.cli.run import write_meta  # the same meta.json as `rac run`
+
+    write_meta(out, cfg, opts, node, truth=cfg.plant)
+    s = report(out)
+    print(
+        f"{result.ticks} ticks, {result.overruns} overruns, {result.stale_ticks} stale; "
+        f"RMS error {s['rms_error_um']:.2f} um, second half {s['rms_error_second_half_um']:.2f}"
+        f" um, max |u| {s['max_abs_u']:.2f} V; figures and summary in {out}/"
+    )
+    return 0
+
+
+def _status(line: str, sim: SimNode) -> None:
+    end = "\r" if sys.stderr.isatty() else "\n"
+    sys.stderr.write(f"{line} | sim {sim.status_line()}{end}")
+    sys.stderr.flush()
