@@ -52,9 +52,10 @@ class LoopOptions:
     # (their receive timestamps), so a command always reaches the valve before its next
     # sample instant: a fixed one-tick transport delay, which the predictor expects.
     sync_to_feedback: bool = True
-    sync_offset_s: float = 150e-6
+    sync_offset_s: float = 300e-6
     sync_gain: float = 0.05  # fraction of the phase error corrected per tick
     sync_max_step_s: float = 20e-6
+    sync_wait_margin_s: float = 300e-6  # a late sample is awaited until this before the next tick
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -115,8 +116,10 @@ class ControllerNode:
         self.pos_counter = 0
         self.t_pos = self.t_pres = -math.inf
         self.pos_stamp = math.nan  # receive timestamp of the newest POS_FB (time.time() base)
+        self.fb_age = math.nan  # age of the newest POS_FB at the tick [s] (logged)
         self.sim_time: float | None = None
         self._pos_fresh = False
+        self._used_counter = -1  # POS_FB counter of the sample the last control step used
         self.u = cfg.loop.safe_command
         self.step: ControlStep | None = None
         self._periods = {
@@ -209,6 +212,10 @@ class ControllerNode:
             self.state = ControllerState.RUNNING
         if fresh and self.step is not None:
             self.state = ControllerState.RUNNING
+            repeat = self.pos_counter == self._used_counter
+            if hasattr(self.step.controller, "hold_adaptation"):
+                self.step.controller.hold_adaptation = repeat  # no adapting on an old sample
+            self._used_counter = self.pos_counter
             u = self.step(t, self.y, (self.p1, self.p2, self.ps, self.pt))
             row = self.step.row
         else:
@@ -225,8 +232,7 @@ class ControllerNode:
         self._send_command(u)
         self._send_slow(k, row[2] - row[1])
         compute = self.clock() - t0
-        self.writer.append((*row, late, compute, age if age < 1e9 else math.nan,
-                            float(self.state)))
+        self.writer.append((*row, late, compute, self.fb_age, float(self.state)))
         self.result.ticks += 1
 
     # -- the two ways to run -----------------------------------------------------------------
@@ -283,6 +289,9 @@ class ControllerNode:
                 break
             self.result.overruns = rate.overruns
             self._drain()
+            if self.opts.sync_to_feedback and not self._new_sample():
+                self._await_sample(rate.deadline() - self.opts.sync_wait_margin_s)
+            self.fb_age = time.time() - self.pos_stamp  # by the frame's receive timestamp
             if self.opts.sync_to_feedback:
                 self._phase_lock(rate)
             self._tick(k, rate.lateness)
@@ -290,13 +299,37 @@ class ControllerNode:
                 next_status += self.opts.status_period_s
                 self.status(self.status_line())
 
+    def _new_sample(self) -> bool:
+        """POS_FB and PRES_FB of a sample not used yet are in."""
+        return self.pos_counter != self._used_counter and self.t_pres >= self.t_pos - 5e-4
+
+    def _await_sample(self, until: float) -> None:
+        """A late sample: wait for it (until the next deadline's margin) rather than control
+        on the old one; the command would otherwise act a tick later than predicted."""
+        decode = self.rx.decode
+        while (left := until - self.clock()) > 0.0:
+            msg = recv_foreign(self.bus, self.own_ids, left)
+            if msg is None:
+                return
+            if self.trace is not None:
+                self.trace(msg)
+            self._pos_fresh = False
+            self._take(decode(msg), self.clock())
+            if self._pos_fresh:
+                self.pos_stamp = msg.timestamp
+            if self._new_sample():
+                return
+
     def _phase_lock(self, rate: FixedRate) -> None:
         """Shift the tick grid toward sync_offset_s after the newest POS_FB's arrival."""
-        age = time.time() - self.pos_stamp
+        age = self.fb_age
         o = self.opts
         if not 0.0 <= age < 2.0 * self.dt:  # no recent frame: nothing to lock to
             return
-        err = age - o.sync_offset_s  # > 0: we tick too long after the sample
+        dt = self.dt
+        # > 0: we tick too long after the sample; wrapped, since just before a sample is
+        # also just after the previous one
+        err = (age - o.sync_offset_s + 0.5 * dt) % dt - 0.5 * dt
         step = -o.sync_gain * err
         rate.shift(max(-o.sync_max_step_s, min(o.sync_max_step_s, step)))
 

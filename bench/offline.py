@@ -15,6 +15,7 @@ from bench.config import BenchConfig
 from bench.control_step import CONTROLLERS, ControlStep
 from bench.errors import ConfigError
 from bench.logfile import LOG_COLUMNS, TickLog
+from dbc.codec import Codec
 from sim_bus.plant import make_plant
 
 PLANTS = ("full", "control")
@@ -31,6 +32,7 @@ class RunSpec:
     trajectory: str | None = None
     duration: float = 10.0
     seed: int = 0
+    bus_frames: bool = False  # pass samples and commands through the CAN frames' resolution
 
     def __post_init__(self) -> None:
         for name, allowed in (
@@ -62,21 +64,27 @@ def run_offline(
     dt = cfg.loop.dt
     n = round(spec.duration / dt)
     plant = make_plant(spec.plant, cfg.plant, seed=spec.seed)
-    step = ControlStep(cfg, spec.controller, spec.plant, plant.measure()[0], spec.trajectory)
+    meas = plant.measure()  # tick 0's sample: the blend starts from it, as on the bus
+    step = ControlStep(cfg, spec.controller, spec.plant, meas[0], spec.trajectory)
     full_state = spec.state == "full"
+    frames = BusFrames(Codec.load(), dt) if spec.bus_frames else None
     log = TickLog(n, LOG_COLUMNS)
     append = log.append
     bar = _Progress(n) if progress else None
     t0 = time.perf_counter()
     for k in range(n):
-        ym, p1m, p2m, psm, ptm = plant.measure()
+        if k:
+            meas = plant.measure()
+        if frames is not None:
+            meas = frames.feedback(k, meas)
+        ym, p1m, p2m, psm, ptm = meas
         tr = plant.truth()
         if full_state:
             u = step(k * dt, ym, (tr.p1, tr.p2, tr.ps, tr.pt), (tr.y, tr.v, tr.a))
         else:
             u = step(k * dt, ym, (p1m, p2m, psm, ptm))
         append((*step.row, tr.y, tr.v, tr.a))
-        plant.step(u, dt)
+        plant.step(u if frames is None else frames.command(u), dt)
         if bar is not None and (k & 1023) == 0:
             bar.update(k)
     wall = time.perf_counter() - t0
@@ -96,6 +104,39 @@ def run_offline(
         "real_time_factor": spec.duration / wall if wall > 0 else float("inf"),
     }
     return RunResult(log, truth, extra)
+
+
+class BusFrames:
+    """What the bus does to the numbers: each sample and command through its frame and back.
+
+    With it an offline run sees exactly what `rac run` sees over the bus in lockstep (the
+    frames' resolution, the tank pressure held between its slower frames), so the two can be
+    compared sample for sample.
+    """
+
+    def __init__(self, codec: Codec, dt: float) -> None:
+        self.codec = codec
+        self.rx = codec.receiver()
+        self.tank_every = max(1, round(codec.frame("PRES_TANK_FB").cycle_time / dt))
+        self.pt = float("nan")
+        self._clamps = {n: codec.frame(n).clamps for n in ("POS_FB", "PRES_FB", "PRES_TANK_FB")}
+
+    def _through(self, name: str, signals: dict[str, float]) -> dict:
+        for key, lo, hi in self._clamps[name]:  # the node clamps to the DBC range, as here
+            if key in signals:
+                signals[key] = min(max(signals[key], lo), hi)
+        return self.rx.decode(self.codec.encode(name, signals)).signals
+
+    def feedback(self, k: int, meas: tuple[float, ...]) -> tuple[float, ...]:
+        y, p1, p2, ps, pt = meas
+        if k % self.tank_every == 0:
+            self.pt = self._through("PRES_TANK_FB", {"status": 0, "pt": pt})["pt"]
+        pos = self._through("POS_FB", {"status": 0, "position": y})
+        pres = self._through("PRES_FB", {"status": 0, "p1": p1, "p2": p2, "ps": ps})
+        return pos["position"], pres["p1"], pres["p2"], pres["ps"], self.pt
+
+    def command(self, u: float) -> float:
+        return self.rx.decode(self.codec.encode_valve_command(u)).signals["command"]
 
 
 class _Progress:

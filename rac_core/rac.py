@@ -98,6 +98,8 @@ class RacController:
       term of eq. (8) sees.
     - Psi is floored at psi_floor_frac of its centre value: eq. (15) divides by Psi, which only
       (5) keeps away from zero; a pressure outside the band must not blow the command up.
+    - ``hold_adaptation`` lets the bench pause eq. (17) on ticks whose data is late or
+      incomplete: adapting on a sample that does not match the plant drives theta_hat away.
     """
 
     def __init__(
@@ -134,6 +136,7 @@ class RacController:
         self.psi = 0.0
         self.u_unsat = 0.0
         self._sat = 0  # -1, 0, +1: which limit the last command hit
+        self.hold_adaptation = False  # set by the bench while its data cannot be trusted
 
     def update(
         self,
@@ -181,7 +184,7 @@ class RacController:
             u, self._sat = -umax, -1
         else:
             self._sat = 0
-        if g.adapt:
+        if g.adapt and not self.hold_adaptation:
             b = self.bounds
             lo, hi = b.lower, b.upper
             tau1 = g.gamma1 * sigma * psi * u / c2y  # eq. (17)

@@ -1,0 +1,52 @@
+"""`rac sim` and `rac run` as separate processes over udp_multicast, in lockstep.
+
+Lockstep makes the run deterministic, so it must equal the offline run of the same seed with
+the bus's frame resolution applied (``RunSpec(bus_frames=True)``), sample for sample, and track
+as the offline tests require.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from hil import sim_and_run
+
+from bench.config import load_config
+from bench.logfile import read_csv
+from bench.offline import RunSpec, run_offline
+from bench.report import summary
+
+pytestmark = pytest.mark.integration
+
+BUS = ["--interface", "udp_multicast"]
+
+
+@pytest.mark.parametrize(("plant", "duration", "bound_um"), [("control", 10.0, 15.0),
+                                                             ("full", 3.0, None)])
+def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration, bound_um):
+    log_dir = tmp_path / "run"
+    done = sim_and_run(
+        [*BUS, "--mode", "lockstep", "--plant", plant, "--seed", "0"],
+        [*BUS, "--mode", "lockstep", "--gains", plant, "--duration", str(duration),
+         "--log", str(log_dir), "--no-report"],
+    )
+    assert done.returncode == 0, done.stdout + done.stderr
+    assert "sim-exit 0" in done.stdout
+    bus = read_csv(log_dir / "log.csv")
+    meta = json.loads((log_dir / "meta.json").read_text())
+    assert meta["extra"]["ticks"] == round(duration * 1000)
+    assert meta["extra"]["rx_bad"] == {}
+
+    cfg = load_config()
+    off = run_offline(cfg, RunSpec(plant=plant, state="estimated", duration=duration,
+                                   bus_frames=True)).log.to_log()
+    assert len(bus) == len(off)
+    for col in ("y_d", "y", "p1", "p2", "u", "sigma", "theta1_hat"):
+        scale = np.max(np.abs(off[col]))
+        # equal to the log's printed precision (10 significant digits)
+        assert np.max(np.abs(bus[col] - off[col])) <= 1e-8 * scale, col
+    if bound_um is not None:
+        s = summary(bus)
+        assert s["rms_error_second_half_um"] <= bound_um
