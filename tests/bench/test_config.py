@@ -22,7 +22,9 @@ def test_defaults_load_and_match_the_dataclass_defaults() -> None:
     cfg = load_config()
     assert cfg.cylinder == CylinderModel()
     assert cfg.plant == PlantParams()
-    assert cfg.rac["control"].k == 300.0 and cfg.rac["full"].k == 150.0
+    table = tomllib.loads(default_toml())
+    for kind in ("control", "full"):  # one gain set per plant, as the file gives them
+        assert cfg.rac[kind].k == table["rac"][kind]["k"]
     assert cfg.loop.dt == pytest.approx(1e-3)
 
 

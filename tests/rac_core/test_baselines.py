@@ -85,6 +85,45 @@ def test_flow_linearisation_low_passes_the_pressures():
     assert u == pytest.approx(2.5 * math.sqrt(34.5 / 24.5), rel=1e-4)
 
 
+def test_block_drop_is_subtracted_from_the_orifice_drop():
+    rl, rt = 1e9, 6e13  # the intermediate block of rac-notes
+    q = M.area * 0.1  # demanded flow at v_d = 0.1 m/s
+    dp_b = rl * q + rt * q * q  # 1 + 6 bar
+    kw = dict(kp=0.0, ki=0.0, kff_v=25.0, block_laminar=rl, block_turbulent=rt)
+    # without flow_linearise: from the nominal drop
+    c = _pid(**kw)
+    assert c.velocity_ff_scale(0.1, P0) == pytest.approx(math.sqrt(34.5e5 / (34.5e5 - dp_b)))
+    assert c.velocity_ff_scale(-0.1, P0) == c.velocity_ff_scale(0.1, P0)  # |Q|: symmetric
+    assert c.velocity_ff_scale(0.0, P0) == 1.0
+    u = c.update((0.0, 0.1, 0.0, 0.0), (0.0, 0.1, 0.0), P0, DT)
+    assert u == pytest.approx(2.5 * math.sqrt(34.5 / 27.5), rel=1e-12)
+    # with flow_linearise: from the measured drop, (69 - 20)/2 bar under a 20 bar load
+    c = _pid(**kw, flow_linearise=True)
+    p = (45.5e5, 25.5e5, 70e5, 1e5)
+    assert c.update((0.0, 0.1, 0.0, 0.0), (0.0, 0.1, 0.0), p, DT) == pytest.approx(
+        2.5 * math.sqrt(34.5 / (24.5 - 7.0)), rel=1e-12)
+    # a block that leaves no drop: capped
+    c = _pid(**{**kw, "block_turbulent": 1e16}, max_ff_scale=3.0)
+    assert c.velocity_ff_scale(0.1, P0) == 3.0
+
+
+def test_acceleration_feedback_sign_and_size():
+    c = _pid(kp=0.0, ki=0.0, kff_v=0.0, ka=0.01)
+    # accelerating faster than the reference: less command (damps the hydraulic mode)
+    assert c.update((0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 3.0), P0, DT) == pytest.approx(-0.02)
+    assert c.update((0.0, 0.0, 1.0, 0.0), (0.0, 0.0, 0.0), P0, DT) == pytest.approx(0.01)
+
+
+def test_new_terms_are_off_by_default():
+    g = PidGains()
+    assert g.ka == 0.0 and g.block_laminar == 0.0 and g.block_turbulent == 0.0
+    c = PidController()
+    assert c.velocity_ff_scale(0.1, P0) == 1.0
+    ref = (0.001, 0.05, 2.0, 0.0)
+    u = c.update(ref, (0.0, 0.04, math.nan), P0, DT)  # a is not read without ka
+    assert u == pytest.approx(g.kff_v * 0.05 + g.kp * 0.001 + g.ki * 0.001 * DT)
+
+
 def test_output_is_saturated():
     c = _pid(kp=1e5, ki=0.0)
     assert c.update((0.01, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), P0, DT) == 10.0
@@ -136,6 +175,10 @@ def test_gains_are_validated():
         PidGains(u_max=0.0)
     with pytest.raises(ValueError):
         PidGains(max_ff_scale=0.5)
+    with pytest.raises(ValueError):
+        PidGains(block_laminar=-1.0)
+    with pytest.raises(ValueError):
+        PidGains(block_turbulent=-1.0)
 
 
 def test_update_returns_plain_float():
