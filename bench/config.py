@@ -24,6 +24,10 @@ from rac_core.rac import RacGains
 from sim_bus.params import PlantParams
 
 PLANT_KINDS = ("full", "control")
+# Gain sets: one per plant for the paper's sampled loop (offline, lockstep), and "bench" for
+# real time over the bus (the real bench, or `rac sim` in real time): a command then acts a
+# tick later, and the offline full-model set does not survive that (docs/tuning.md).
+GAIN_SETS = ("control", "full", "bench")
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,12 +61,12 @@ class Bounds:
 class PredictorConfig:
     """Delay compensation (rac_core/predictor.py): ticks of valve lag to predict over.
 
-    The horizon of a run is valve_lag_ticks plus the transport delay of the set-up
-    (0 offline and in lockstep, ``loop.transport_delay_ticks`` in real time over the bus).
+    The horizon of a tick is valve_lag_ticks plus the commands still in flight, which the
+    loop works out from timestamps (none offline and in lockstep).
     """
 
     valve_lag_ticks: int = 0
-    substeps: int = 8
+    substeps: int = 2  # RK4 steps per tick
 
     def __post_init__(self) -> None:
         if not 0 <= self.valve_lag_ticks <= 10:
@@ -90,13 +94,13 @@ class LoopConfig:
 
     rate_hz: float = 1000.0
     safe_command: float = 0.0
-    transport_delay_ticks: int = 1  # real time over the bus: a command acts one tick later
+    bus_latency_s: float = 50e-6  # frame transit, sender to receiver (predictor timeline)
 
     def __post_init__(self) -> None:
         if not 10.0 <= self.rate_hz <= 10000.0:
             raise ValueError("rate_hz must be within 10..10000")
-        if not 0 <= self.transport_delay_ticks <= 10:
-            raise ValueError("transport_delay_ticks must be within 0..10")
+        if not 0.0 <= self.bus_latency_s < self.dt:
+            raise ValueError("bus_latency_s must be within 0..dt")
 
     @property
     def dt(self) -> float:
@@ -131,17 +135,14 @@ class BenchConfig:
     bus: BusConfig
     source: str = "defaults"
 
-    def rac_gains(self, plant_kind: str) -> RacGains:
-        """Gains belong to the plant: no single set served both (rac-notes)."""
-        return self.rac[plant_kind]
+    def rac_gains(self, gain_set: str) -> RacGains:
+        """Gains belong to the plant and its timing: no single set served all (rac-notes)."""
+        return self.rac[gain_set]
 
-    def pid_gains(self, plant_kind: str) -> PidGains:
-        return self.pid[plant_kind]
+    def pid_gains(self, gain_set: str) -> PidGains:
+        return self.pid[gain_set]
 
-    def predict_ticks(self, plant_kind: str, realtime: bool) -> int:
-        """Prediction horizon: the plant's valve lag plus the set-up's transport delay."""
-        lag = self.predictor[plant_kind].valve_lag_ticks
-        return lag + (self.loop.transport_delay_ticks if realtime else 0)
+
 
 
 _SECTIONS: dict[str, type] = {
@@ -205,9 +206,9 @@ def config_from_table(table: dict[str, Any], source: str = "<table>") -> BenchCo
         if not isinstance(sub, dict):
             raise ConfigError(f"[{name}] must be a table")
         for kind in sub:
-            if kind not in PLANT_KINDS:
-                raise ConfigError(f"[{name}.{kind}]: unknown plant kind; expected {PLANT_KINDS}")
-        built[name] = {k: build_dataclass(cls, sub.get(k, {}), f"{name}.{k}") for k in PLANT_KINDS}
+            if kind not in GAIN_SETS:
+                raise ConfigError(f"[{name}.{kind}]: unknown gain set; expected {GAIN_SETS}")
+        built[name] = {k: build_dataclass(cls, sub.get(k, {}), f"{name}.{k}") for k in GAIN_SETS}
     return BenchConfig(source=source, **built)
 
 

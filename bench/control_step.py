@@ -14,7 +14,7 @@ from bench.config import BenchConfig
 from rac_core.baselines import PidController
 from rac_core.estimator import StateEstimator
 from rac_core.model import physical_from_theta, theta_from_physical
-from rac_core.predictor import StatePredictor
+from rac_core.predictor import CommandTimeline, StatePredictor
 from rac_core.rac import RacController, ThetaBounds
 from rac_core.trajectory import StartupBlend, make_trajectory
 
@@ -23,14 +23,14 @@ CONTROLLERS = ("rac", "pid", "nominal")
 Reference = Callable[[float], tuple[float, float, float, float]]
 
 
-def build_controller(cfg: BenchConfig, kind: str, plant_kind: str) -> Any:
+def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Any:
     """The RAC, the nominal law (the RAC with adaptation off, at the initial estimates) or PID."""
     m = cfg.cylinder
     if kind == "pid":
-        return PidController(cfg.pid_gains(plant_kind), m)
+        return PidController(cfg.pid_gains(gain_set), m)
     if kind not in CONTROLLERS:
         raise ValueError(f"controller must be one of {CONTROLLERS}, not {kind!r}")
-    gains = cfg.rac_gains(plant_kind)
+    gains = cfg.rac_gains(gain_set)
     if kind == "nominal":
         gains = dataclasses.replace(gains, adapt=False)
     nominal = theta_from_physical(cfg.nominal.eta, cfg.nominal.beta, cfg.nominal.b, m)
@@ -63,23 +63,24 @@ class ControlStep:
         self,
         cfg: BenchConfig,
         controller: str,
-        plant_kind: str,
+        gain_set: str,
         y0: float,
         trajectory: str | None = None,
         realtime: bool = False,
     ) -> None:
         self.dt = cfg.loop.dt
         self.model = cfg.cylinder
-        self.controller = build_controller(cfg, controller, plant_kind)
+        self.controller = build_controller(cfg, controller, gain_set)
         self.controller.reset(y0)
         self.estimator = StateEstimator(cfg.estimator, cfg.cylinder, self.dt)
         self.estimator.reset(y0)
         self.reference = build_reference(cfg, trajectory, y0)
-        delay_ticks = cfg.predict_ticks(plant_kind, realtime)
-        self.predictor = StatePredictor(
-            cfg.cylinder, self.dt, delay_ticks, cfg.predictor[plant_kind].substeps
-        )
-        self._lead = delay_ticks * self.dt
+        self.lag_ticks = cfg.predictor[gain_set].valve_lag_ticks
+        self.timeline = CommandTimeline(self.dt, cfg.loop.bus_latency_s if realtime else 0.0)
+        self.predictor = StatePredictor(cfg.cylinder, self.dt, cfg.predictor[gain_set].substeps)
+        self.realtime = realtime
+        self.hold_after_late_s = 0.02
+        self._hold_until = -1.0
         # the predictor runs on the data-sheet values: fed the adapting estimates, it and the
         # adaptation chase each other (seen: theta to its lower bounds within seconds)
         self._phys = (cfg.nominal.eta, cfg.nominal.beta, cfg.nominal.b)
@@ -92,18 +93,34 @@ class ControlStep:
         ym: float,
         p: tuple[float, float, float, float],
         x_true: tuple[float, float, float] | None = None,
+        t_sample: float | None = None,
+        t_now: float | None = None,
+        hold_adaptation: bool = False,
     ) -> float:
         """Command for time t from the measured position ym and pressures p = (p1, p2, ps, pt).
 
         With x_true (full-state mode, the paper's assumption) the estimator is bypassed.
+        On the bus, t_sample is when the sample was taken and t_now when the command goes
+        out, on one clock (receive timestamps): they say which commands are still in flight.
         """
         dt = self.dt
         x = self.estimator.update(ym, p[0], p[1], dt) if x_true is None else x_true
-        if self._lead:  # the command acts delay_ticks later: control the state it will meet
-            x, p = self.predictor.predict(x, p, *self._phys)
-        ref = self.reference(t + self._lead)
+        # Control the state the command will meet: it acts after the commands in flight (and
+        # the valve's lag). Offline and in lockstep it acts at once, at the sample instant.
+        if t_sample is None:
+            t_sample, t_now = t, t - self.timeline.latency_s
+        commands = self.timeline.horizon(t_sample, t_now, self.lag_ticks)
+        if hasattr(self.controller, "hold_adaptation"):
+            # no adapting on an old sample, nor on a late tick: its command may never act
+            # (nor for a settling time after: a command that did not act shows in sigma for
+            # ~3/K, and adapting on that drives theta1_hat to its bound; seen at 5% late ticks)
+            if len(commands) > self.lag_ticks + (1 if self.realtime else 0):
+                self._hold_until = t + self.hold_after_late_s
+            self.controller.hold_adaptation = hold_adaptation or t < self._hold_until
+        x, p = self.predictor.predict(x, p, commands, *self._phys)
+        ref = self.reference(t + len(commands) * dt)
         u = self.controller.update(ref, x, p, dt)
-        self.predictor.push(u)
+        self.timeline.sent(t_now, u)
         sigma, th1, th2, th3 = self.controller.telemetry()
         if th2 > 0.0:  # baselines report nan thetas, and nan > 0 is False
             eta_h, beta_h, b_h = physical_from_theta(th1, th2, th3, self.model)

@@ -41,7 +41,7 @@ class LoopOptions:
     mode: str = "realtime"
     duration_s: float = 10.0
     controller: str = "rac"
-    plant_kind: str = "full"  # which gain set; the real bench uses the full-model set
+    gain_set: str = "bench"  # bench.config.GAIN_SETS; "bench" for real time over the bus
     trajectory: str | None = None
     max_feedback_age_s: float = 0.003
     start_timeout_s: float = 5.0  # wait this long for the first feedback
@@ -56,6 +56,7 @@ class LoopOptions:
     sync_gain: float = 0.05  # fraction of the phase error corrected per tick
     sync_max_step_s: float = 20e-6
     sync_wait_margin_s: float = 300e-6  # a late sample is awaited until this before the next tick
+    lock_in_s: float = 0.3  # READY: phase-lock this long before the first control tick
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -206,17 +207,21 @@ class ControllerNode:
         fresh = age <= self.opts.max_feedback_age_s
         if self.step is None and fresh:
             self.step = ControlStep(
-                self.cfg, self.opts.controller, self.opts.plant_kind, self.y, self.opts.trajectory,
+                self.cfg, self.opts.controller, self.opts.gain_set, self.y, self.opts.trajectory,
                 realtime=self.opts.mode == "realtime",
             )
             self.state = ControllerState.RUNNING
         if fresh and self.step is not None:
             self.state = ControllerState.RUNNING
             repeat = self.pos_counter == self._used_counter
-            if hasattr(self.step.controller, "hold_adaptation"):
-                self.step.controller.hold_adaptation = repeat  # no adapting on an old sample
             self._used_counter = self.pos_counter
-            u = self.step(t, self.y, (self.p1, self.p2, self.ps, self.pt))
+            p = (self.p1, self.p2, self.ps, self.pt)
+            if self.opts.mode == "realtime":  # which commands are in flight: timestamps
+                lat = self.cfg.loop.bus_latency_s
+                u = self.step(t, self.y, p, t_sample=self.pos_stamp - lat, t_now=time.time(),
+                              hold_adaptation=repeat)
+            else:
+                u = self.step(t, self.y, p, hold_adaptation=repeat)
             row = self.step.row
         else:
             self.result.stale_ticks += 1
@@ -282,6 +287,8 @@ class ControllerNode:
     def _run_realtime(self) -> None:
         self._wait_first_feedback()
         rate = FixedRate(self.dt, clock=self.clock, sleep=self.sleep, spin_s=self.opts.spin_s)
+        if self.opts.sync_to_feedback:
+            self._lock_in(rate)
         next_status = self.clock()
         while True:
             k = rate.wait()
@@ -298,6 +305,20 @@ class ControllerNode:
             if self.status is not None and self.clock() >= next_status:
                 next_status += self.opts.status_period_s
                 self.status(self.status_line())
+
+    def _lock_in(self, rate: FixedRate) -> None:
+        """READY: phase-lock to the sensor frames for lock_in_s, valve disabled, before the
+        first control tick; then restart the tick count at 0."""
+        for _ in range(round(self.opts.lock_in_s / self.dt)):
+            rate.wait()
+            self._drain()
+            self.fb_age = time.time() - self.pos_stamp
+            self._phase_lock(rate)
+            self._send(self.codec.encode_valve_command(
+                self.cfg.loop.safe_command, enable=False, fb_counter=self.pos_counter))
+        rate.tick -= round(self.opts.lock_in_s / self.dt)
+        rate.start += self.opts.lock_in_s
+        rate.overruns = 0
 
     def _new_sample(self) -> bool:
         """POS_FB and PRES_FB of a sample not used yet are in."""

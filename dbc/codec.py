@@ -363,8 +363,11 @@ class Codec:
             raise EncodeError("VALVE_CMD.command is not finite: nan")
         lo, hi = self._valve_range
         u = lo if u < lo else hi if u > hi else u
-        values = {"enable": enable, "mode": mode, "command": u, "fb_counter": fb_counter}
-        return self._pack(self.frame("VALVE_CMD"), values)
+        if not 0 <= fb_counter < e2e.COUNTER_MODULO or mode not in _VALVE_MODES:
+            raise EncodeError(f"VALVE_CMD: fb_counter {fb_counter} or mode {mode} out of range")
+        values = {"enable": bool(enable), "mode": mode, "command": u, "fb_counter": fb_counter}
+        # every value is checked above: skip cantools' strict pass (a third of the cost)
+        return self._pack(self.frame("VALVE_CMD"), values, strict=False)
 
     def encode_position(self, y: float, status: int = SensorStatus.OK) -> can.Message:
         """``POS_FB`` with position ``y`` [m]."""
@@ -376,12 +379,12 @@ class Codec:
         """``PRES_FB`` with chamber and supply pressures [Pa]."""
         return self.encode("PRES_FB", {"status": status, "p1": p1, "p2": p2, "ps": ps})
 
-    def _pack(self, spec: FrameSpec, values: dict[str, Any]) -> can.Message:
+    def _pack(self, spec: FrameSpec, values: dict[str, Any], strict: bool = True) -> can.Message:
         counter = self._tx_counter[spec.frame_id]
         values[COUNTER_SIGNAL] = counter
         values[CRC_SIGNAL] = 0
         try:
-            data = spec.message.encode(values, scaling=True, padding=False, strict=True)
+            data = spec.message.encode(values, scaling=True, padding=False, strict=strict)
         except (_CantoolsError, KeyError, TypeError, ValueError, AttributeError) as exc:
             raise EncodeError(f"{spec.name}: {exc}") from exc
         crc = e2e.frame_crc(spec.crc_start, data, spec.crc_index)
@@ -390,6 +393,9 @@ class Codec:
         return can.Message(
             arbitration_id=spec.frame_id, is_extended_id=False, dlc=spec.length, data=data
         )
+
+
+_VALVE_MODES = frozenset(int(m) for m in ValveMode)
 
 
 class Receiver:

@@ -9,7 +9,10 @@ current estimates eta_hat, beta_hat, b_hat and the estimator's disturbance) over
 with the commands already sent, so the law sees the state at the instant its command will act
 (a Smith-predictor-style compensation; not in the paper, which has no delay).
 
-Plain floats; forward Euler over ``substeps`` per tick of the chamber pressures, eq. (2).
+Which commands act over the prediction follows from when they were sent and when the sample
+was taken (:class:`CommandTimeline`), so a late sample or a late command still predicts to
+the right instant. Plain floats; RK4, ``substeps`` per tick (2: 0.0004 bar and 0.01 um off
+the exact control model over a tick; forward Euler needed 64 sub-steps for 0.01 bar).
 """
 
 from __future__ import annotations
@@ -20,37 +23,60 @@ from collections import deque
 from .model import CylinderModel, psi1, psi2
 
 
-class StatePredictor:
-    """Predict (y, v, a) and (p1, p2) ``delay_ticks`` ahead through the design model."""
+class CommandTimeline:
+    """Which command acts when: the valve side takes, at each of its sample instants, the
+    newest command that has reached it. Times are plain numbers [s] on one clock (virtual
+    time offline, the receive-timestamp clock on the bus)."""
 
-    def __init__(self, model: CylinderModel, dt: float, delay_ticks: int, substeps: int = 8):
-        if delay_ticks < 0:
-            raise ValueError("delay_ticks must be >= 0")
-        self.model = model
+    def __init__(self, dt: float, latency_s: float = 0.0, size: int = 16) -> None:
         self.dt = dt
-        self.delay_ticks = delay_ticks
-        self.substeps = substeps
-        self._h = dt / substeps
-        self._pending: deque[float] = deque([0.0] * delay_ticks, maxlen=max(delay_ticks, 1))
+        self.latency_s = latency_s
+        self._sent: deque[tuple[float, float]] = deque(maxlen=size)  # (arrival time, u)
 
     def reset(self) -> None:
-        self._pending = deque([0.0] * self.delay_ticks, maxlen=max(self.delay_ticks, 1))
+        self._sent.clear()
 
-    def push(self, u: float) -> None:
-        """Record the command just sent (it acts after the delay)."""
-        if self.delay_ticks:
-            self._pending.append(u)
+    def sent(self, t_send: float, u: float) -> None:
+        self._sent.append((t_send + self.latency_s, u))
+
+    def applied(self, t: float) -> float:
+        """The command acting from valve instant t on (0 V before any arrived)."""
+        for arrival, u in reversed(self._sent):
+            if arrival <= t + 1e-9:
+                return u
+        return 0.0
+
+    def ticks_until_acting(self, t_sample: float, t_now: float) -> int:
+        """Valve instants after t_sample before a command sent at t_now acts (0: at once)."""
+        return max(0, math.ceil((t_now + self.latency_s - t_sample) / self.dt - 1e-9))
+
+    def horizon(self, t_sample: float, t_now: float, lag_ticks: int) -> list[float]:
+        """The commands acting, tick by tick, from t_sample to where a new command acts,
+        plus lag_ticks more in which the valve still answers the older ones (its lag)."""
+        n = self.ticks_until_acting(t_sample, t_now)
+        return [self.applied(t_sample + (j - lag_ticks) * self.dt) for j in range(n + lag_ticks)]
+
+
+class StatePredictor:
+    """Predict (y, v, a) and (p1, p2) over given commands through the design model."""
+
+    def __init__(self, model: CylinderModel, dt: float, substeps: int = 2) -> None:
+        self.model = model
+        self.dt = dt
+        self.substeps = substeps
+        self._h = dt / substeps
 
     def predict(
         self,
         x: tuple[float, float, float],
         p: tuple[float, float, float, float],
+        commands: list[float],
         eta: float,
         beta: float,
         b: float,
     ) -> tuple[tuple[float, float, float], tuple[float, float, float, float]]:
-        """State and pressures after the commands in flight; identity without delay."""
-        if not self.delay_ticks:
+        """State and pressures after one tick of each command; identity for no commands."""
+        if not commands:
             return x, p
         m = self.model
         s_area, mass, v0, alpha = m.area, m.mass, m.v0, m.alpha
@@ -58,18 +84,29 @@ class StatePredictor:
         p1, p2, pp, pt = p
         # what the pressures do not explain (friction, load): held over the prediction
         d = a - (s_area * (p1 - p2) - b * v) / mass
+
+        def f(y: float, v: float, p1: float, p2: float, u: float) -> tuple[float, ...]:
+            q1 = eta * psi1(p1, pp, pt, u, alpha) * u  # eq. (3)
+            q2 = -eta * psi2(p2, pp, pt, u, alpha) * u
+            return (
+                v,
+                (s_area * (p1 - p2) - b * v) / mass + d,  # eq. (1)
+                beta / (v0 + s_area * y) * (q1 - s_area * v),  # eq. (2)
+                beta / (v0 - s_area * y) * (q2 + s_area * v),
+            )
+
         h = self._h
-        for u in self._pending:
+        h2 = 0.5 * h
+        for u in commands:  # classic RK4, command held over the tick (ZOH)
             for _ in range(self.substeps):
-                q1 = eta * psi1(p1, pp, pt, u, alpha) * u  # eq. (3)
-                q2 = -eta * psi2(p2, pp, pt, u, alpha) * u
-                dp1 = beta / (v0 + s_area * y) * (q1 - s_area * v)  # eq. (2)
-                dp2 = beta / (v0 - s_area * y) * (q2 + s_area * v)
-                acc = (s_area * (p1 - p2) - b * v) / mass + d  # eq. (1)
-                y += h * v
-                v += h * acc
-                p1 += h * dp1
-                p2 += h * dp2
+                k1 = f(y, v, p1, p2, u)
+                k2 = f(y + h2 * k1[0], v + h2 * k1[1], p1 + h2 * k1[2], p2 + h2 * k1[3], u)
+                k3 = f(y + h2 * k2[0], v + h2 * k2[1], p1 + h2 * k2[2], p2 + h2 * k2[3], u)
+                k4 = f(y + h * k3[0], v + h * k3[1], p1 + h * k3[2], p2 + h * k3[3], u)
+                y += h / 6.0 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
+                v += h / 6.0 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
+                p1 += h / 6.0 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
+                p2 += h / 6.0 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
         a = (s_area * (p1 - p2) - b * v) / mass + d
         if not (math.isfinite(p1) and math.isfinite(p2)):
             return x, p

@@ -10,7 +10,6 @@ from bench.cli.simulate import save_run, spec_from_args
 from bench.config import load_config
 from bench.logfile import read_csv
 from bench.offline import CONTROLLERS, run_offline
-from bench.plots import compare_plot
 from bench.report import compare_table
 
 
@@ -40,6 +39,8 @@ def run(args: argparse.Namespace) -> int:
         logs[name] = read_csv(out / name / "log.csv")
     table = compare_table(summaries)
     (out / "compare.md").write_text(table + "\n", encoding="utf-8")
+    from bench.plots import compare_plot  # matplotlib loads only when a plot is drawn
+
     compare_plot(logs, out / "compare.png")
     print(f"{args.plant} model, {args.state} state, {args.duration:g} s\n")
     print(table)

@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
     sim_thread = threading.Thread(target=sim.run, kwargs={"stop_event": stop}, name="sim",
                                   daemon=True)
     opts = LoopOptions(mode="realtime", duration_s=args.duration, controller=args.controller,
-                       plant_kind=args.plant, spin_s=0.0)
+                       gain_set="control" if args.plant == "control" else "bench", spin_s=0.0)
     out = Path(args.out)
     node = ControllerNode(ctl_bus, cfg, opts, out, codec=Codec.load(),
                           status=lambda line: _status(line, sim))

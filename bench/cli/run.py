@@ -11,7 +11,7 @@ from pathlib import Path
 
 from bench.bus import open_bus
 from bench.cli.common import add_bus_args, add_config_arg, bus_settings
-from bench.config import load_config
+from bench.config import GAIN_SETS, load_config
 from bench.control_step import CONTROLLERS
 from bench.errors import BenchError
 from bench.loop import MODES, ControllerNode, LoopOptions, print_status
@@ -27,8 +27,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_config_arg(p)
     p.add_argument("--mode", choices=MODES, default="realtime")
     p.add_argument("--controller", choices=CONTROLLERS, default="rac")
-    p.add_argument("--gains", choices=("full", "control"), default="full",
-                   help="gain set: 'full' for the bench and the full model (default)")
+    p.add_argument("--gains", choices=GAIN_SETS, default=None,
+                   help="gain set (default: 'bench' in real time, 'full' in lockstep)")
     p.add_argument("--trajectory", choices=sorted(TRAJECTORIES), default=None)
     p.add_argument("--duration", type=float, default=10.0, metavar="S")
     p.add_argument("--log", metavar="DIR", default="runs/run", help="log directory")
@@ -40,15 +40,21 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
+EXIT_OK, EXIT_ERROR, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
+_signalled: list[int] = []
+
+
 def _terminate(signum: int, frame: object) -> None:
     """SIGTERM takes the same path as Ctrl-C: safe command, final status, complete log."""
+    _signalled.append(signum)
     raise KeyboardInterrupt
 
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
+    gains = args.gains or ("bench" if args.mode == "realtime" else "full")
     opts = LoopOptions(mode=args.mode, duration_s=args.duration, controller=args.controller,
-                       plant_kind=args.gains, trajectory=args.trajectory)
+                       gain_set=gains, trajectory=args.trajectory)
     if args.mode == "realtime" and not args.no_rt:
         print("real-time set-up: " + describe(setup_realtime(args.rt_priority, tuple(args.cpu))),
               file=sys.stderr)
@@ -62,9 +68,10 @@ def run(args: argparse.Namespace) -> int:
         with NoGc():
             result = node.run()
     except KeyboardInterrupt:
-        result, code = node.result, 130
+        result = node.result
+        code = EXIT_SIGTERM if signal.SIGTERM in _signalled else EXIT_SIGINT
     except BenchError:
-        result, code = node.result, 3
+        result, code = node.result, EXIT_ERROR
         raise
     finally:
         with contextlib.suppress(Exception):
@@ -91,7 +98,7 @@ def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=No
     meta = {
         "truth": {"eta": ref.eta, "beta": ref.beta, "b": ref.b},
         "extra": {
-            "mode": opts.mode, "controller": opts.controller, "gains": opts.plant_kind,
+            "mode": opts.mode, "controller": opts.controller, "gains": opts.gain_set,
             "duration_s": opts.duration_s, "config": cfg.source, "ticks": r.ticks,
             "overruns": r.overruns, "stale_ticks": r.stale_ticks, "rx_ok": r.rx_ok,
             "rx_bad": r.rx_bad, "wall_time_s": r.wall_s, "reason": r.reason,

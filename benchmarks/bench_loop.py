@@ -1,0 +1,163 @@
+"""The real-time loop's timing (not a test): tick cost, lateness, CAN round trip, lockstep speed.
+
+    .venv/bin/python benchmarks/bench_loop.py tick               # full tick cost, virtual bus
+    .venv/bin/python benchmarks/bench_loop.py roundtrip          # CAN round trip, virtual
+    .venv/bin/python benchmarks/bench_loop.py lateness [--seconds 60]   # rac run + rac sim
+    .venv/bin/python benchmarks/bench_loop.py lockstep [--seconds 10]   # over udp_multicast
+
+`lateness` and `lockstep` run `rac sim` and `rac run` as separate processes over
+udp_multicast inside a private network namespace (``unshare -rn``), and `lateness` also
+in one process over `virtual` (what `rac demo` does). Percentiles come from the run's log.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+from common import fmt, machine, percentiles
+
+REPO = Path(__file__).resolve().parents[1]
+NETNS = ("ip link set lo up && ip link set lo multicast on && "
+         "ip route add 224.0.0.0/4 dev lo && exec \"$@\"")
+
+
+def bench_tick(n: int = 5000) -> None:
+    """drain + decode + validate + estimate + control + encode + send, per tick."""
+    from bench.bus import open_bus
+    from bench.config import load_config
+    from bench.loop import ControllerNode, LoopOptions
+    from dbc.codec import Codec
+
+    cfg = load_config()
+    bus_cfg = {"interface": "virtual", "channel": "bench-tick"}
+    sensor, ctl = open_bus(bus_cfg), open_bus(bus_cfg)
+    codec = Codec.load()
+    with tempfile.TemporaryDirectory() as d:
+        node = ControllerNode(ctl, cfg, LoopOptions(duration_s=n / 1000 + 1), d)
+        us = []
+        clock = time.perf_counter_ns
+        for k in range(n):
+            y = 0.01 * np.sin(10e-3 * k)
+            sensor.send(codec.encode_position(float(y)))
+            sensor.send(codec.encode_pressures(36e5, 34e5, 70e5))
+            t0 = clock()
+            node._drain()
+            node._tick(k, 0.0)
+            us.append((clock() - t0) / 1e3)
+            while sensor.recv(0) is not None:  # what the controller sent
+                pass
+        node.writer.close(csv=False)
+    sensor.shutdown()
+    ctl.shutdown()
+    print(f"full tick [us]: {fmt(percentiles(us))}")
+
+
+def bench_roundtrip(n: int = 5000) -> None:
+    """A frame out and its answer back, two threads on the virtual bus."""
+    from bench.bus import open_bus
+    from dbc.codec import Codec
+
+    codec = Codec.load()
+    cfg = {"interface": "virtual", "channel": "bench-rt"}
+    a, b = open_bus(cfg), open_bus(cfg)
+    stop = threading.Event()
+
+    def echo() -> None:
+        while not stop.is_set():
+            msg = b.recv(0.1)
+            if msg is not None:
+                b.send(codec.encode_position(0.0))
+
+    th = threading.Thread(target=echo, daemon=True)
+    th.start()
+    us = []
+    for _ in range(n):
+        t0 = time.perf_counter_ns()
+        a.send(codec.encode_valve_command(0.0))
+        a.recv(1.0)
+        us.append((time.perf_counter_ns() - t0) / 1e3)
+    stop.set()
+    th.join()
+    a.shutdown()
+    b.shutdown()
+    print(f"round trip, virtual, incl. encode [us]: {fmt(percentiles(us))}")
+
+
+def _rac(*args: str) -> str:
+    return " ".join(shlex.quote(x) for x in (sys.executable, "-m", "bench.cli.main", *args))
+
+
+def _pair(mode: str, seconds: float, out: Path, controller: str = "rac") -> float:
+    """rac sim + rac run over udp_multicast in a namespace; returns wall seconds of rac run."""
+    bus = ["--interface", "udp_multicast"]
+    sim = _rac("sim", *bus, "--mode", mode, "--plant", "control")
+    run = _rac("run", *bus, "--mode", mode, "--gains", "control", "--controller", controller,
+               "--duration", str(seconds), "--log", str(out), "--no-report")
+    script = f"{sim} 2>/dev/null & S=$!\n{run} >/dev/null 2>&1\nkill -TERM $S; wait $S\n"
+    t0 = time.perf_counter()
+    subprocess.run(["unshare", "-rn", "sh", "-c", NETNS, "sh", "sh", "-c", script],
+                   cwd=REPO, check=True, timeout=seconds * 10 + 60)
+    return time.perf_counter() - t0
+
+
+def _late_report(label: str, out: Path) -> None:
+    from bench.logfile import read_csv
+
+    log = read_csv(out / "log.csv")
+    meta = json.loads((out / "meta.json").read_text())["extra"]
+    late = [1e6 * x for x in log["tick_late_s"] if x == x]
+    age = [1e6 * x for x in log["fb_age_s"] if x == x]
+    print(f"{label}: tick lateness [us]: {fmt(percentiles(late))}; overruns {meta['overruns']} "
+          f"of {meta['ticks'] + meta['overruns']} ticks")
+    print(f"{label}: feedback age at tick [us]: {fmt(percentiles(age))}")
+
+
+def bench_lateness(seconds: float) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        out = Path(d) / "udp"
+        _pair("realtime", seconds, out)
+        _late_report(f"udp_multicast, 2 processes, {seconds:g} s", out)
+        demo = Path(d) / "virtual"
+        subprocess.run([sys.executable, "-m", "bench.cli.main", "demo", "--duration",
+                        str(seconds), "--out", str(demo)], cwd=REPO, check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        _late_report(f"virtual, 1 process (rac demo), {seconds:g} s", demo)
+
+
+def bench_lockstep(seconds: float) -> None:
+    with tempfile.TemporaryDirectory() as d:
+        wall = _pair("lockstep", seconds, Path(d) / "lock")
+        meta = json.loads((Path(d) / "lock" / "meta.json").read_text())["extra"]
+        loop_s = meta["wall_time_s"]
+        print(f"lockstep over udp_multicast: {seconds:g} s simulated, loop {loop_s:.2f}"
+              f" s wall ({seconds / loop_s:.1f}x real time); with process start-up "
+              f"{wall:.2f} s ({seconds / wall:.1f}x)")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("what", choices=("tick", "roundtrip", "lateness", "lockstep", "all"))
+    ap.add_argument("--seconds", type=float, default=None)
+    args = ap.parse_args()
+    print(machine())
+    if args.what in ("tick", "all"):
+        bench_tick()
+    if args.what in ("roundtrip", "all"):
+        bench_roundtrip()
+    if args.what in ("lockstep", "all"):
+        bench_lockstep(args.seconds or 10.0)
+    if args.what in ("lateness", "all"):
+        bench_lateness(args.seconds or 60.0)
+
+
+if __name__ == "__main__":
+    main()
