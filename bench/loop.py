@@ -94,6 +94,7 @@ class ControllerNode:
         sleep: Callable[[float], None] = time.sleep,
         status: Callable[[str], None] | None = None,
         trace: Callable[[can.Message], None] | None = None,
+        peer: Callable[[float], None] | None = None,
     ) -> None:
         self.bus = bus
         self.cfg = cfg
@@ -105,6 +106,7 @@ class ControllerNode:
         self.sleep = sleep
         self.status = status
         self.trace = trace
+        self.peer = peer  # rac demo: the simulator node's tick, run on this loop's clock
         self.dt = cfg.loop.dt
         self.n_ticks = round(opts.duration_s / self.dt)
         self.writer = LogWriter(log_dir, BUS_LOG_COLUMNS, self.n_ticks + 1)
@@ -245,6 +247,8 @@ class ControllerNode:
     def _wait_first_feedback(self) -> None:
         deadline = self.clock() + self.opts.start_timeout_s
         while self.clock() < deadline:
+            if self.peer is not None:
+                self.peer(self.clock())
             msg = recv_foreign(self.bus, self.own_ids, 0.01)
             if msg is not None:
                 self._take(self.rx.decode(msg), self.clock())
@@ -295,6 +299,8 @@ class ControllerNode:
             if k >= self.n_ticks:
                 break
             self.result.overruns = rate.overruns
+            if self.peer is not None:
+                self.peer(self.clock())
             self._drain()
             if self.opts.sync_to_feedback and not self._new_sample():
                 self._await_sample(rate.deadline() - self.opts.sync_wait_margin_s)
@@ -311,6 +317,8 @@ class ControllerNode:
         first control tick; then restart the tick count at 0."""
         for _ in range(round(self.opts.lock_in_s / self.dt)):
             rate.wait()
+            if self.peer is not None:
+                self.peer(self.clock())
             self._drain()
             self.fb_age = time.time() - self.pos_stamp
             self._phase_lock(rate)

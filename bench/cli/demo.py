@@ -1,8 +1,12 @@
 """`rac demo`: simulator and controller together on python-can's in-process `virtual` bus.
 
-No root, no vcan0, no hardware: the simulator node runs its own 1 kHz clock in a thread, the
-controller its own in the main thread, each with its own Bus object on one virtual channel;
-then the report (summary and figures) is written to DIR.
+No root, no vcan0, no hardware. Two nodes, each with its own Bus object on one virtual
+channel, exchange every frame through the bus and the codec (E2E checks included). They
+share one interpreter, so they also share one 1 kHz clock: the controller's loop runs the
+simulator node's real-time tick at the start of each of its ticks (as two threads, the GIL
+made both late by up to milliseconds, and the RAC does not survive commands that miss their
+tick). A command therefore acts one tick after its sample, as over a real bus. Then the
+report (summary and figures) is written to DIR.
 """
 
 from __future__ import annotations
@@ -11,7 +15,6 @@ import argparse
 import contextlib
 import os
 import sys
-import threading
 from pathlib import Path
 
 from bench.bus import open_bus
@@ -49,27 +52,19 @@ def run(args: argparse.Namespace) -> int:
     sim_bus = open_bus(bus_cfg)
     ctl_bus = open_bus(bus_cfg)
     plant = make_plant(args.plant, cfg.plant, seed=args.seed)
-    # Two 1 kHz loops in one interpreter: a busy-wait would hold the GIL from the other
-    # thread, so both only sleep, and the interpreter switches threads every 100 us.
-    sys.setswitchinterval(1e-4)
-    sim = SimNode(sim_bus, plant, codec, mode="realtime", dt=cfg.loop.dt, spin_s=0.0)
-    stop = threading.Event()
-    sim_thread = threading.Thread(target=sim.run, kwargs={"stop_event": stop}, name="sim",
-                                  daemon=True)
+    sim = SimNode(sim_bus, plant, codec, mode="realtime", dt=cfg.loop.dt)
     opts = LoopOptions(mode="realtime", duration_s=args.duration, controller=args.controller,
-                       gain_set="control" if args.plant == "control" else "bench", spin_s=0.0)
+                       gain_set="control" if args.plant == "control" else "bench",
+                       sync_to_feedback=False)  # one clock: nothing to lock to
     out = Path(args.out)
     node = ControllerNode(ctl_bus, cfg, opts, out, codec=Codec.load(),
-                          status=lambda line: _status(line, sim))
+                          status=lambda line: _status(line, sim), peer=sim.realtime_tick)
     print(f"demo: {args.controller} on the {args.plant} model, {args.duration:g} s in real time"
           f" on the virtual bus {channel!r}", file=sys.stderr)
-    sim_thread.start()
     try:
         with NoGc():
             result = node.run()
     finally:
-        stop.set()
-        sim_thread.join(timeout=2.0)
         for bus in (sim_bus, ctl_bus):
             with contextlib.suppress(Exception):
                 bus.shutdown()

@@ -16,14 +16,17 @@ def rac(*args: str) -> str:
     return " ".join(shlex.quote(a) for a in (sys.executable, "-m", "bench.cli.main", *args))
 
 
-def sim_and_run(sim_args: list[str], run_args: list[str], timeout: float = 120.0):
+def sim_and_run(sim_args: list[str], run_args: list[str], workdir: Path,
+                timeout: float = 120.0):
     """Start `rac sim`, run `rac run` to its end, stop the simulator with SIGTERM.
 
     Both run in one private network namespace (udp_multicast stays on its loopback). Returns
-    the CompletedProcess; stdout holds run's output, then "sim-exit N".
+    the CompletedProcess; stdout holds run's output, then "sim-exit N"; the simulator's
+    stderr goes to workdir/sim.err.
     """
+    err = shlex.quote(str(Path(workdir) / "sim.err"))
     script = (
-        f"{rac('sim', *sim_args)} 2>sim.err & SIM=$!\n"
+        f"{rac('sim', *sim_args)} 2>{err} & SIM=$!\n"
         f"{rac('run', *run_args)}\nRC=$?\n"
         "kill -TERM $SIM; wait $SIM; echo sim-exit $?\n"
         "exit $RC\n"

@@ -31,6 +31,7 @@ def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration,
         [*BUS, "--mode", "lockstep", "--plant", plant, "--seed", "0"],
         [*BUS, "--mode", "lockstep", "--gains", plant, "--duration", str(duration),
          "--log", str(log_dir), "--no-report"],
+        tmp_path,
     )
     assert done.returncode == 0, done.stdout + done.stderr
     assert "sim-exit 0" in done.stdout
