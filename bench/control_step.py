@@ -56,7 +56,8 @@ class ControlStep:
     """Estimator + reference + controller for one run; call once per tick.
 
     ``__call__`` returns the valve command and leaves the tick's log values (the first
-    columns of ``LOG_COLUMNS`` up to ``b_hat``) in ``row``.
+    columns of ``LOG_COLUMNS`` up to ``b_hat``) in ``row``: reference, estimate (or truth) and
+    pressures at the sample time; the law itself works on the predicted state (predictor).
     """
 
     def __init__(
@@ -117,9 +118,10 @@ class ControlStep:
             if len(commands) > self.lag_ticks + (1 if self.realtime else 0):
                 self._hold_until = t + self.hold_after_late_s
             self.controller.hold_adaptation = hold_adaptation or t < self._hold_until
-        x, p = self.predictor.predict(x, p, commands, *self._phys)
-        ref = self.reference(t + len(commands) * dt)
-        u = self.controller.update(ref, x, p, dt)
+        xp, pp = self.predictor.predict(x, p, commands, *self._phys)
+        lead = len(commands) * dt
+        ref_at = self.reference(t + lead)
+        u = self.controller.update(ref_at, xp, pp, dt)
         self.timeline.sent(t_now, u)
         sigma, th1, th2, th3 = self.controller.telemetry()
         if th2 > 0.0:  # baselines report nan thetas, and nan > 0 is False
@@ -127,6 +129,9 @@ class ControlStep:
             self.estimator.set_damping(b_h)
         else:
             eta_h = beta_h = b_h = self._nan
+        # the log pairs the reference and the state at the sample time t (not the predicted
+        # instant the law worked on), so y - y_d is the tracking error at t
+        ref = self.reference(t) if lead else ref_at
         self.row = (
             t, ref[0], x[0], ref[1], x[1], ref[2], x[2], u, p[0], p[1], p[2], p[3],
             sigma, th1, th2, th3, eta_h, beta_h, b_h,

@@ -296,7 +296,8 @@ class ControllerNode:
         next_status = self.clock()
         while True:
             k = rate.wait()
-            if k >= self.n_ticks:
+            if k >= self.n_ticks:  # ticks skipped past the end are not the run's overruns
+                self.result.overruns = rate.overruns - (k - self.n_ticks)
                 break
             self.result.overruns = rate.overruns
             if self.peer is not None:

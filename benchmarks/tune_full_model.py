@@ -1,6 +1,6 @@
 """The tuning study of docs/tuning.md: every sweep behind its tables, printed as tables.
 
-    .venv/bin/python benchmarks/tune_full_model.py --jobs 2           # all tables (~3 min)
+    .venv/bin/python benchmarks/tune_full_model.py --jobs 2           # all tables (~3.5 min)
     .venv/bin/python benchmarks/tune_full_model.py --only final       # the results table (~25 s)
     .venv/bin/python benchmarks/tune_full_model.py --only pid-margin,rac-grid --jobs 2
 
@@ -378,8 +378,8 @@ def onsets(rn: Runner) -> None:
          {"pid": {"control": {"kp": 4000.0, "ki": 1.6e5, "ka": 0.0}}}),
         ("PID control, kp 10000, ka 0.005", "control", "pid",
          {"pid": {"control": {"kp": 10000.0, "ki": 4e5, "ka": 0.005}}}),
-        ("RAC full, k 275, K 250", "full", "rac", {"rac": {"full": rac_k(275, 250)}}),
-        ("RAC full, k 225, K 400", "full", "rac", {"rac": {"full": rac_k(225, 400)}}),
+        ("RAC full, k 275, K 300", "full", "rac", {"rac": {"full": rac_k(275, 300)}}),
+        ("RAC full, k 250, K 400", "full", "rac", {"rac": {"full": rac_k(250, 400)}}),
         ("RAC full, k 150, K 150, pred. off", "full", "rac",
          merge(predictor(0), {"rac": {"full": rac_k(150, 150)}})),
         ("RAC full, [rac.full], pred. off", "full", "rac", predictor(0)),

@@ -36,6 +36,29 @@ def test_rac_control_model_estimated_state(cfg) -> None:
     assert s["rms_error_second_half_um"] <= 15.0
 
 
+def test_rac_full_model_estimated_state_is_stable_and_bounded(cfg) -> None:
+    """The paper's RAC on the full model (valve lag, block, friction) with estimated v, a.
+
+    Stable only with the delay predictor ([predictor.full]); rac-notes' 'order 100 um' with full
+    state. Bounded: the error stays small, the valve never saturates, the second half is no
+    worse than the first.
+    """
+    result, s = _run(cfg, plant="full", controller="rac", state="estimated", duration=10.0)
+    log = result.log.to_log()
+    assert s["nonfinite_rows"] == 0
+    assert s["rms_error_second_half_um"] <= 60.0
+    assert s["max_error_second_half_um"] <= 200.0
+    assert s["max_abs_u"] < 0.9 * cfg.rac_gains("full").u_max
+    half = len(log) // 2
+    e = log["y_true"] - log["y_d"]
+    assert np.sqrt(np.mean(e[half:] ** 2)) <= np.sqrt(np.mean(e[:half] ** 2))
+
+
+def test_pid_baseline_on_the_full_model(cfg) -> None:
+    _, s = _run(cfg, plant="full", controller="pid", state="estimated", duration=10.0)
+    assert s["rms_error_second_half_um"] <= 5.0
+
+
 def test_estimates_stay_in_their_bounds_along_a_run(cfg) -> None:
     result, _ = _run(cfg, plant="control", controller="rac", state="estimated", duration=3.0)
     log = result.log.to_log()

@@ -1,0 +1,70 @@
+"""What the bus's timing does to the closed loop, in virtual time (deterministic, not a test).
+
+    .venv/bin/python benchmarks/delay_study.py
+
+Emulates real time over the bus without a clock: the simulator publishes sample k at t_k and
+applies, over [t_k, t_k+1], the newest command that reached it by t_k; the controller answers
+0.3 ms after the sample, or 1.3 ms (a late tick: its command misses the next sample instant)
+with probability p_late. The controller gets t_sample and t_now as on the bus, so its delay
+predictor works from the same command timeline as in `rac run`. Second-half RMS error, 10 s,
+paper sine, estimated state.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import random
+
+import numpy as np
+
+from bench.config import load_config
+from bench.control_step import ControlStep
+from sim_bus.plant import make_plant
+
+
+def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None,
+        seconds: float = 10.0, seed: int = 1) -> float:
+    cfg = cfg or load_config()
+    rng = random.Random(seed)
+    plant = make_plant(plant_kind, cfg.plant, seed=0)
+    step = ControlStep(cfg, controller, gain_set, plant.measure()[0], realtime=True)
+    dt, lat = cfg.loop.dt, cfg.loop.bus_latency_s
+    sent: list[tuple[float, float]] = []
+    err = []
+    for k in range(round(seconds / dt)):
+        t = k * dt
+        applied = 0.0
+        for arrival, u in sent:
+            if arrival <= t:
+                applied = u
+        ym, p1, p2, ps, pt = plant.measure()
+        y_true = plant.truth().y
+        plant.step(applied, dt)
+        t_now = t + (1.3e-3 if rng.random() < p_late else 0.3e-3)
+        u = step(t, ym, (p1, p2, ps, pt), t_sample=t, t_now=t_now)
+        sent = [*sent[-15:], (t_now + lat, u)]
+        err.append(y_true - step.row[1])
+    e = np.array(err[len(err) // 2:])
+    return float(1e6 * np.sqrt(np.mean(e**2)))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.parse_args()
+    cfg = load_config()
+    print("| plant | gains | controller | late ticks | 2nd-half RMS [um] |")
+    print("|---|---|---|---|---|")
+    for plant, gains in (("control", "control"), ("full", "bench")):
+        for ctrl in ("rac", "pid"):
+            for p in (0.0, 0.01, 0.05, 0.2):
+                print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | "
+                      f"{run(plant, gains, ctrl, p, cfg):.1f} |", flush=True)
+    # the offline full-model set under the bus's extra tick
+    full = dataclasses.replace(cfg, rac={**cfg.rac, "bench": cfg.rac["full"]})
+    rms = run("full", "bench", "rac", 0.0, full)
+    print(f"| full | full (offline set) | rac | 0% | {rms:.1f} |")
+
+
+if __name__ == "__main__":
+    main()
