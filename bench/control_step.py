@@ -11,6 +11,7 @@ from collections.abc import Callable
 from typing import Any
 
 from bench.config import BenchConfig
+from bench.errors import ConfigError
 from rac_core.baselines import PidController
 from rac_core.estimator import StateEstimator
 from rac_core.model import physical_from_theta, theta_from_physical
@@ -46,7 +47,15 @@ def build_reference(cfg: BenchConfig, name: str | None, y0: float) -> Reference:
     """The configured trajectory, blended in from the measured start position."""
     rc = cfg.reference
     name = name or rc.trajectory
-    traj = make_trajectory(name, **rc.params.get(name, {}))
+    params = dict(rc.params.get(name, {}))
+    if name == "waypoints" and "file" in params:  # the file is I/O: read here, not in rac_core
+        from bench.waypoints import read_waypoints_csv
+
+        params["times"], params["positions"] = read_waypoints_csv(params.pop("file"))
+    try:
+        traj = make_trajectory(name, **params)
+    except ValueError as exc:
+        raise ConfigError(f"reference {name!r}: {exc}") from exc
     if rc.blend_s > 0.0:
         traj = StartupBlend(traj, y0, rc.blend_s)
     return traj

@@ -16,6 +16,7 @@ from bench.control_step import CONTROLLERS, ControlStep
 from bench.errors import ConfigError
 from bench.logfile import LOG_COLUMNS, TickLog
 from dbc.codec import Codec
+from sim_bus.params import PlantParams
 from sim_bus.plant import make_plant
 
 PLANTS = ("full", "control")
@@ -33,6 +34,7 @@ class RunSpec:
     duration: float = 10.0
     seed: int = 0
     bus_frames: bool = False  # pass samples and commands through the CAN frames' resolution
+    changes: tuple[tuple[float, str, float], ...] = ()  # (t [s], plant parameter, value)
 
     def __post_init__(self) -> None:
         for name, allowed in (
@@ -44,6 +46,10 @@ class RunSpec:
                 raise ConfigError(f"{name} must be one of {allowed}, not {getattr(self, name)!r}")
         if not self.duration > 0.0:
             raise ConfigError("duration must be > 0")
+        names = PlantParams.param_names()
+        for _, name, _ in self.changes:  # fail before anything runs, not at time t
+            if name not in names:
+                raise ConfigError(f"--change: unknown plant parameter {name!r}; one of {names}")
 
 
 @dataclass
@@ -72,7 +78,11 @@ def run_offline(
     append = log.append
     bar = _Progress(n) if progress else None
     t0 = time.perf_counter()
+    changes = sorted(spec.changes)
     for k in range(n):
+        while changes and changes[0][0] <= k * dt + 1e-12:  # robustness studies (set_param)
+            _, name, value = changes.pop(0)
+            plant.set_param(name, value)
         if k:
             meas = plant.measure()
         if frames is not None:

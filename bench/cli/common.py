@@ -23,9 +23,33 @@ def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None
     )
     p.add_argument("--trajectory", choices=sorted(TRAJECTORIES), default=None,
                    help="reference (default from the config: paper-sine)")
+    p.add_argument("--waypoints", metavar="CSV",
+                   help="reference through the (time [s], position [m]) rows of a CSV file")
     p.add_argument("--duration", type=float, default=10.0, metavar="S")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--change", action="append", default=[], type=parse_change,
+                   metavar="T:NAME=VALUE",
+                   help="set a plant parameter during the run, e.g. 5:beta=0.8e9 (repeat)")
     add_config_arg(p)
+
+
+def parse_change(text: str) -> tuple[float, str, float]:
+    """'T:NAME=VALUE' -> (T, NAME, VALUE); the plant checks NAME when it applies it."""
+    try:
+        t, rest = text.split(":", 1)
+        name, value = rest.split("=", 1)
+        return float(t), name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected T:NAME=VALUE, got {text!r}") from None
+
+
+def load_run_config(args: argparse.Namespace):
+    """The config of an offline run, with --waypoints applied."""
+    from bench.config import load_config
+    from bench.waypoints import with_waypoints
+
+    cfg = load_config(args.config)
+    return with_waypoints(cfg, args.waypoints) if args.waypoints else cfg
 
 
 def add_bus_args(p: argparse.ArgumentParser) -> None:

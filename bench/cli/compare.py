@@ -5,9 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.cli.common import add_run_args
+from bench.cli.common import add_run_args, load_run_config
 from bench.cli.simulate import save_run, spec_from_args
-from bench.config import load_config
 from bench.logfile import read_csv
 from bench.offline import CONTROLLERS, run_offline
 from bench.report import compare_table
@@ -28,7 +27,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
+    cfg = load_run_config(args)
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
     out = Path(args.out)
     summaries, logs = {}, {}

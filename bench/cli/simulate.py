@@ -6,8 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
-from bench.cli.common import add_run_args
-from bench.config import load_config
+from bench.cli.common import add_run_args, load_run_config
 from bench.offline import RunResult, RunSpec, run_offline
 from bench.report import report
 
@@ -33,6 +32,7 @@ def spec_from_args(args: argparse.Namespace, controller: str | None = None) -> R
         trajectory=args.trajectory,
         duration=args.duration,
         seed=args.seed,
+        changes=tuple(args.change),
     )
 
 
@@ -46,7 +46,7 @@ def save_run(result: RunResult, out: Path, plots: bool = True) -> dict:
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
+    cfg = load_run_config(args)
     spec = spec_from_args(args)
     result = run_offline(cfg, spec, progress=True)
     summary = save_run(result, Path(args.out), plots=not args.no_plots)

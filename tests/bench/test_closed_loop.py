@@ -115,3 +115,21 @@ def test_seed_changes_the_sensor_noise_only(cfg) -> None:
     b, _ = _run(cfg, plant="control", controller="pid", state="estimated", duration=0.2, seed=2)
     assert not np.array_equal(a.log["p1"], b.log["p1"])
     assert math.isclose(a.log["y_d"][-1], b.log["y_d"][-1])
+
+
+def test_a_parameter_change_during_a_run_reaches_the_plant(cfg) -> None:
+    """Robustness studies: air in the oil at t = 1 s (beta halved) changes the run from then on."""
+    base, _ = _run(cfg, plant="control", controller="rac", state="full", duration=2.0)
+    hit, _ = _run(cfg, plant="control", controller="rac", state="full", duration=2.0,
+                  changes=((1.0, "beta", 0.85e9),))
+    a, b = base.log.to_log(), hit.log.to_log()
+    before = a["t"] < 1.0
+    assert np.array_equal(a["p1"][before], b["p1"][before])
+    assert not np.allclose(a["p1"][~before], b["p1"][~before])
+
+
+def test_an_unknown_parameter_change_is_refused_before_the_run() -> None:
+    from bench.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="betax"):
+        RunSpec(changes=((1.0, "betax", 1.0),))
