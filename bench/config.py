@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from bench.errors import ConfigError
+from bench.supervisor import SupervisorConfig
 from rac_core.baselines import PidGains
 from rac_core.estimator import EstimatorParams
 from rac_core.model import CylinderModel
@@ -133,6 +134,7 @@ class BenchConfig:
     reference: ReferenceConfig
     loop: LoopConfig
     bus: BusConfig
+    supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     source: str = "defaults"
 
     def rac_gains(self, gain_set: str) -> RacGains:
@@ -155,6 +157,7 @@ _SECTIONS: dict[str, type] = {
     "reference": ReferenceConfig,
     "loop": LoopConfig,
     "bus": BusConfig,
+    "supervisor": SupervisorConfig,
 }
 _PER_PLANT: dict[str, type] = {"rac": RacGains, "pid": PidGains, "predictor": PredictorConfig}
 

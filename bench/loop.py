@@ -1,12 +1,13 @@
 """The controller node: a fixed-step 1 kHz loop over CAN (or lockstep with the simulator).
 
-Each tick: drain the newest valid feedback frames without blocking, check their age, run the
-estimator and the control law (:class:`ControlStep`), send VALVE_CMD; CTRL_STATUS and the
-telemetry frames go out at their DBC cycle times. The per-tick log is appended to a
-preallocated buffer and written by a background thread (:class:`LogWriter`).
-
-Feedback that is missing or older than ``max_feedback_age_s`` puts out the safe command instead
-of a control step (the supervisor of bench/supervisor.py refines this).
+Each tick: drain the newest valid feedback frames without blocking, let the supervisor
+(:class:`bench.supervisor.Supervisor`) check them, run the estimator and the control law
+(:class:`ControlStep`) while it says RUNNING, send VALVE_CMD (the safe command, enable off, in
+every other state); CTRL_STATUS goes out at its DBC cycle time and on every state change, the
+telemetry frames at theirs. The per-tick log is appended to a preallocated buffer and written
+by a background thread (:class:`LogWriter`). python-can errors on send or receive are faults,
+never crashes; whatever ends the run, the safe command and a final CTRL_STATUS go out and the
+log is closed complete (docs/safety.md).
 """
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ from __future__ import annotations
 import math
 import sys
 import time
+import traceback
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -23,13 +25,15 @@ import can
 from bench.bus import drain, recv_foreign
 from bench.config import BenchConfig
 from bench.control_step import ControlStep
-from bench.errors import BenchError
+from bench.errors import BenchError, BusError
 from bench.logfile import LOG_COLUMNS
 from bench.logwriter import LogWriter
 from bench.rate import FixedRate
+from bench.supervisor import Supervisor
 from dbc.codec import Codec, ControllerState, Decoded, FaultCode
 
-TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state")
+TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state", "fault")
+BUS_ERRORS = (can.CanError, OSError)
 BUS_LOG_COLUMNS = (*LOG_COLUMNS[: LOG_COLUMNS.index("b_hat") + 1], *TIMING_COLUMNS)
 MODES = ("realtime", "lockstep")
 
@@ -43,7 +47,6 @@ class LoopOptions:
     controller: str = "rac"
     gain_set: str = "bench"  # bench.config.GAIN_SETS; "bench" for real time over the bus
     trajectory: str | None = None
-    max_feedback_age_s: float = 0.003
     start_timeout_s: float = 5.0  # wait this long for the first feedback
     lockstep_timeout_s: float = 2.0  # lockstep: the simulator must answer within this
     status_period_s: float = 0.2  # console status line
@@ -71,7 +74,8 @@ class LoopResult:
 
     ticks: int = 0
     overruns: int = 0
-    stale_ticks: int = 0
+    stale_ticks: int = 0  # ticks without a new valid POS_FB and PRES_FB
+    tx_errors: int = 0  # python-can exceptions on send
     rx_ok: int = 0
     rx_bad: dict[str, int] = field(default_factory=dict)
     wall_s: float = 0.0
@@ -95,6 +99,7 @@ class ControllerNode:
         status: Callable[[str], None] | None = None,
         trace: Callable[[can.Message], None] | None = None,
         peer: Callable[[float], None] | None = None,
+        event: Callable[[str], None] | None = None,
     ) -> None:
         self.bus = bus
         self.cfg = cfg
@@ -111,8 +116,12 @@ class ControllerNode:
         self.n_ticks = round(opts.duration_s / self.dt)
         self.writer = LogWriter(log_dir, BUS_LOG_COLUMNS, self.n_ticks + 1)
         self.result = LoopResult()
-        self.state = ControllerState.INIT
-        self.fault = FaultCode.NONE
+        self.sup = Supervisor(cfg.supervisor, cfg.loop.safe_command)
+        self.event = event  # one line per supervisor transition or warning
+        self._n_trans = self._n_warn = 0  # transitions and warnings handed to event
+        self.closing = False  # set once the run's final sequence has started
+        self._k = 0  # index of the current (last) tick
+        self._got_pos = self._got_pres = False  # new valid POS_FB/PRES_FB since the last tick
         # newest valid feedback: values and arrival time (our clock)
         self.y = self.p1 = self.p2 = self.ps = math.nan
         self.pt = cfg.plant.tank_pressure  # PRES_TANK_FB is slow; until it comes, the nominal
@@ -130,35 +139,65 @@ class ControllerNode:
             for name in ("CTRL_STATUS", "CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS")
         }
 
+    @property
+    def state(self) -> ControllerState:
+        return self.sup.state
+
+    @property
+    def fault(self) -> FaultCode:
+        return self.sup.fault
+
     # -- frames ------------------------------------------------------------------------------
 
     def _take(self, r: Decoded, now: float) -> None:
-        """Keep a decoded frame's values if valid; count it either way."""
+        """Keep a decoded frame's values if valid; count it either way; tell the supervisor
+        of bad frames (and of feedback whose sensor status is not OK: not used)."""
         if not r.ok:
             key = r.status.name
             self.result.rx_bad[key] = self.result.rx_bad.get(key, 0) + 1
+            self.sup.frame_error(r.status, r.name, self._k)
             return
         self.result.rx_ok += 1
         s = r.signals
         name = r.name
         if name == "POS_FB":
+            if s["status"]:
+                self.sup.sensor_status(name, s["status"])
+                return
             self.y = s["position"]
             self.pos_counter = r.counter
             self.t_pos = now
-            self._pos_fresh = True
+            self._pos_fresh = self._got_pos = True
         elif name == "PRES_FB":
+            if s["status"]:
+                self.sup.sensor_status(name, s["status"])
+                return
             self.p1, self.p2, self.ps = s["p1"], s["p2"], s["ps"]
             self.t_pres = now
+            self._got_pres = True
         elif name == "PRES_TANK_FB":
             self.pt = s["pt"]
         elif name == "SIM_STATUS":
             self.sim_time = s["sim_time"]
 
+    def _recv(self, timeout: float) -> can.Message | None:
+        """recv_foreign; a python-can error is the supervisor's (FAULT), never a crash."""
+        try:
+            return recv_foreign(self.bus, self.own_ids, timeout)
+        except BUS_ERRORS as exc:
+            self.sup.bus_error("receive", exc)
+            return None
+
     def _drain(self) -> None:
         now = self.clock()
         decode = self.rx.decode
         trace = self.trace
-        for msg in drain(self.bus, self.own_ids):
+        try:
+            frames = drain(self.bus, self.own_ids)
+        except BUS_ERRORS as exc:
+            self.sup.bus_error("receive", exc)
+            return
+        for msg in frames:
             if trace is not None:
                 trace(msg)
             self._pos_fresh = False
@@ -167,7 +206,12 @@ class ControllerNode:
                 self.pos_stamp = msg.timestamp
 
     def _send(self, msg: can.Message) -> None:
-        self.bus.send(msg)
+        try:
+            self.bus.send(msg)
+        except BUS_ERRORS as exc:
+            self.result.tx_errors += 1
+            self.sup.bus_error("send", exc)
+            return
         if self.trace is not None:
             msg.timestamp = time.time()
             self.trace(msg)
@@ -176,16 +220,32 @@ class ControllerNode:
         enable = self.state == ControllerState.RUNNING
         self._send(self.codec.encode_valve_command(u, enable=enable, fb_counter=self.pos_counter))
 
+    def _send_status(self) -> None:
+        self._send(self.codec.encode("CTRL_STATUS", {
+            "state": int(self.sup.state), "fault_code": int(self.sup.fault),
+            "overrun_count": self.result.overruns,
+            "rx_error_count": sum(self.result.rx_bad.values()),
+        }, saturate=True))
+
+    def _events(self) -> bool:
+        """Hand new transitions and warnings to ``event``; True if the state changed."""
+        sup = self.sup
+        nt, nw = len(sup.transitions), len(sup.warnings)
+        if nt == self._n_trans and nw == self._n_warn:
+            return False
+        if self.event is not None:
+            for tr in (*sup.transitions[self._n_trans:], *sup.warnings[self._n_warn:]):
+                self.event(str(tr))
+        changed = nt != self._n_trans
+        self._n_trans, self._n_warn = nt, nw
+        return changed
+
     def _send_slow(self, k: int, e_y: float) -> None:
-        """CTRL_STATUS and telemetry on their decimations."""
+        """CTRL_STATUS and telemetry on their decimations (CTRL_STATUS also on a change)."""
         p = self._periods
         enc = self.codec.encode
-        if k % p["CTRL_STATUS"] == 0:
-            self._send(enc("CTRL_STATUS", {
-                "state": int(self.state), "fault_code": int(self.fault),
-                "overrun_count": self.result.overruns,
-                "rx_error_count": sum(self.result.rx_bad.values()),
-            }, saturate=True))
+        if self._events() or k % p["CTRL_STATUS"] == 0:
+            self._send_status()
         if self.step is None:
             return
         sigma, th1, th2, th3 = self.step.controller.telemetry()
@@ -205,16 +265,23 @@ class ControllerNode:
     def _tick(self, k: int, late: float) -> None:
         t0 = self.clock()
         t = k * self.dt
-        age = t0 - min(self.t_pos, self.t_pres)
-        fresh = age <= self.opts.max_feedback_age_s
-        if self.step is None and fresh:
+        self._k = k
+        sup = self.sup
+        new_pos, new_pres = self._got_pos, self._got_pres
+        self._got_pos = self._got_pres = False
+        if not (new_pos and new_pres):
+            self.result.stale_ticks += 1
+        control = sup.tick(k, t, new_pos, new_pres, self.y, self.p1, self.p2, self.ps,
+                           self.result.overruns)
+        if control and self.step is None:
             self.step = ControlStep(
                 self.cfg, self.opts.controller, self.opts.gain_set, self.y, self.opts.trajectory,
                 realtime=self.opts.mode == "realtime",
             )
-            self.state = ControllerState.RUNNING
-        if fresh and self.step is not None:
-            self.state = ControllerState.RUNNING
+            bounds = getattr(self.step.controller, "bounds", None)
+            if bounds is not None:
+                sup.theta_bounds = (bounds.lower, bounds.upper)
+        if control and self.step is not None:
             repeat = self.pos_counter == self._used_counter
             self._used_counter = self.pos_counter
             p = (self.p1, self.p2, self.ps, self.pt)
@@ -225,12 +292,12 @@ class ControllerNode:
             else:
                 u = self.step(t, self.y, p, hold_adaptation=repeat)
             row = self.step.row
+            u_ok = sup.command(k, t, u, row[2] - row[1], row[13], row[14], row[15])
+            if u_ok != u:  # tripped on this tick's output: log what was sent
+                u = u_ok
+                row = (*row[:7], u, *row[8:])
         else:
-            self.result.stale_ticks += 1
-            if self.state == ControllerState.RUNNING:
-                self.state = ControllerState.SAFE
-                self.fault = FaultCode.RX_TIMEOUT
-            u = self.cfg.loop.safe_command
+            u = sup.safe_command
             nan = math.nan
             yd, vd, ad = self.step.reference(t)[:3] if self.step is not None else (nan,) * 3
             row = (t, yd, self.y, vd, nan, ad, nan, u, self.p1, self.p2, self.ps, self.pt,
@@ -239,7 +306,7 @@ class ControllerNode:
         self._send_command(u)
         self._send_slow(k, row[2] - row[1])
         compute = self.clock() - t0
-        self.writer.append((*row, late, compute, self.fb_age, float(self.state)))
+        self.writer.append((*row, late, compute, self.fb_age, float(sup.state), float(sup.fault)))
         self.result.ticks += 1
 
     # -- the two ways to run -----------------------------------------------------------------
@@ -249,11 +316,13 @@ class ControllerNode:
         while self.clock() < deadline:
             if self.peer is not None:
                 self.peer(self.clock())
-            msg = recv_foreign(self.bus, self.own_ids, 0.01)
+            try:
+                msg = recv_foreign(self.bus, self.own_ids, 0.01)
+            except BUS_ERRORS as exc:  # nothing has moved yet: a clear error
+                raise BusError(f"CAN receive failed before the start: {exc}") from exc
             if msg is not None:
                 self._take(self.rx.decode(msg), self.clock())
             if self.t_pos > -math.inf and self.t_pres > -math.inf:
-                self.state = ControllerState.READY
                 return
         raise BenchError(
             f"no valid POS_FB and PRES_FB within {self.opts.start_timeout_s:g} s: "
@@ -261,32 +330,62 @@ class ControllerNode:
         )
 
     def run(self) -> LoopResult:
-        """Run for the configured duration; the log is complete whatever ends the run."""
+        """Run for the configured duration; the log is complete whatever ends the run.
+
+        KeyboardInterrupt (SIGINT, and SIGTERM in `rac run`) is re-raised after the safe
+        stop; any other exception but a BenchError before the start is a FAULT (INTERNAL):
+        the run ends safely and returns, with the traceback in ``result.reason``.
+        """
         start = self.clock()
+        sup = self.sup
         try:
             if self.opts.mode == "lockstep":
                 self._run_lockstep()
             else:
                 self._run_realtime()
+            if self.result.reason == "completed":
+                sup.stop(self._k, self._k * self.dt, FaultCode.NONE, "run completed")
         except KeyboardInterrupt:
+            self.closing = True
             self.result.reason = "interrupted"
+            sup.stop(self._k, self._k * self.dt, FaultCode.OPERATOR_STOP, self.stop_message)
             raise
+        except BenchError:
+            self.closing = True
+            self.result.reason = "error"
+            raise
+        except Exception as exc:  # a bug must not leave the valve driven
+            self.closing = True
+            self.result.reason = "internal error: " + traceback.format_exc()
+            sup.trip(self._k, self._k * self.dt, FaultCode.INTERNAL,
+                     f"internal error: {type(exc).__name__}: {exc}")
         finally:
-            self.state = ControllerState.SAFE if self.fault == FaultCode.NONE else self.state
+            self.closing = True
             self._send_final()
+            self.result.ticks = len(self.writer.log)  # rows == ticks, whatever interrupted
             self.result.wall_s = self.clock() - start
             self.result.log_path = self.writer.close()
         return self.result
 
+    stop_message = "interrupted (SIGINT)"  # `rac run` sets the signal's name
+
     def _send_final(self) -> None:
-        """The safe command and a last status frame, whatever ended the run."""
+        """The safe command (enable off) and a last CTRL_STATUS, whatever ended the run."""
+        sup = self.sup
+        t = self._k * self.dt
+        if sup.state not in (ControllerState.FAULT, ControllerState.SAFE,
+                             ControllerState.STOPPING):
+            sup.stop(self._k, t, FaultCode.NONE, "run ended")
         try:
-            self.state = ControllerState.SAFE if self.state != ControllerState.FAULT else self.state
-            self._send(self.codec.encode_valve_command(self.cfg.loop.safe_command, enable=False,
+            self.u = sup.safe_command
+            self._send(self.codec.encode_valve_command(sup.safe_command, enable=False,
                                                        fb_counter=self.pos_counter))
-            self._send_slow(0, math.nan)
-        except can.CanError:
-            pass
+            sup.stopped(self._k, t)
+            self._events()
+            self._send_status()
+        except Exception as exc:
+            if self.event is not None:
+                self.event(f"final safe command or status not sent: {exc!r}")
 
     def _run_realtime(self) -> None:
         self._wait_first_feedback()
@@ -325,8 +424,8 @@ class ControllerNode:
             self._phase_lock(rate)
             self._send(self.codec.encode_valve_command(
                 self.cfg.loop.safe_command, enable=False, fb_counter=self.pos_counter))
-        rate.tick -= round(self.opts.lock_in_s / self.dt)
-        rate.start += self.opts.lock_in_s
+        rate.start = rate.deadline()  # the next deadline is control tick 0
+        rate.tick = 0
         rate.overruns = 0
 
     def _new_sample(self) -> bool:
@@ -338,7 +437,7 @@ class ControllerNode:
         on the old one; the command would otherwise act a tick later than predicted."""
         decode = self.rx.decode
         while (left := until - self.clock()) > 0.0:
-            msg = recv_foreign(self.bus, self.own_ids, left)
+            msg = self._recv(left)
             if msg is None:
                 return
             if self.trace is not None:
@@ -390,9 +489,16 @@ class ControllerNode:
                     next_status += self.opts.status_period_s
                     self.status(self.status_line())
                 continue
-            msg = recv_foreign(self.bus, self.own_ids, timeout)
-            if msg is None:
-                raise BenchError(f"lockstep: no frame from the simulator for {timeout:g} s")
+            msg = self._recv(timeout)
+            if msg is None:  # a bus error (FAULT), or the simulator is gone (SAFE): no clock
+                t = self._k * self.dt
+                self.sup.apply_pending(self._k, t)
+                self.sup.trip(self._k, t, FaultCode.RX_TIMEOUT,
+                              f"lockstep: no frame from the simulator for {timeout:g} s",
+                              latch=False)
+                self.result.reason = self.sup.message
+                self._events()
+                return
             if self.trace is not None:
                 self.trace(msg)
             r = self.rx.decode(msg)
@@ -408,11 +514,17 @@ class ControllerNode:
 
     def status_line(self) -> str:
         r = self.result
+        sup = self.sup
+        why = f"  [{sup.fault.name}] {sup.message}" if sup.fault else ""
         return (
-            f"t {self.result.ticks * self.dt:7.2f} s  {self.state.name:<8} y {1e3 * self.y:8.3f} mm"
+            f"t {self.result.ticks * self.dt:7.2f} s  {sup.state.name:<8} y {1e3 * self.y:8.3f} mm"
             f"  p1 {self.p1 / 1e5:6.1f} p2 {self.p2 / 1e5:6.1f} bar  u {self.u:+6.2f} V"
-            f"  overruns {r.overruns}  rx bad {sum(r.rx_bad.values())}"
+            f"  overruns {r.overruns}  rx bad {sum(r.rx_bad.values())}{why}"
         )
+
+    def transitions(self) -> list[str]:
+        """Every supervisor transition and warning of the run, in order, as text."""
+        return [str(tr) for tr in sorted((*self.sup.transitions, *self.sup.warnings))]
 
 
 def _finite(x: float) -> float:

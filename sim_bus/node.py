@@ -22,6 +22,16 @@ the DBC has the CONTROLLER send to the SIMULATOR, and only with status ``OK`` fr
 ``Receiver`` (CRC, counter, length, range); the node's own IDs (udp_multicast echoes) are
 dropped. ``enable = 0`` and ``mode`` FAILSAFE put the spool to its fail-safe position, HOLD to
 null: both 0 V here (the plant's valve has no fail-safe offset).
+
+VALVE_CMD source rule (one controller, one alive-counter stream): a command is accepted only if
+its counter continues the last *accepted* command (delta 1..E2EMaxDeltaCounter), so a second
+sender on the same ID (``sim_bus.faults`` "rogue") is rejected as COUNTER_REPEAT/JUMP while the
+controller's frames keep acting. After a real loss the node resynchronises on a new stream only
+when the codec's Receiver sees it continue itself (status OK) after ``RESYNC_AFTER`` counter
+rejections in a row. Limit: a second stream running 1..max-delta counts just ahead of the
+controller's, or one sending while the controller is silent, cannot be told apart by counters.
+
+``faults``: an optional ``sim_bus.faults.FaultInjector`` between the node and its bus.
 """
 
 from __future__ import annotations
@@ -36,7 +46,8 @@ import can
 
 from bench.bus import drain, recv_foreign
 from bench.rate import FixedRate
-from dbc.codec import Codec, PlantModel, SensorStatus, SimMode, Status, ValveMode
+from dbc.codec import Codec, Decoded, PlantModel, SensorStatus, SimMode, Status, ValveMode
+from sim_bus.faults import FaultInjector
 from sim_bus.plant import Plant
 
 Mode = Literal["realtime", "lockstep"]
@@ -46,6 +57,7 @@ CONTROLLER = "CONTROLLER"
 NULL_COMMAND = 0.0  # HOLD: spool to null [V]
 FAILSAFE_COMMAND = 0.0  # enable = 0 or FAILSAFE: the fail-safe spool position [V]
 POLL_S = 0.05  # lockstep: longest blocking receive, so a stop request is seen this fast [s]
+RESYNC_AFTER = 2  # VALVE_CMD counter rejections in a row before a new stream may take over
 
 #: Which SIM_STATUS fault flag a changed parameter raises (exact names, or prefixes ending
 #: in "." or "_").
@@ -59,6 +71,9 @@ FAULT_FLAGS: tuple[tuple[str, tuple[str, ...]], ...] = (
     ("fault_valve", ("valve.", "eta")),
     ("fault_bus", ()),
 )
+
+
+_COUNTER_CHECKED = frozenset({Status.OK, Status.COUNTER_REPEAT, Status.COUNTER_JUMP})
 
 
 def fault_flag(name: str) -> str | None:
@@ -95,6 +110,7 @@ class SimNode:
         sleep: Callable[[float], None] = time.sleep,
         spin_s: float = 200e-6,
         plant_model: PlantModel | None = None,
+        faults: FaultInjector | None = None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
@@ -149,6 +165,13 @@ class SimNode:
         params = getattr(plant, "params", None)
         self._initial_params = params
         self._changed: dict[str, float] = {}
+        self._param_flags: set[str | None] = set()
+        valve = codec.frame("VALVE_CMD")
+        self._valve_id = valve.frame_id
+        self._cmd_max_delta = valve.max_delta
+        self._cmd_limits = valve.limits
+        self._cmd_counter = -1  # alive counter of the last accepted VALVE_CMD (-1: none yet)
+        self._cmd_rejected_in_row = 0
 
         self.k = 0  # ticks stepped; the sample being published is k
         self.command = 0.0  # valve command applied over the last step [V]
@@ -176,6 +199,9 @@ class SimNode:
         self.tx_errors = 0
         self._rate_snapshot = (clock(), 0, 0)
         self._rates = (0.0, 0.0)
+        self.faults = faults
+        if faults is not None:
+            faults.bind(self)
 
     # -- counters and status -----------------------------------------------------------------
     @property
@@ -217,6 +243,8 @@ class SimNode:
         }
         for status, n in sorted(self.commands_rejected.items()):
             out[f"rejected_{status.name}"] = n
+        if self.faults is not None:
+            out.update(self.faults.stats())
         return out
 
     def status_line(self) -> str:
@@ -228,6 +256,7 @@ class SimNode:
             f"p2 {p2 * 1e-5:6.2f} bar  u {self.command:+7.3f} V  tx {tx:5.0f} Hz  "
             f"rx {rx:5.0f} Hz  rej {self.commands_rejected_total}  wd {self.watchdog_trips}  "
             f"ovr {self.overruns}  resend {self.resends}"
+            + (f"  faults {','.join(self.faults.active()) or '-'}" if self.faults else "")
         )
 
     # -- runtime parameter changes ------------------------------------------------------------
@@ -246,9 +275,10 @@ class SimNode:
             self._changed.pop(name, None)
         else:
             self._changed[name] = value
-        flags = {fault_flag(n) for n in self._changed}
+        self._param_flags = flags = {fault_flag(n) for n in self._changed}
+        extra = self.faults.flags if self.faults is not None else frozenset()
         for flag, _ in FAULT_FLAGS:
-            self._status[flag] = int(flag in flags)
+            self._status[flag] = int(flag in flags or flag in extra)
 
     @property
     def changed_params(self) -> dict[str, float]:
@@ -268,8 +298,9 @@ class SimNode:
             return False
         r = self._rx.decode(msg)
         if r.name == "VALVE_CMD":
-            if r.status is not Status.OK:
-                self.commands_rejected[r.status] = self.commands_rejected.get(r.status, 0) + 1
+            status = self._command_status(r)
+            if status is not Status.OK:
+                self.commands_rejected[status] = self.commands_rejected.get(status, 0) + 1
                 return False
             s = r.signals
             fb = int(s["fb_counter"])
@@ -298,8 +329,35 @@ class SimNode:
             self.frames_ignored += 1  # an accepted ID that does not decode (e.g. 29-bit)
         return False
 
+    def _command_status(self, r: Decoded) -> Status:
+        """The source rule on a decoded VALVE_CMD (module docstring); OK to use it."""
+        status = r.status
+        if status not in _COUNTER_CHECKED:
+            return status  # CRC, length, range or finiteness: the codec's verdict
+        last = self._cmd_counter
+        if last >= 0:
+            delta = (r.counter - last) % 16
+            if not 1 <= delta <= self._cmd_max_delta:
+                if status is not Status.OK or self._cmd_rejected_in_row < RESYNC_AFTER:
+                    self._cmd_rejected_in_row += 1
+                    return Status.COUNTER_REPEAT if delta == 0 else Status.COUNTER_JUMP
+            elif status is not Status.OK:  # continues our stream after a foreign frame
+                for key, lo, hi in self._cmd_limits:  # the codec skipped its range check
+                    if not lo <= r.signals[key] <= hi:
+                        return Status.OUT_OF_RANGE
+        self._cmd_counter = r.counter
+        self._cmd_rejected_in_row = 0
+        return Status.OK
+
     # -- sending --------------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:
+        if self.faults is not None:
+            self.faults.send(msg)
+        else:
+            self._transmit(msg)
+
+    def _transmit(self, msg: can.Message) -> None:
+        """Put one frame on the bus (the fault injector's way out too)."""
         try:
             self.bus.send(msg)
         except can.CanError:
@@ -320,7 +378,13 @@ class SimNode:
         """Tick k's frames: SIM_STATUS and the tank on their decimation, POS_FB, PRES_FB."""
         k = self.k
         y, p1, p2, ps, pt = fb
+        faults = self.faults
+        if faults is not None:
+            faults.publish(k)
         if k % self._status_every == 0:
+            if faults is not None:
+                for flag, _ in FAULT_FLAGS:
+                    self._status[flag] = int(flag in self._param_flags or flag in faults.flags)
             self._status["sim_time"] = k * self.dt
             self._send(self.codec.encode("SIM_STATUS", self._status, saturate=True))
         if k % self._tank_every == 0:
@@ -337,10 +401,14 @@ class SimNode:
     # -- the plant ------------------------------------------------------------------------
     def _sample(self) -> tuple[float, float, float, float, float]:
         """Measure sample k into the ring; the feedback to publish (delay_ticks old)."""
+        faults = self.faults
+        if faults is not None:
+            faults.update(self.k)
         with self._lock:
             m = self.plant.measure()
         self._ring.append(m)
-        self.feedback = self._ring[0]
+        fb = self._ring[0]
+        self.feedback = fb if faults is None else faults.feedback(fb)
         return self.feedback
 
     def _advance(self, u: float) -> None:
@@ -374,10 +442,12 @@ class SimNode:
         """
         fb = self._sample()
         self._send_tick(fb)
+        if self.crashed:
+            return False
         clock = self._clock
         deadline = clock() + self.resend_s
         while True:
-            if stop is not None and stop():
+            if (stop is not None and stop()) or self.crashed:
                 return False
             remaining = deadline - clock()
             if remaining <= 0.0:
@@ -392,6 +462,11 @@ class SimNode:
         return True
 
     # -- running --------------------------------------------------------------------------
+    @property
+    def crashed(self) -> bool:
+        """True once a ``stop`` fault has made the node go silent (``run`` returns "crashed")."""
+        return self.faults is not None and self.faults.crashed
+
     def stop(self) -> None:
         """Ask ``run`` to return at the next tick (thread-safe)."""
         self._stop.set()
@@ -399,7 +474,8 @@ class SimNode:
     def run(self, duration_s: float | None = None, max_ticks: int | None = None,
             stop_event: threading.Event | None = None) -> str:
         """Run until ``duration_s`` of simulated time or ``max_ticks``, ``stop()``,
-        ``stop_event`` or Ctrl-C; returns why: "done", "stopped" or "interrupted"."""
+        ``stop_event`` or Ctrl-C; returns why: "done", "stopped", "interrupted" or "crashed"
+        (an injected ``stop`` fault)."""
         limit = max_ticks
         if duration_s is not None:
             n = round(duration_s / self.dt)
@@ -414,6 +490,8 @@ class SimNode:
                 while (limit is None or self.k < limit) and not stopped():
                     if not self.lockstep_tick(stopped):
                         break
+                    if self.crashed:
+                        break
             else:
                 rate = FixedRate(self.dt, clock=self._clock, sleep=self._sleep,
                                  spin_s=self._spin_s)
@@ -423,6 +501,10 @@ class SimNode:
                     self.realtime_tick(clock())
                     self.overruns = rate.overruns
                     self.max_lateness = rate.max_lateness
+                    if self.crashed:
+                        break
         except KeyboardInterrupt:
             return "interrupted"
+        if self.crashed:
+            return "crashed"
         return "stopped" if stopped() else "done"

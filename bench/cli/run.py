@@ -1,4 +1,10 @@
-"""`rac run`: the 1 kHz controller over CAN, against the bench (can0) or a simulator."""
+"""`rac run`: the 1 kHz controller over CAN, against the bench (can0) or a simulator.
+
+Exit codes (docs/safety.md): 0 the run completed (or stopped safely at its end), 2 an error
+before anything moved (config, bus, no feedback), 4 the run ended in FAULT, 5 it ended early
+in SAFE (stale feedback, the lockstep simulator gone), 130 SIGINT, 143 SIGTERM. Every way
+out sends the safe command with enable off and a final CTRL_STATUS, and closes the log.
+"""
 
 from __future__ import annotations
 
@@ -18,6 +24,7 @@ from bench.loop import MODES, ControllerNode, LoopOptions, print_status
 from bench.report import report
 from bench.rt import NoGc, describe, setup_realtime
 from bench.trace import CanTrace
+from dbc.codec import ControllerState, FaultCode
 from rac_core.trajectory import TRAJECTORIES
 
 
@@ -40,14 +47,36 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-EXIT_OK, EXIT_ERROR, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 130, 143
+EXIT_OK, EXIT_ERROR, EXIT_FAULT, EXIT_SAFE, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 4, 5, 130, 143
 _signalled: list[int] = []
+_node: list[ControllerNode] = []
 
 
 def _terminate(signum: int, frame: object) -> None:
-    """SIGTERM takes the same path as Ctrl-C: safe command, final status, complete log."""
+    """SIGINT and SIGTERM: safe command, final status, complete log. Only the first signal
+    interrupts, and none once the final sequence has started (it must run to its end)."""
+    first = not _signalled
     _signalled.append(signum)
-    raise KeyboardInterrupt
+    if first and not (_node and _node[0].closing):
+        if _node:
+            _node[0].stop_message = f"stopped by {signal.Signals(signum).name}"
+        raise KeyboardInterrupt
+
+
+def print_event(line: str) -> None:
+    """A supervisor transition or warning, on its own line of stderr."""
+    sys.stderr.write(("\n" if sys.stderr.isatty() else "") + "supervisor: " + line + "\n")
+    sys.stderr.flush()
+
+
+def exit_code(node: ControllerNode) -> int:
+    """How a run that was not signalled ended: FAULT 4, SAFE on a detection 5, else 0."""
+    sup = node.sup
+    if sup.state is ControllerState.FAULT:
+        return EXIT_FAULT
+    if sup.fault not in (FaultCode.NONE, FaultCode.OPERATOR_STOP):
+        return EXIT_SAFE
+    return EXIT_OK
 
 
 def run(args: argparse.Namespace) -> int:
@@ -58,15 +87,18 @@ def run(args: argparse.Namespace) -> int:
     if args.mode == "realtime" and not args.no_rt:
         print("real-time set-up: " + describe(setup_realtime(args.rt_priority, tuple(args.cpu))),
               file=sys.stderr)
-    signal.signal(signal.SIGTERM, _terminate)
     bus = open_bus(bus_settings(cfg, args))
     trace = CanTrace(args.trace) if args.trace else None
     node = ControllerNode(bus, cfg, opts, args.log, status=print_status,
-                          trace=trace.record if trace else None)
+                          trace=trace.record if trace else None, event=print_event)
+    _node[:] = [node]
+    _signalled.clear()
+    old = {sig: signal.signal(sig, _terminate) for sig in (signal.SIGTERM, signal.SIGINT)}
     code = 0
     try:
         with NoGc():
             result = node.run()
+        code = exit_code(node)
     except KeyboardInterrupt:
         result = node.result
         code = EXIT_SIGTERM if signal.SIGTERM in _signalled else EXIT_SIGINT
@@ -74,13 +106,19 @@ def run(args: argparse.Namespace) -> int:
         result, code = node.result, EXIT_ERROR
         raise
     finally:
+        for sig, handler in old.items():  # the report after the run stays interruptible
+            signal.signal(sig, handler)
         with contextlib.suppress(Exception):
             bus.shutdown()
         if trace is not None:
             trace.close()
         write_meta(Path(args.log), cfg, opts, node)
     print(file=sys.stderr)
-    print(f"{result.reason}: {result.ticks} ticks, {result.overruns} overruns, "
+    if result.reason.startswith("internal error"):
+        print(result.reason, file=sys.stderr)
+        result.reason = "internal error"
+    print(f"{node.sup.state.name} ({node.sup.fault.name}: {node.sup.message or '-'}); "
+          f"{result.reason}: {result.ticks} ticks, {result.overruns} overruns, "
           f"{result.stale_ticks} ticks without fresh feedback, rx errors {result.rx_bad or 0}"
           f" -> {args.log}")
     if not args.no_report and result.ticks > 0:
@@ -102,6 +140,9 @@ def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=No
             "duration_s": opts.duration_s, "config": cfg.source, "ticks": r.ticks,
             "overruns": r.overruns, "stale_ticks": r.stale_ticks, "rx_ok": r.rx_ok,
             "rx_bad": r.rx_bad, "wall_time_s": r.wall_s, "reason": r.reason,
+            "tx_errors": r.tx_errors, "final_state": node.sup.state.name,
+            "fault": node.sup.fault.name, "fault_message": node.sup.message,
+            "transitions": node.transitions(),
             "real_time_factor": (r.ticks * cfg.loop.dt / r.wall_s) if r.wall_s > 0 else None,
         },
     }

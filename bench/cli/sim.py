@@ -16,11 +16,13 @@ from bench.cli.common import add_config_arg
 from bench.config import PLANT_KINDS, BusConfig, load_config
 from bench.errors import ConfigError
 from dbc.codec import Codec
+from sim_bus.faults import FAULT_NAMES, FaultInjector, FaultSpec, FaultSpecError, parse_fault
 from sim_bus.node import MODES, SimNode
 from sim_bus.plant import make_plant
 
 STATUS_PERIOD_TTY_S = 0.2  # the '\r' status line on a terminal (~5 Hz)
 STATUS_PERIOD_LOG_S = 5.0  # one full line every so often when stderr is a file or a pipe
+EXIT_CRASHED = 3  # an injected `stop` fault ended the run (the simulator went silent)
 
 
 def _seconds(minimum: float, strict: bool) -> Any:
@@ -55,7 +57,20 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="feedback reports the measurement this long ago (whole ticks)")
     p.add_argument("--watchdog", type=_seconds(0.0, True), default=0.05, metavar="S",
                    help="realtime: no valid command for this long drives the valve to 0 V")
+    p.add_argument("--fault", dest="faults", action="append", type=fault_arg, default=[],
+                   metavar="NAME[:KEY=VALUE,...]",
+                   help=f"inject a fault (repeatable; docs/faults.md): {', '.join(FAULT_NAMES)}; "
+                   "every fault takes at=S and duration=S, e.g. drop:p=0.05 or "
+                   "freeze:sensor=position,at=2.0")
     p.set_defaults(func=run)
+
+
+def fault_arg(text: str) -> FaultSpec:
+    """argparse type of --fault: a FaultSpec, or an error naming the fault or parameter."""
+    try:
+        return parse_fault(text)
+    except FaultSpecError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def bus_mapping(bus: BusConfig, interface: str | None, channel: str | None) -> dict[str, Any]:
@@ -134,17 +149,29 @@ def run(args: argparse.Namespace) -> int:
         mapping = bus_mapping(cfg.bus, args.interface, args.channel)
         bus = open_bus(mapping)
         where = resolve(mapping)
+        rogue_bus = None
         try:
+            faults = None
+            if args.faults:
+                if any(f.name == "rogue" for f in args.faults):
+                    rogue_bus = open_bus(mapping)  # a second sender: its own handle
+                faults = FaultInjector(args.faults, seed=args.seed, rogue_bus=rogue_bus)
             try:
                 node = SimNode(bus, plant, codec, mode=args.mode, dt=cfg.loop.dt,
-                               sensor_delay_s=args.sensor_delay, valve_watchdog_s=args.watchdog)
-            except ValueError as exc:
+                               sensor_delay_s=args.sensor_delay, valve_watchdog_s=args.watchdog,
+                               faults=faults)
+            except ValueError as exc:  # FaultSpecError too (e.g. an id the DBC defines)
                 raise ConfigError(str(exc)) from exc
+            if faults is not None:
+                print("rac sim: faults " + "; ".join(_describe(f) for f in faults.specs),
+                      file=sys.stderr, flush=True)
             print(f"rac sim: {args.plant} plant, {args.mode}, {where.interface} {where.channel}, "
                   f"dt {cfg.loop.dt * 1e3:g} ms; Ctrl-C to stop", file=sys.stderr, flush=True)
             with status_printer(node, sys.stderr):
                 reason = node.run(duration_s=args.duration, stop_event=stop)
         finally:
+            if rogue_bus is not None:
+                rogue_bus.shutdown()
             bus.shutdown()
     s = node.stats()
     print(f"rac sim: {reason}; {node.status_line()}", file=sys.stderr)
@@ -153,4 +180,13 @@ def run(args: argparse.Namespace) -> int:
           f"{s['frames_ignored']}, watchdog trips {s['watchdog_trips']}, overruns "
           f"{s['overruns']}, resends {s['resends']}, tx errors {s['tx_errors']}",
           file=sys.stderr)
-    return 0
+    if node.faults is not None:
+        counts = ", ".join(f"{k} {v}" for k, v in node.faults.stats().items())
+        print(f"rac sim: faults: {counts}", file=sys.stderr)
+    return EXIT_CRASHED if reason == "crashed" else 0
+
+
+def _describe(f: FaultSpec) -> str:
+    params = ",".join(f"{k}=0x{v:03X}" if k == "id" else f"{k}={v}" for k, v in f.params.items())
+    end = "" if math.isinf(f.duration) else f" for {f.duration:g} s"
+    return f"{f.name}({params}) at {f.at:g} s{end}"

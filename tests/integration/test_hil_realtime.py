@@ -1,10 +1,13 @@
 """`rac sim` and `rac run` as separate processes in real time, 10 s over udp_multicast.
 
 Loose bounds only (the machines are shared and noisy): both run to the end, overruns are
-counted and reported, and the loop tracks within 50 um. Tracking is only judged when the two
-processes could keep their 1 kHz: with more than 2% overruns on either side the test says so
-and skips that one assertion instead of failing on a slow day (timing goals live in
-benchmarks/bench_loop.py).
+counted and reported, and the loop tracks within 50 um. Tracking is only judged when the
+machine kept the timing the loop is built for: at most 2% overruns on either side and, for
+the RAC, at most 1% late ticks (a tick whose command misses the simulator's next sample
+instant; the RAC tolerates about that many, the PID far more: benchmarks/delay_study.py).
+Otherwise, and when the supervisor stops the run for an overrun burst or stale feedback
+(docs/safety.md), the test says so and skips the tracking judgement instead of failing on a
+slow day (timing goals live in benchmarks/bench_loop.py).
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ from __future__ import annotations
 import json
 import re
 
+import numpy as np
 import pytest
 from hil import sim_and_run
 
@@ -24,17 +28,17 @@ BUS = ["--interface", "udp_multicast"]
 DURATION = 10.0
 
 
-def test_realtime_run_over_the_bus(tmp_path) -> None:
+@pytest.mark.parametrize("controller", ["rac", "pid"])
+def test_realtime_run_over_the_bus(tmp_path, controller) -> None:
     log_dir = tmp_path / "rt"
     done = sim_and_run(
         [*BUS, "--mode", "realtime", "--plant", "control"],
-        [*BUS, "--mode", "realtime", "--gains", "control", "--duration", str(DURATION),
-         "--log", str(log_dir), "--no-report"],
+        [*BUS, "--mode", "realtime", "--gains", "control", "--controller", controller,
+         "--duration", str(DURATION), "--log", str(log_dir), "--no-report"],
         tmp_path,
         timeout=120.0,
     )
-    assert done.returncode == 0, done.stdout + done.stderr
-    assert "sim-exit 0" in done.stdout
+    assert "sim-exit 0" in done.stdout, done.stdout + done.stderr
     meta = json.loads((log_dir / "meta.json").read_text())["extra"]
     n = round(DURATION * 1000)
     # it runs to the end: every tick either ran or was counted as an overrun
@@ -42,13 +46,25 @@ def test_realtime_run_over_the_bus(tmp_path) -> None:
     assert f"{meta['overruns']} overruns" in done.stdout  # reported
     log = read_csv(log_dir / "log.csv")
     assert len(log) == meta["ticks"]
-    sim_err = (tmp_path / "sim.err")
-    sim_overruns = _sim_overruns(done.stderr + (sim_err.read_text() if sim_err.exists() else ""))
-    if meta["overruns"] > 0.02 * n or (sim_overruns or 0) > 0.02 * n:
-        pytest.skip(f"machine could not hold 1 kHz (controller {meta['overruns']}, simulator "
-                    f"{sim_overruns} overruns of {n}); tracking not judged")
-    s = summary(log)
-    assert s["rms_error_second_half_um"] <= 50.0
+    sim_err = tmp_path / "sim.err"
+    sim_overruns = _sim_overruns(sim_err.read_text() if sim_err.exists() else "") or 0
+    timing = (f"controller {meta['overruns']}, simulator {sim_overruns} overruns of {n}, "
+              f"{100 * _late_fraction(log):.1f}% late ticks")
+    if done.returncode in (4, 5) and meta.get("fault") in ("OVERRUN", "RX_TIMEOUT"):
+        pytest.skip(f"machine could not hold 1 kHz ({timing}): the supervisor stopped the run "
+                    f"({meta['fault']}: {meta.get('fault_message')}), as it must")
+    assert done.returncode == 0, done.stdout + done.stderr
+    # the PID hardly notices late ticks (delay study: 0.8 um at 20%); the RAC does
+    late_limit = 0.01 if controller == "rac" else 1.0
+    if meta["overruns"] > 0.02 * n or sim_overruns > 0.02 * n or _late_fraction(log) > late_limit:
+        pytest.skip(f"machine could not hold 1 kHz ({timing}); tracking not judged")
+    assert summary(log)["rms_error_second_half_um"] <= 50.0, timing
+
+
+def _late_fraction(log) -> float:
+    """Ticks whose command went out too late for the simulator's next sample instant."""
+    sent_after_sample = log["fb_age_s"] + log["compute_s"]
+    return float(np.mean(~(sent_after_sample < 0.9e-3)))
 
 
 def _sim_overruns(text: str) -> int | None:

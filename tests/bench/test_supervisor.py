@@ -1,0 +1,452 @@
+"""The supervisor: each detection reaches its documented state within its bound (docs/safety.md).
+
+Unit tests feed the state machine ticks directly; the node tests run the real loop
+(``ControllerNode``) in virtual time on python-can's in-process ``virtual`` bus against a
+scripted feedback sender built on the codec, with a third bus object recording every frame.
+"""
+
+from __future__ import annotations
+
+import math
+import uuid
+from typing import Any
+
+import can
+import pytest
+
+from bench.cli.run import EXIT_FAULT, EXIT_OK, EXIT_SAFE, exit_code
+from bench.config import load_config
+from bench.logfile import read_csv
+from bench.loop import ControllerNode, LoopOptions
+from bench.rate import VirtualClock
+from bench.supervisor import Supervisor, SupervisorConfig
+from dbc.codec import Codec, ControllerState, FaultCode, Status
+
+S, F = ControllerState, FaultCode
+CFG = SupervisorConfig()
+SAFE_U = -0.25  # a non-zero safe command, to tell it from a computed one
+Y, P1, P2, PS = 0.0, 35e5, 35e5, 70e5
+
+
+def running(cfg: SupervisorConfig = CFG) -> Supervisor:
+    sup = Supervisor(cfg, SAFE_U)
+    assert sup.tick(0, 0.0, True, True, Y, P1, P2, PS)
+    assert sup.state is S.RUNNING
+    return sup
+
+
+def feed(sup: Supervisor, k0: int, n: int, **kw: Any) -> list[bool]:
+    """n ticks from k0 with fresh, plausible feedback unless kw overrides it."""
+    args = {"new_pos": True, "new_pres": True, "y": Y, "p1": P1, "p2": P2, "ps": PS,
+            "overruns": 0} | kw
+    return [sup.tick(k, k * 1e-3, **args) for k in range(k0, k0 + n)]
+
+
+def test_start_walks_init_ready_armed_running_in_one_tick_when_auto_armed() -> None:
+    sup = Supervisor(CFG, SAFE_U)
+    assert not sup.tick(0, 0.0, False, False, math.nan, math.nan, math.nan, math.nan)
+    assert sup.state is S.INIT and sup.transitions == []
+    assert not sup.tick(1, 1e-3, True, False, Y, math.nan, math.nan, math.nan)  # no PRES_FB yet
+    assert sup.tick(2, 2e-3, False, True, Y, P1, P2, PS)
+    assert [(tr.frm, tr.to) for tr in sup.transitions] == [
+        (S.INIT, S.READY), (S.READY, S.ARMED), (S.ARMED, S.RUNNING)]
+    assert all(tr.tick == 2 and tr.fault is F.NONE for tr in sup.transitions)
+    assert sup.command(3, 3e-3, 1.5, 0.0) == 1.5
+
+
+def test_without_auto_arm_the_operator_arms() -> None:
+    sup = Supervisor(SupervisorConfig(auto_arm=False), SAFE_U)
+    assert feed(sup, 0, 3) == [False] * 3 and sup.state is S.READY
+    assert sup.command(3, 3e-3, 1.5, 0.0) == SAFE_U  # not RUNNING: the safe command
+    assert sup.arm(3, 3e-3) and sup.state is S.ARMED
+    assert feed(sup, 4, 1) == [True] and sup.state is S.RUNNING
+    assert not sup.arm(5, 5e-3)
+
+
+def test_stale_feedback_gives_safe_within_stale_ticks_and_is_not_latched() -> None:
+    sup = running()
+    n = CFG.stale_ticks
+    ok = feed(sup, 1, n, new_pos=False)  # POS_FB stops after tick 0
+    assert ok == [True] * (n - 1) + [False]  # SAFE on the n-th tick without a new frame
+    assert sup.state is S.SAFE and sup.fault is F.RX_TIMEOUT and "POS_FB" in sup.message
+    tr = sup.transitions[-1]
+    assert (tr.tick, tr.frm, tr.to, tr.fault) == (n, S.RUNNING, S.SAFE, F.RX_TIMEOUT)
+    assert sup.command(n + 1, 0.0, 2.0, 0.0) == SAFE_U
+    assert feed(sup, n + 1, 5) == [False] * 5 and sup.state is S.SAFE  # stays stopped
+    assert sup.rearm(n + 6, 0.0) and sup.state is S.READY  # a SAFE needs no reset()
+
+
+def test_stale_pressure_feedback_too() -> None:
+    sup = running()
+    feed(sup, 1, CFG.stale_ticks, new_pres=False)
+    assert sup.state is S.SAFE and "PRES_FB" in sup.message
+
+
+@pytest.mark.parametrize(("status", "name"), [(Status.CRC_ERROR, "POS_FB"),
+                                              (Status.COUNTER_REPEAT, "PRES_FB"),
+                                              (Status.COUNTER_JUMP, "POS_FB"),
+                                              (Status.WRONG_LENGTH, "PRES_FB")])
+def test_an_e2e_burst_latches_fault_at_the_next_tick(status: Status, name: str) -> None:
+    sup = running()
+    for i in range(CFG.e2e_burst - 1):  # one fewer than the burst: still running
+        sup.frame_error(status, name, 1 + i)
+    assert feed(sup, 1, 1) == [True]
+    sup.frame_error(status, name, 2)
+    assert feed(sup, 2, 1) == [False]
+    assert sup.state is S.FAULT and sup.fault is F.E2E_ERROR and status.name in sup.message
+
+
+def test_e2e_errors_spread_beyond_the_window_do_not_trip() -> None:
+    sup = running()
+    w = CFG.e2e_window_ticks // (CFG.e2e_burst - 1) + 1  # burst n spans (n-1)*w >= window
+    for i in range(3 * CFG.e2e_burst):
+        sup.frame_error(Status.CRC_ERROR, "POS_FB", i * w)
+        feed(sup, i * w, 1)
+    assert sup.state is S.RUNNING and sup.e2e_errors == 3 * CFG.e2e_burst
+
+
+def test_unknown_ids_are_not_e2e_errors() -> None:
+    sup = running()
+    for k in range(50):
+        sup.frame_error(Status.UNKNOWN_ID, "", k)
+    assert feed(sup, 1, 1) == [True]
+
+
+@pytest.mark.parametrize(("status", "code"), [(Status.OUT_OF_RANGE, F.SENSOR_FAULT),
+                                              (Status.NOT_FINITE, F.NOT_FINITE)])
+def test_a_feedback_value_out_of_range_or_not_finite_latches_fault(status, code) -> None:
+    sup = running()
+    sup.frame_error(status, "PRES_FB", 1)
+    assert feed(sup, 1, 1) == [False] and sup.state is S.FAULT and sup.fault is code
+
+
+def test_a_sensor_reporting_a_bad_status_latches_fault() -> None:
+    sup = running()
+    sup.sensor_status("POS_FB", 3)
+    assert feed(sup, 1, 1) == [False] and sup.fault is F.SENSOR_FAULT
+
+
+@pytest.mark.parametrize(("kw", "code"), [
+    ({"y": 0.1501}, F.POSITION_LIMIT), ({"y": -0.16}, F.POSITION_LIMIT),
+    ({"y": math.nan}, F.NOT_FINITE), ({"p1": 260e5}, F.PRESSURE_LIMIT),
+    ({"p2": -1e5}, F.PRESSURE_LIMIT), ({"ps": math.inf}, F.PRESSURE_LIMIT),
+    ({"ps": math.nan}, F.NOT_FINITE),
+])
+def test_values_beyond_the_limits_latch_fault_on_the_same_tick(kw: dict, code: FaultCode) -> None:
+    sup = running()
+    assert feed(sup, 1, 1, **kw) == [False]
+    assert sup.state is S.FAULT and sup.fault is code and sup.transitions[-1].tick == 1
+
+
+def test_a_non_finite_controller_output_gives_the_safe_command_and_fault() -> None:
+    sup = running()
+    assert sup.command(1, 1e-3, math.nan, 0.0) == SAFE_U
+    assert sup.state is S.FAULT and sup.fault is F.NOT_FINITE
+
+
+def test_tracking_error_beyond_the_limit_for_tracking_ticks_latches_fault() -> None:
+    sup = running()
+    e = 1.5 * CFG.tracking_limit
+    out = [sup.command(k, 0.0, 1.0, e) for k in range(1, CFG.tracking_ticks + 1)]
+    assert out == [1.0] * (CFG.tracking_ticks - 1) + [SAFE_U]
+    assert sup.state is S.FAULT and sup.fault is F.POSITION_LIMIT and "tracking" in sup.message
+
+
+def test_a_tracking_error_that_comes_and_goes_does_not_trip() -> None:
+    sup = running()
+    for k in range(100):
+        sup.command(k, 0.0, 1.0, 0.02 if k % CFG.tracking_ticks else 0.0)
+    assert sup.state is S.RUNNING
+
+
+def test_an_overrun_burst_latches_fault() -> None:
+    sup = running()
+    feed(sup, 1, 1, overruns=CFG.overrun_burst - 1)
+    assert sup.state is S.RUNNING
+    feed(sup, 2, 1, overruns=CFG.overrun_burst)
+    assert sup.state is S.FAULT and sup.fault is F.OVERRUN
+
+
+def test_overruns_spread_out_do_not_trip() -> None:
+    sup = running()
+    for i in range(1, 100):
+        feed(sup, i * CFG.overrun_window_ticks // 4, 1, overruns=i)
+    assert sup.state is S.RUNNING
+
+
+def test_a_bus_error_latches_fault_at_the_next_tick() -> None:
+    sup = running()
+    sup.bus_error("send", can.CanOperationError("Transmit buffer full"))
+    assert feed(sup, 1, 1) == [False]
+    assert sup.fault is F.INTERNAL and "Transmit buffer full" in sup.message
+
+
+def test_fault_latches_until_reset_and_is_not_overwritten() -> None:
+    sup = running()
+    feed(sup, 1, 1, y=0.2)
+    first = sup.message
+    feed(sup, 2, 50)  # feedback good again
+    sup.frame_error(Status.NOT_FINITE, "POS_FB", 60)
+    feed(sup, 60, 1, new_pos=False)
+    sup.stop(61, 0.061, F.OPERATOR_STOP, "SIGTERM")
+    assert sup.state is S.FAULT and sup.message == first and not sup.rearm(62, 0.0)
+    assert sup.command(62, 0.0, 3.0, 0.0) == SAFE_U
+    assert sup.reset(63, 0.063) and sup.state is S.INIT and sup.fault is F.NONE
+    assert feed(sup, 64, 1) == [True]  # a fresh start
+    tos = [tr.to for tr in sup.transitions]
+    assert tos == [S.READY, S.ARMED, S.RUNNING, S.FAULT, S.INIT, S.READY, S.ARMED, S.RUNNING]
+
+
+def test_stop_then_stopped_ends_in_safe() -> None:
+    sup = running()
+    sup.stop(5, 5e-3, F.OPERATOR_STOP, "stopped by SIGTERM")
+    assert sup.state is S.STOPPING and sup.command(5, 0.0, 1.0, 0.0) == SAFE_U
+    sup.stopped(5, 5e-3)
+    assert sup.state is S.SAFE and sup.fault is F.OPERATOR_STOP
+    assert str(sup.transitions[-1]).endswith("STOPPING -> SAFE [OPERATOR_STOP] stopped by SIGTERM")
+
+
+def test_estimates_at_a_projection_bound_for_long_give_one_warning_not_a_fault() -> None:
+    sup = Supervisor(CFG, SAFE_U, theta_bounds=((1.0, 1.0, 1.0), (3.0, 3.0, 3.0)))
+    feed(sup, 0, 1)
+    for k in range(CFG.bound_warn_ticks + 10):
+        sup.command(k, 0.0, 1.0, 0.0, 2.0, 3.0, 2.0)  # theta2 at its upper bound
+    assert sup.state is S.RUNNING and len(sup.warnings) == 1
+    assert sup.warnings[0].tick == CFG.bound_warn_ticks - 1
+    sup.command(0, 0.0, 1.0, 0.0, 2.0, 2.0, 2.0)
+    assert len(sup.warnings) == 1
+
+
+def test_config_is_validated_and_loaded_from_toml(tmp_path) -> None:
+    with pytest.raises(ValueError):
+        SupervisorConfig(stale_ticks=0)
+    with pytest.raises(ValueError):
+        SupervisorConfig(pressure_min=1.0, pressure_max=0.0)
+    assert load_config().supervisor == SupervisorConfig()
+    f = tmp_path / "c.toml"
+    f.write_text("[supervisor]\nstale_ticks = 4\n")
+    assert load_config(f).supervisor.stale_ticks == 4
+
+
+# -- the loop on the virtual bus, in virtual time ---------------------------------------------
+
+
+class Sender:
+    """Scripted sensors: POS_FB and PRES_FB each tick (called as the loop's peer) until
+    ``stop_after`` samples; ``corrupt`` flips a CRC bit in frames from that sample on."""
+
+    def __init__(self, channel: str, stop_after: int, corrupt: int | None = None) -> None:
+        self.codec = Codec.load()
+        self.bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        self.stop_after, self.corrupt = stop_after, corrupt
+        self.sent = 0
+        self.node: ControllerNode | None = None
+        self.last_tick = -1  # the loop's tick count when the last sample went out
+        self.first_bad_tick = -1  # ... when the first corrupted one did
+
+    def __call__(self, now: float) -> None:
+        if self.sent >= self.stop_after:
+            return
+        for msg in (self.codec.encode_position(1e-3), self.codec.encode_pressures(P1, P2, PS)):
+            if self.corrupt is not None and self.sent >= self.corrupt:
+                msg.data[0] ^= 0x01
+                if self.first_bad_tick < 0:
+                    assert self.node is not None
+                    self.first_bad_tick = self.node.result.ticks
+            self.bus.send(msg)
+        self.sent += 1
+        assert self.node is not None
+        self.last_tick = self.node.result.ticks
+
+
+class FailingBus(can.BusABC):
+    """Wraps a bus; send() raises CanOperationError (bus-off) once ``fail`` is set."""
+
+    def __init__(self, inner: can.BusABC) -> None:
+        self.inner, self.fail = inner, False
+        super().__init__(channel=None)
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.fail:
+            raise can.CanOperationError("bus-off")
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return self.inner.recv(timeout), False
+
+    def shutdown(self) -> None:
+        self.inner.shutdown()
+        super().shutdown()
+
+
+def run_node(tmp_path, sender_kw: dict, duration: float = 0.3, wrap=None) -> dict[str, Any]:
+    channel = f"test-sup-{uuid.uuid4().hex[:8]}"
+    sender = Sender(channel, **sender_kw)
+    monitor = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    ctl = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    bus = wrap(ctl) if wrap else ctl
+    vc = VirtualClock()
+    cfg = load_config()
+    opts = LoopOptions(duration_s=duration, controller="pid", gain_set="control",
+                       sync_to_feedback=False, spin_s=0.0)
+    events: list[str] = []
+    node = ControllerNode(bus, cfg, opts, tmp_path / "run", clock=vc, sleep=vc.sleep,
+                          peer=sender, event=events.append)
+    sender.node = node
+    try:
+        if wrap:
+            def peer(now: float) -> None:
+                sender(now)
+                bus.fail = node.result.ticks >= 50
+            node.peer = peer
+        result = node.run()
+        codec = Codec.load()
+        rx = codec.receiver()
+        cmds = []
+        status = []
+        while (msg := monitor.recv(0.0)) is not None:
+            r = rx.decode(msg)
+            if r.name == "VALVE_CMD":
+                cmds.append(r)
+            elif r.name == "CTRL_STATUS":
+                status.append(r)
+    finally:
+        for b in (sender.bus, monitor, bus):
+            b.shutdown()
+    return {"node": node, "result": result, "sender": sender, "cmds": cmds, "status": status,
+            "events": events, "log": read_csv(tmp_path / "run" / "log.csv")}
+
+
+def test_feedback_stopping_mid_run_gives_safe_within_the_bound_and_the_loop_runs_on(tmp_path):
+    out = run_node(tmp_path, {"stop_after": 100})
+    node, result, log = out["node"], out["result"], out["log"]
+    assert result.ticks == 300 == len(log)  # stayed up to the end, every tick logged
+    sup = node.sup
+    assert sup.state is S.SAFE and sup.fault is F.RX_TIMEOUT
+    safe = next(tr for tr in sup.transitions if tr.to is S.SAFE)
+    last = out["sender"].last_tick  # the tick that drained the last sample
+    assert 0 < safe.tick - last <= sup.cfg.stale_ticks
+    assert list(log["state"][: last + 1]) == [float(S.RUNNING)] * (last + 1)
+    assert set(log["state"][safe.tick:]) == {float(S.SAFE)}
+    assert set(log["fault"][safe.tick:]) == {float(F.RX_TIMEOUT)}
+    assert set(log["u"][safe.tick:]) == {0.0}
+    cmds = out["cmds"]  # one per tick, then the final one
+    assert len(cmds) == 301 and all(r.ok for r in cmds)
+    assert all(r.signals["enable"] == 1 for r in cmds[: safe.tick])
+    assert all(r.signals["enable"] == 0 and r.signals["command"] == 0.0
+               for r in cmds[safe.tick:])
+    states = [r.signals["state"] for r in out["status"]]
+    assert states[-1] == S.SAFE and out["status"][-1].signals["fault_code"] == F.RX_TIMEOUT
+    assert any("RUNNING -> SAFE [RX_TIMEOUT]" in e for e in out["events"])
+    assert exit_code(node) == EXIT_SAFE
+
+
+def test_a_completed_run_ends_safe_with_exit_code_0(tmp_path) -> None:
+    out = run_node(tmp_path, {"stop_after": 10**6}, duration=0.1)
+    sup = out["node"].sup
+    assert sup.state is S.SAFE and sup.fault is F.NONE and exit_code(out["node"]) == EXIT_OK
+    assert [tr.to for tr in sup.transitions][-2:] == [S.STOPPING, S.SAFE]
+    assert out["cmds"][-1].signals["enable"] == 0 and out["cmds"][-2].signals["enable"] == 1
+
+
+def test_corrupted_frames_latch_e2e_fault_within_the_burst(tmp_path) -> None:
+    out = run_node(tmp_path, {"stop_after": 10**6, "corrupt": 50})
+    node, log = out["node"], out["log"]
+    assert node.sup.state is S.FAULT and node.sup.fault is F.E2E_ERROR
+    k = next(tr.tick for tr in node.sup.transitions if tr.to is S.FAULT)
+    # two bad frames a tick: the burst is complete within ceil(burst / 2) ticks of the first
+    first = out["sender"].first_bad_tick
+    assert 0 < k - first <= math.ceil(node.sup.cfg.e2e_burst / 2)
+    assert len(log) == 300 and set(log["u"][k:]) == {0.0}
+    assert all(r.signals["enable"] == 0 for r in out["cmds"][k:])
+    assert exit_code(node) == EXIT_FAULT
+
+
+def test_a_can_error_on_send_is_a_fault_not_a_crash(tmp_path) -> None:
+    out = run_node(tmp_path, {"stop_after": 10**6}, wrap=FailingBus)
+    node = out["node"]
+    assert out["result"].ticks == 300 == len(out["log"])
+    assert node.sup.state is S.FAULT and node.sup.fault is F.INTERNAL
+    assert "bus-off" in node.sup.message and node.result.tx_errors > 0
+    k = next(tr.tick for tr in node.sup.transitions if tr.to is S.FAULT)
+    assert k <= 51  # the failing send is on tick 50: FAULT at the next tick
+    assert exit_code(node) == EXIT_FAULT
+
+
+class DownBus(FailingBus):
+    """recv() raises OSError (the interface went down) once ``fail`` is set; send works."""
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        if self.fail:
+            raise OSError(100, "Network is down")
+        return self.inner.recv(timeout), False
+
+
+def test_the_interface_going_down_on_receive_is_a_fault_not_a_crash(tmp_path) -> None:
+    out = run_node(tmp_path, {"stop_after": 10**6}, wrap=DownBus)
+    node = out["node"]
+    assert out["result"].ticks == 300 == len(out["log"])
+    assert node.sup.state is S.FAULT and node.sup.fault is F.INTERNAL
+    assert "receive" in node.sup.message and "Network is down" in node.sup.message
+    k = next(tr.tick for tr in node.sup.transitions if tr.to is S.FAULT)
+    assert k <= 51
+    assert all(r.signals["enable"] == 0 and r.signals["command"] == 0.0 for r in out["cmds"][k:])
+
+
+def test_ctrl_c_in_the_loop_stops_safely_with_a_complete_log(tmp_path) -> None:
+    channel = f"test-sup-{uuid.uuid4().hex[:8]}"
+    sender = Sender(channel, stop_after=10**6)
+    monitor = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    ctl = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    vc = VirtualClock()
+
+    def sleep(s: float) -> None:
+        vc.sleep(s)
+        if node.result.ticks == 123:
+            raise KeyboardInterrupt
+
+    opts = LoopOptions(duration_s=1.0, controller="pid", gain_set="control",
+                       sync_to_feedback=False, spin_s=0.0)
+    node = ControllerNode(ctl, load_config(), opts, tmp_path / "run", clock=vc, sleep=sleep,
+                          peer=sender)
+    sender.node = node
+    try:
+        with pytest.raises(KeyboardInterrupt):
+            node.run()
+        rx = Codec.load().receiver()
+        frames = [rx.decode(m) for m in iter(lambda: monitor.recv(0.0), None)]
+    finally:
+        for b in (sender.bus, monitor, ctl):
+            b.shutdown()
+    assert node.result.ticks == 123 == len(read_csv(tmp_path / "run" / "log.csv"))
+    assert node.sup.state is S.SAFE and node.sup.fault is F.OPERATOR_STOP
+    cmds = [r for r in frames if r.name == "VALVE_CMD"]
+    assert len(cmds) == 124 and cmds[-1].signals["enable"] == 0
+    assert cmds[-1].signals["command"] == 0.0 and cmds[-2].signals["enable"] == 1
+    last = [r for r in frames if r.name == "CTRL_STATUS"][-1]
+    assert last.signals["state"] == S.SAFE and last.signals["fault_code"] == F.OPERATOR_STOP
+
+
+def test_an_exception_in_the_control_step_is_an_internal_fault(tmp_path, monkeypatch) -> None:
+    from bench import loop
+
+    calls = 0
+    real = loop.ControlStep.__call__
+
+    def flaky(self, *a: Any, **kw: Any) -> float:
+        nonlocal calls
+        calls += 1
+        if calls == 40:
+            raise ZeroDivisionError("boom")
+        return real(self, *a, **kw)
+
+    monkeypatch.setattr(loop.ControlStep, "__call__", flaky)
+    out = run_node(tmp_path, {"stop_after": 10**6})
+    node = out["node"]
+    assert node.sup.state is S.FAULT and node.sup.fault is F.INTERNAL and "boom" in node.sup.message
+    assert out["result"].reason.startswith("internal error") and len(out["log"]) == 39
+    assert out["cmds"][-1].signals["enable"] == 0 and out["cmds"][-1].signals["command"] == 0.0
+    assert exit_code(node) == EXIT_FAULT

@@ -1,0 +1,119 @@
+"""SIGTERM to `rac run` mid-run (lockstep against `rac sim` over udp_multicast, in a namespace).
+
+The run must exit 143, its log.csv must hold every tick meta.json counts, and the last
+VALVE_CMD it put on the bus (its own --trace, candump format) must be the safe command with
+enable off, after which the simulator holds the valve at zero (docs/safety.md).
+"""
+
+from __future__ import annotations
+
+import json
+import shlex
+
+import can
+import pytest
+from hil import REPO, rac
+from netns import run_in_netns
+
+from bench.logfile import read_csv
+from dbc.codec import Codec
+
+pytestmark = pytest.mark.integration
+
+BUS = ["--interface", "udp_multicast"]
+
+
+def test_sigterm_mid_run_stops_safely_with_a_complete_log(tmp_path) -> None:
+    log_dir = tmp_path / "run"
+    trace = tmp_path / "trace.log"
+    q = shlex.quote
+    sim = rac("sim", *BUS, "--mode", "lockstep", "--plant", "control")
+    run = rac("run", *BUS, "--mode", "lockstep", "--gains", "control", "--duration", "60",
+              "--log", str(log_dir), "--trace", str(trace), "--no-report")
+    script = (
+        f"{sim} 2>{q(str(tmp_path / 'sim.err'))} & SIM=$!\n"
+        f"{run} 2>{q(str(tmp_path / 'run.err'))} & RUN=$!\n"
+        # wait until the run has logged ticks (log.bin is flushed every 0.1 s), then a bit more
+        f"n=0; while [ ! -s {q(str(log_dir / 'log.bin'))} ] && [ $n -lt 200 ]; do"
+        " sleep 0.05; n=$((n+1)); done\n"
+        "sleep 0.5\n"
+        "kill -TERM $RUN; wait $RUN; echo run-exit $?\n"
+        "kill -TERM $SIM; wait $SIM; echo sim-exit $?\n"
+    )
+    done = run_in_netns(["sh", "-c", script], timeout=60.0, cwd=str(REPO))
+    err = (tmp_path / "run.err").read_text() if (tmp_path / "run.err").exists() else ""
+    assert "run-exit 143" in done.stdout, done.stdout + done.stderr + err
+    assert "sim-exit 0" in done.stdout, done.stdout
+
+    meta = json.loads((log_dir / "meta.json").read_text())["extra"]
+    log = read_csv(log_dir / "log.csv")
+    assert 0 < meta["ticks"] < 60_000  # stopped mid-run ...
+    assert len(log) == meta["ticks"]  # ... with every tick it counted in the log
+    assert list(log["t"]) == pytest.approx([k * 1e-3 for k in range(len(log))], abs=1e-9)
+    assert meta["reason"] == "interrupted" and meta["final_state"] == "SAFE"
+    assert meta["fault"] == "OPERATOR_STOP" and "SIGTERM" in meta["fault_message"]
+    assert any("STOPPING -> SAFE" in tr for tr in meta["transitions"])
+
+    rx = Codec.load().receiver()
+    decoded = [rx.decode(m) for m in can.LogReader(str(trace))]
+    cmds = [r for r in decoded if r.name == "VALVE_CMD"]
+    status = [r for r in decoded if r.name == "CTRL_STATUS"]
+    assert len(cmds) >= meta["ticks"] and all(r.ok for r in cmds)
+    assert cmds[-1].signals["enable"] == 0 and cmds[-1].signals["command"] == 0.0
+    assert any(r.signals["enable"] == 1 for r in cmds)  # it had been running
+    assert status[-1].ok and status[-1].signals["state"] == 5  # SAFE
+    assert status[-1].signals["fault_code"] == 8  # OPERATOR_STOP
+
+
+def _last_valve_cmd(trace) -> dict:
+    rx = Codec.load().receiver()
+    cmds = [r for r in (rx.decode(m) for m in can.LogReader(str(trace))) if r.name == "VALVE_CMD"]
+    assert cmds and all(r.ok for r in cmds)
+    return cmds[-1].signals
+
+
+def test_a_fault_ends_the_run_with_exit_4_and_the_safe_command(tmp_path) -> None:
+    """A soft stroke limit of 2 mm against a 10 mm sine: FAULT POSITION_LIMIT mid-run."""
+    log_dir, trace, cfg = tmp_path / "run", tmp_path / "trace.log", tmp_path / "tight.toml"
+    cfg.write_text("[supervisor]\nposition_limit = 0.002\n")
+    sim = rac("sim", *BUS, "--mode", "lockstep", "--plant", "control")
+    run = rac("run", *BUS, "--mode", "lockstep", "--gains", "control", "--duration", "1",
+              "--config", str(cfg), "--log", str(log_dir), "--trace", str(trace), "--no-report")
+    script = (f"{sim} 2>/dev/null & SIM=$!\n{run}; echo run-exit $?\n"
+              "kill -TERM $SIM; wait $SIM; echo sim-exit $?\n")
+    done = run_in_netns(["sh", "-c", script], timeout=60.0, cwd=str(REPO))
+    assert "run-exit 4" in done.stdout, done.stdout + done.stderr
+    assert "POSITION_LIMIT" in done.stderr
+    meta = json.loads((log_dir / "meta.json").read_text())["extra"]
+    assert meta["final_state"] == "FAULT" and meta["fault"] == "POSITION_LIMIT"
+    log = read_csv(log_dir / "log.csv")
+    assert len(log) == meta["ticks"] == 1000  # ran to its end, safe, every tick logged
+    k = int(next(i for i, s in enumerate(log["state"]) if s == 6))  # FAULT
+    assert 0 < k < 1000 and abs(log["y"][k]) > 0.002 >= max(abs(log["y"][:k]))
+    assert set(log["u"][k:]) == {0.0}
+    last = _last_valve_cmd(trace)
+    assert last["enable"] == 0 and last["command"] == 0.0
+
+
+def test_the_simulator_dying_mid_run_gives_safe_and_exit_5(tmp_path) -> None:
+    """Lockstep has no clock without the simulator: SAFE (RX_TIMEOUT) after 2 s of silence."""
+    log_dir, trace = tmp_path / "run", tmp_path / "trace.log"
+    q = shlex.quote
+    sim = rac("sim", *BUS, "--mode", "lockstep", "--plant", "control")
+    run = rac("run", *BUS, "--mode", "lockstep", "--gains", "control", "--duration", "60",
+              "--log", str(log_dir), "--trace", str(trace), "--no-report")
+    script = (
+        f"{sim} 2>/dev/null & SIM=$!\n{run} & RUN=$!\n"
+        f"n=0; while [ ! -s {q(str(log_dir / 'log.bin'))} ] && [ $n -lt 200 ]; do"
+        " sleep 0.05; n=$((n+1)); done\n"
+        "sleep 0.3; kill -KILL $SIM\n"
+        "wait $RUN; echo run-exit $?\n"
+    )
+    done = run_in_netns(["sh", "-c", script], timeout=60.0, cwd=str(REPO))
+    assert "run-exit 5" in done.stdout, done.stdout + done.stderr
+    meta = json.loads((log_dir / "meta.json").read_text())["extra"]
+    assert meta["final_state"] == "SAFE" and meta["fault"] == "RX_TIMEOUT"
+    assert "no frame from the simulator" in meta["fault_message"]
+    assert 0 < meta["ticks"] == len(read_csv(log_dir / "log.csv"))
+    last = _last_valve_cmd(trace)
+    assert last["enable"] == 0 and last["command"] == 0.0
