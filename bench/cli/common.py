@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+from typing import Any
 
+from bench.config import BenchConfig, BusConfig
 from bench.offline import CONTROLLERS, PLANTS, STATE_MODES
 from rac_core.trajectory import TRAJECTORIES
 
@@ -59,11 +61,22 @@ def add_bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--bitrate", type=int, help="bit rate [bit/s] where the backend sets it")
 
 
-def bus_settings(cfg, args: argparse.Namespace) -> dict:
-    """The bus mapping for bench.bus.open_bus: config [bus], overridden by the flags."""
-    b = cfg.bus
-    interface = args.interface or b.interface
-    channel = args.channel if args.channel is not None else (
-        b.channel if interface == b.interface else None)
-    return {"interface": interface, "channel": channel,
-            "bitrate": args.bitrate or b.bitrate, "options": dict(b.options)}
+def bus_mapping(bus: BusConfig, interface: str | None, channel: str | None,
+                bitrate: int | None = None) -> dict[str, Any]:
+    """The config's [bus] overridden by the flags, as the mapping ``open_bus`` takes.
+
+    A different interface than the config's keeps neither its channel (None: the factory's
+    default for that interface) nor its options (they are that backend's keyword arguments).
+    """
+    same = interface is None or interface == bus.interface
+    return {
+        "interface": bus.interface if interface is None else interface,
+        "channel": channel if channel is not None else (bus.channel if same else None),
+        "bitrate": bitrate or bus.bitrate,
+        "options": dict(bus.options) if same else {},
+    }
+
+
+def bus_settings(cfg: BenchConfig, args: argparse.Namespace) -> dict[str, Any]:
+    """``bus_mapping`` from the --interface, --channel and --bitrate flags."""
+    return bus_mapping(cfg.bus, args.interface, args.channel, getattr(args, "bitrate", None))

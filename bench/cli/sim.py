@@ -12,8 +12,8 @@ from collections.abc import Iterator
 from typing import Any, TextIO
 
 from bench.bus import open_bus, resolve
-from bench.cli.common import add_config_arg
-from bench.config import PLANT_KINDS, BusConfig, load_config
+from bench.cli.common import add_config_arg, bus_mapping
+from bench.config import PLANT_KINDS, load_config
 from bench.errors import ConfigError
 from dbc.codec import Codec
 from sim_bus.faults import FAULT_NAMES, FaultInjector, FaultSpec, FaultSpecError, parse_fault
@@ -71,21 +71,6 @@ def fault_arg(text: str) -> FaultSpec:
         return parse_fault(text)
     except FaultSpecError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
-
-
-def bus_mapping(bus: BusConfig, interface: str | None, channel: str | None) -> dict[str, Any]:
-    """The config's [bus] overridden by the flags, as the mapping ``open_bus`` takes.
-
-    A different interface than the config's keeps neither its channel (None: the factory's
-    default for that interface) nor its options (they are that backend's keyword arguments).
-    """
-    same = interface is None or interface == bus.interface
-    return {
-        "interface": bus.interface if interface is None else interface,
-        "channel": channel if channel is not None else (bus.channel if same else None),
-        "bitrate": bus.bitrate,
-        "options": dict(bus.options) if same else {},
-    }
 
 
 @contextlib.contextmanager

@@ -11,8 +11,8 @@ import math
 import uuid
 from typing import Any
 
-import can
 import pytest
+from vbus import open_virtual
 
 from bench.bus import drain
 from bench.cli.main import main
@@ -30,20 +30,7 @@ from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
 
 DT = 1e-3
-_BUSES: list[can.BusABC] = []
 
-
-@pytest.fixture(autouse=True)
-def _shutdown_buses() -> Any:
-    yield
-    while _BUSES:
-        _BUSES.pop().shutdown()
-
-
-def open_virtual(channel: str) -> can.BusABC:
-    bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-    _BUSES.append(bus)
-    return bus
 
 
 class Side:

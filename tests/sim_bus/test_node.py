@@ -22,10 +22,11 @@ from typing import Any
 
 import can
 import pytest
+from vbus import open_virtual
 
 from bench.bus import drain
+from bench.cli.common import bus_mapping
 from bench.cli.main import main
-from bench.cli.sim import bus_mapping
 from bench.config import BusConfig
 from bench.rate import VirtualClock
 from dbc.codec import Codec, Decoded, PlantModel, SensorStatus, Status, ValveMode
@@ -39,25 +40,12 @@ PRES_TOL = 500.0 + 1e-6  # half the PRES_FB step (1000 Pa)
 ROOT = Path(__file__).resolve().parents[2]
 
 
-_BUSES: list[can.BusABC] = []
-
-
-@pytest.fixture(autouse=True)
-def _shutdown_buses() -> Any:
-    yield
-    while _BUSES:
-        _BUSES.pop().shutdown()
 
 
 @pytest.fixture
 def channel() -> str:
     return f"test-node-{uuid.uuid4().hex[:8]}"
 
-
-def open_virtual(channel: str, **kwargs: Any) -> can.BusABC:
-    bus = can.Bus(interface="virtual", channel=channel, ignore_config=True, **kwargs)
-    _BUSES.append(bus)
-    return bus
 
 
 class Ctrl:

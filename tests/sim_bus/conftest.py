@@ -1,0 +1,12 @@
+"""Shared fixtures of the sim_bus tests."""
+
+from collections.abc import Iterator
+
+import pytest
+from vbus import close_all
+
+
+@pytest.fixture(autouse=True)
+def _shutdown_buses() -> Iterator[None]:
+    yield
+    close_all()
