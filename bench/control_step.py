@@ -7,6 +7,7 @@ drift apart.
 from __future__ import annotations
 
 import dataclasses
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -119,6 +120,8 @@ class ControlStep:
         # the valve's lag). Offline and in lockstep it acts at once, at the sample instant.
         if t_sample is None:
             t_sample, t_now = t, t - self.timeline.latency_s
+        elif not math.isfinite(t_sample):  # no receive timestamp: assume half a tick old
+            t_sample = t_now - 0.5 * dt
         commands = self.timeline.horizon(t_sample, t_now, self.lag_ticks)
         if hasattr(self.controller, "hold_adaptation"):
             # no adapting on an old sample, nor on a late tick: its command may never act

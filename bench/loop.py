@@ -132,6 +132,7 @@ class ControllerNode:
         self.sim_time: float | None = None
         self._pos_fresh = False
         self._used_counter = -1  # POS_FB counter of the sample the last control step used
+        self._t_pres_used = -math.inf  # arrival of the PRES_FB the last control step used
         self.u = cfg.loop.safe_command
         self.step: ControlStep | None = None
         self._periods = {
@@ -188,22 +189,26 @@ class ControllerNode:
             self.sup.bus_error("receive", exc)
             return None
 
+    def _on_frame(self, msg: can.Message, now: float) -> Decoded:
+        """Every received frame goes through here: trace, decode, keep, stamp."""
+        if self.trace is not None:
+            self.trace(msg)
+        self._pos_fresh = False
+        r = self.rx.decode(msg)
+        self._take(r, now)
+        if self._pos_fresh:
+            self.pos_stamp = msg.timestamp
+        return r
+
     def _drain(self) -> None:
         now = self.clock()
-        decode = self.rx.decode
-        trace = self.trace
         try:
             frames = drain(self.bus, self.own_ids)
         except BUS_ERRORS as exc:
             self.sup.bus_error("receive", exc)
             return
         for msg in frames:
-            if trace is not None:
-                trace(msg)
-            self._pos_fresh = False
-            self._take(decode(msg), now)
-            if self._pos_fresh:
-                self.pos_stamp = msg.timestamp
+            self._on_frame(msg, now)
 
     def _send(self, msg: can.Message) -> None:
         try:
@@ -282,8 +287,10 @@ class ControllerNode:
             if bounds is not None:
                 sup.theta_bounds = (bounds.lower, bounds.upper)
         if control and self.step is not None:
-            repeat = self.pos_counter == self._used_counter
+            # an old sample (position or pressures) is not adapted on
+            repeat = self.pos_counter == self._used_counter or self.t_pres < self._t_pres_used
             self._used_counter = self.pos_counter
+            self._t_pres_used = self.t_pres
             p = (self.p1, self.p2, self.ps, self.pt)
             if self.opts.mode == "realtime":  # which commands are in flight: timestamps
                 lat = self.cfg.loop.bus_latency_s
@@ -321,7 +328,7 @@ class ControllerNode:
             except BUS_ERRORS as exc:  # nothing has moved yet: a clear error
                 raise BusError(f"CAN receive failed before the start: {exc}") from exc
             if msg is not None:
-                self._take(self.rx.decode(msg), self.clock())
+                self._on_frame(msg, self.clock())
             if self.t_pos > -math.inf and self.t_pres > -math.inf:
                 return
         raise BenchError(
@@ -368,6 +375,7 @@ class ControllerNode:
         return self.result
 
     stop_message = "interrupted (SIGINT)"  # `rac run` sets the signal's name
+    final_send_tries = 5
 
     def _send_final(self) -> None:
         """The safe command (enable off) and a last CTRL_STATUS, whatever ended the run."""
@@ -376,16 +384,30 @@ class ControllerNode:
         if sup.state not in (ControllerState.FAULT, ControllerState.SAFE,
                              ControllerState.STOPPING):
             sup.stop(self._k, t, FaultCode.NONE, "run ended")
-        try:
-            self.u = sup.safe_command
-            self._send(self.codec.encode_valve_command(sup.safe_command, enable=False,
-                                                       fb_counter=self.pos_counter))
+        self.u = sup.safe_command
+        sent = False
+        for _ in range(self.final_send_tries):  # a full TX queue may drain: try a few times
+            errors = self.result.tx_errors
+            try:
+                self._send(self.codec.encode_valve_command(sup.safe_command, enable=False,
+                                                           fb_counter=self.pos_counter))
+            except Exception as exc:
+                self.result.tx_errors += 1
+                self.sup.bus_error("send", exc)
+            if self.result.tx_errors == errors:
+                sent = True
+                break
+            time.sleep(self.dt)
+        if not sent:  # the valve did not get the safe command: that is a FAULT, and loud
+            sup.trip(self._k, t, FaultCode.INTERNAL, "final safe command not sent")
+        else:
             sup.stopped(self._k, t)
-            self._events()
+        self._events()
+        try:
             self._send_status()
         except Exception as exc:
             if self.event is not None:
-                self.event(f"final safe command or status not sent: {exc!r}")
+                self.event(f"final status not sent: {exc!r}")
 
     def _run_realtime(self) -> None:
         self._wait_first_feedback()
@@ -435,17 +457,11 @@ class ControllerNode:
     def _await_sample(self, until: float) -> None:
         """A late sample: wait for it (until the next deadline's margin) rather than control
         on the old one; the command would otherwise act a tick later than predicted."""
-        decode = self.rx.decode
         while (left := until - self.clock()) > 0.0:
             msg = self._recv(left)
             if msg is None:
                 return
-            if self.trace is not None:
-                self.trace(msg)
-            self._pos_fresh = False
-            self._take(decode(msg), self.clock())
-            if self._pos_fresh:
-                self.pos_stamp = msg.timestamp
+            self._on_frame(msg, self.clock())
             if self._new_sample():
                 return
 
@@ -475,6 +491,9 @@ class ControllerNode:
         while k < self.n_ticks:
             if pending is not None and got_pos and got_pres:
                 if pending == last_time:  # the simulator re-sent a tick: answer, don't step
+                    self.sup.apply_pending(self._k, self._k * self.dt)  # faults in the burst
+                    if self.sup.state is not ControllerState.RUNNING:
+                        self.u = self.sup.safe_command
                     self._send_command(self.u)
                 else:
                     if t_first is None:
@@ -499,10 +518,7 @@ class ControllerNode:
                 self.result.reason = self.sup.message
                 self._events()
                 return
-            if self.trace is not None:
-                self.trace(msg)
-            r = self.rx.decode(msg)
-            self._take(r, self.clock())
+            r = self._on_frame(msg, self.clock())
             if not r.ok:
                 continue
             if r.name == "SIM_STATUS":

@@ -119,9 +119,11 @@ def run_offline(
 class BusFrames:
     """What the bus does to the numbers: each sample and command through its frame and back.
 
-    With it an offline run sees exactly what `rac run` sees over the bus in lockstep (the
-    frames' resolution, the tank pressure held between its slower frames), so the two can be
-    compared sample for sample.
+    With it an offline run sees what `rac run` sees over the bus in lockstep (the frames'
+    resolution, the tank pressure held between its slower frames), so the two can be compared
+    sample for sample, as long as the values stay inside the DBC's ranges: outside them the
+    simulator node flags the frame OUT_OF_RANGE, which the supervisor stops on, while this
+    only clamps.
     """
 
     def __init__(self, codec: Codec, dt: float) -> None:

@@ -128,7 +128,6 @@ class StateEstimator:
         """Viscous coefficient b_hat used in a_p [N*s/m]."""
         self._b_over_m = float(b) / self.model.mass
 
-    set_b_hat = set_damping
 
     @property
     def b_hat(self) -> float:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from rac_core.model import CylinderModel, big_psi, physical_from_theta, theta_from_physical
+from rac_core.model import CylinderModel, big_psi
 
 ROBUST_FORMS = ("linear", "sat")
 
@@ -200,22 +200,3 @@ class RacController:
     def telemetry(self) -> tuple[float, float, float, float]:
         """sigma and the current estimates theta1_hat, theta2_hat, theta3_hat."""
         return self.sigma, self.th1, self.th2, self.th3
-
-    def physical_estimates(self) -> tuple[float, float, float]:
-        """eta_hat, beta_hat, b_hat recovered from theta_hat (paper Figs. 7-9)."""
-        return physical_from_theta(self.th1, self.th2, self.th3, self.model)
-
-
-def rac_from_physical(
-    model: CylinderModel,
-    gains: RacGains,
-    eta0: float,
-    beta0: float,
-    b0: float,
-    bounds_ref: tuple[float, float, float] | None = None,
-    bounds_factors: tuple[float, float] = (0.3, 3.0),
-) -> RacController:
-    """Build a RAC from initial physical estimates; bounds are factors of bounds_ref (or theta0)."""
-    theta0 = theta_from_physical(eta0, beta0, b0, model)
-    bounds = ThetaBounds.around(bounds_ref or theta0, *bounds_factors)
-    return RacController(model, gains, bounds, theta0)

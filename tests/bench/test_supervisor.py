@@ -450,3 +450,36 @@ def test_an_exception_in_the_control_step_is_an_internal_fault(tmp_path, monkeyp
     assert out["result"].reason.startswith("internal error") and len(out["log"]) == 39
     assert out["cmds"][-1].signals["enable"] == 0 and out["cmds"][-1].signals["command"] == 0.0
     assert exit_code(node) == EXIT_FAULT
+
+
+class FailsWhenClosing(FailingBus):
+    """send() raises only while the node shuts down: the final safe command cannot go out."""
+
+    node: ControllerNode | None = None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        if self.node is not None and self.node.closing:
+            raise can.CanOperationError("bus-off")
+        self.inner.send(msg, timeout)
+
+
+def test_a_final_safe_command_that_cannot_be_sent_is_a_fault(tmp_path) -> None:
+    channel = f"test-sup-{uuid.uuid4().hex[:8]}"
+    sender = Sender(channel, stop_after=10**6)
+    bus = FailsWhenClosing(can.Bus(interface="virtual", channel=channel, ignore_config=True))
+    vc = VirtualClock()
+    opts = LoopOptions(duration_s=0.1, controller="pid", gain_set="control",
+                       sync_to_feedback=False, spin_s=0.0)
+    events: list[str] = []
+    node = ControllerNode(bus, load_config(), opts, tmp_path / "run", clock=vc, sleep=vc.sleep,
+                          peer=sender, event=events.append)
+    sender.node = bus.node = node
+    try:
+        node.run()
+    finally:
+        sender.bus.shutdown()
+        bus.shutdown()
+    assert node.sup.state is S.FAULT and node.sup.fault is F.INTERNAL
+    assert "final safe command not sent" in node.sup.message
+    assert node.result.tx_errors >= node.final_send_tries
+    assert exit_code(node) == EXIT_FAULT

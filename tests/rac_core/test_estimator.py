@@ -102,7 +102,7 @@ def test_b_hat_setter_changes_the_input_and_d_compensates():
     assert est.b_hat == 0.0
     out = _run(est, yq, p1, p2, np.full(len(t), DT))
     assert _rms(out[half, 2] - a[half]) < 0.6
-    est.set_b_hat(17.0 * 23.5)  # theta3_hat * M (set_b_hat is an alias)
+    est.set_damping(17.0 * 23.5)  # theta3_hat * M
     assert est.b_hat == pytest.approx(399.5)
 
 
