@@ -7,7 +7,9 @@ enable off, after which the simulator holds the valve at zero (docs/safety.md).
 
 from __future__ import annotations
 
+import itertools
 import json
+import re
 import shlex
 
 import can
@@ -117,3 +119,45 @@ def test_the_simulator_dying_mid_run_gives_safe_and_exit_5(tmp_path) -> None:
     assert 0 < meta["ticks"] == len(read_csv(log_dir / "log.csv"))
     last = _last_valve_cmd(trace)
     assert last["enable"] == 0 and last["command"] == 0.0
+
+
+def test_sigkill_mid_run_leaves_the_log_and_the_valve_watchdog_takes_over(tmp_path) -> None:
+    """The hardest stop: `rac run` killed with SIGKILL in real time. Nothing of it runs after
+    the signal, so its log must be complete up to its last flush (log.bin, 0.1 s), and the
+    simulator's valve watchdog (50 ms without a valid command) must drive the valve to 0 V."""
+    log_dir = tmp_path / "run"
+    q = shlex.quote
+    sim = rac("sim", *BUS, "--mode", "realtime", "--plant", "control")
+    run = rac("run", *BUS, "--mode", "realtime", "--gains", "control", "--controller", "pid",
+              "--duration", "60", "--log", str(log_dir), "--no-report")
+    script = (
+        f"{sim} 2>{q(str(tmp_path / 'sim.err'))} & SIM=$!\n"
+        f"{run} 2>/dev/null & RUN=$!\n"
+        f"n=0; while [ ! -s {q(str(log_dir / 'log.bin'))} ] && [ $n -lt 200 ]; do"
+        " sleep 0.05; n=$((n+1)); done\n"
+        "sleep 1.0\n"
+        "kill -KILL $RUN; wait $RUN; echo run-exit $?\n"
+        "sleep 0.5\n"  # the simulator runs on alone
+        "kill -TERM $SIM; wait $SIM; echo sim-exit $?\n"
+    )
+    done = run_in_netns(["sh", "-c", script], timeout=60.0, cwd=str(REPO))
+    assert "run-exit 137" in done.stdout, done.stdout + done.stderr
+    assert "sim-exit 0" in done.stdout, done.stdout
+
+    from bench.logwriter import read_bin
+
+    log = read_bin(log_dir)  # what reached the disk before the kill
+    assert len(log) >= 500  # about a second of running, minus at most one flush period
+    t = log["t"]
+    assert t[0] == 0.0 and all(b > a for a, b in itertools.pairwise(t))  # no torn rows
+    assert set(log["state"][-100:]) == {3.0}  # it was RUNNING when killed
+
+    sim_err = (tmp_path / "sim.err").read_text()
+    trips = [int(x) for x in _numbers_after(sim_err, "watchdog trips ")]
+    assert trips and trips[-1] >= 1, sim_err[-500:]  # the watchdog took the valve to 0 V
+    held = re.findall(r" u +([+-]\d+\.\d+) V", sim_err)
+    assert held and float(held[-1]) == 0.0, sim_err[-500:]  # and holds it there
+
+
+def _numbers_after(text: str, label: str) -> list[str]:
+    return re.findall(re.escape(label) + r"(\d+)", text)
