@@ -1,0 +1,113 @@
+"""Each injected fault against the supervisor, end to end but in one process and virtual time.
+
+The simulator node (with its FaultInjector) runs as the controller loop's peer on one virtual
+clock, over the python-can `virtual` bus: deterministic. For each fault: the controller ends in
+the documented state (docs/safety.md) within the stated bound, every command after that is the
+safe one with enable off, the loop stays up to its end, and the log holds every tick.
+"""
+
+from __future__ import annotations
+
+import uuid
+
+import can
+import numpy as np
+import pytest
+
+from bench.config import load_config
+from bench.logfile import read_csv
+from bench.loop import ControllerNode, LoopOptions
+from bench.rate import VirtualClock
+from dbc.codec import Codec, ControllerState, FaultCode
+from sim_bus.faults import FaultInjector
+from sim_bus.node import SimNode
+from sim_bus.plant import make_plant
+
+S, F = ControllerState, FaultCode
+AT = 0.2  # [s] when the fault starts
+DURATION = 0.5
+
+CASES = [
+    # fault spec, expected state, expected code, bound [ticks] after AT
+    ("corrupt:frame=POS_FB", S.FAULT, F.E2E_ERROR, 5),
+    ("truncate:frame=PRES_FB", S.FAULT, F.E2E_ERROR, 5),
+    ("duplicate:frame=POS_FB", S.FAULT, F.E2E_ERROR, 5),
+    ("stop", S.SAFE, F.RX_TIMEOUT, 11),
+    ("drop:p=1.0,frame=POS_FB", S.SAFE, F.RX_TIMEOUT, 11),
+    ("spike:sensor=position,offset=0.16", S.FAULT, F.POSITION_LIMIT, 2),  # inside the DBC range
+    ("spike:sensor=position,offset=0.3", S.FAULT, F.SENSOR_FAULT, 2),  # beyond: OUT_OF_RANGE
+    ("spike:sensor=pressure,offset=3e7", S.FAULT, F.PRESSURE_LIMIT, 2),
+]
+
+
+def _run(tmp_path, spec: str):
+    channel = f"test-fs-{uuid.uuid4().hex[:8]}"
+    cfg = load_config()
+    sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    ctl_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    mon = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    vc = VirtualClock()
+    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0), Codec.load(),
+                  mode="realtime", clock=vc, sleep=vc.sleep, spin_s=0.0,
+                  faults=FaultInjector([f"{spec}{',' if ':' in spec else ':'}at={AT}"], seed=0))
+    opts = LoopOptions(duration_s=DURATION, controller="rac", gain_set="control",
+                       sync_to_feedback=False, spin_s=0.0)
+    node = ControllerNode(ctl_bus, cfg, opts, tmp_path / "run", clock=vc, sleep=vc.sleep,
+                          peer=sim.realtime_tick, event=lambda line: None)
+    try:
+        result = node.run()
+        rx = Codec.load().receiver()
+        cmds = []
+        while (m := mon.recv(0.0)) is not None:
+            if m.arbitration_id == 0x010:
+                cmds.append(rx.decode(m))
+    finally:
+        for b in (sim_bus, ctl_bus, mon):
+            b.shutdown()
+    # the simulator ticked alone while the controller waited for its first feedback
+    offset = sim.k - result.ticks
+    return node, result, cmds, read_csv(tmp_path / "run" / "log.csv"), offset
+
+
+@pytest.mark.parametrize(("spec", "state", "code", "bound"), CASES,
+                         ids=[c[0].split(":")[0] + ":" + c[0].split(",")[0].split("=")[-1]
+                              for c in CASES])
+def test_fault_reaches_the_documented_state_within_its_bound(tmp_path, spec, state, code,
+                                                             bound) -> None:
+    node, result, cmds, log, offset = _run(tmp_path, spec)
+    sup = node.sup
+    assert sup.state is state and sup.fault is code, sup.message
+    trip = next(tr for tr in sup.transitions if tr.to is state)
+    t_fault = round(AT / node.dt) - offset  # the fault's first tick, in controller ticks
+    assert 0 <= trip.tick - t_fault <= bound, (trip, t_fault)
+    n = round(DURATION / node.dt)
+    assert result.ticks == n == len(log)  # the loop stayed up and logged every tick
+    assert set(log["u"][trip.tick:]) == {0.0}
+    assert np.all(log["state"][trip.tick:] == float(state))
+    after = [r for r in cmds if r.ok][-(n - trip.tick):]
+    assert after and all(r.signals["enable"] == 0 and r.signals["command"] == 0.0
+                         for r in after)
+
+
+@pytest.mark.parametrize("spec", ["unknown:id=0x7F0", "flood:n=4", "beta:fraction=0.7"])
+def test_faults_the_loop_rides_through(tmp_path, spec) -> None:
+    """Frames on IDs the DBC does not define are ignored, and less stiff oil is within what
+    the loop tolerates: no fault, and it tracks on (within 100 um)."""
+    node, result, cmds, log, _ = _run(tmp_path, spec)
+    assert node.sup.fault is F.NONE, node.sup.message
+    assert not any(tr.to is S.FAULT for tr in node.sup.transitions)
+    assert result.ticks == len(log) == round(DURATION / node.dt)
+    e = log["y"] - log["y_d"]
+    assert np.max(np.abs(e[len(e) // 2:])) < 100e-6
+
+
+def test_an_unmodelled_sensor_delay_degrades_tracking_without_a_fault(tmp_path) -> None:
+    """Feedback held 2 ticks: the frames carry no sample time, so the delay predictor cannot
+    see it, and the RAC, which cancels the hydraulic stiffness, tracks to about a millimetre.
+    Below the supervisor's 10 mm tracking limit: no fault, the loop runs on (a finding, noted
+    in docs/safety.md; a frame-age check would need a sample timestamp in the frames)."""
+    node, result, cmds, log, _ = _run(tmp_path, "delay:ticks=2")
+    assert node.sup.fault is F.NONE, node.sup.message
+    assert result.ticks == len(log) == round(DURATION / node.dt)
+    e = log["y"] - log["y_d"]
+    assert 100e-6 < np.max(np.abs(e[len(e) // 2:])) < node.sup.cfg.tracking_limit
