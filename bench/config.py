@@ -22,6 +22,8 @@ from rac_core.baselines import PidGains
 from rac_core.estimator import EstimatorParams
 from rac_core.model import CylinderModel
 from rac_core.rac import RacGains
+from sim_bus.faults import FaultSpec
+from sim_bus.faults import from_config as faults_from_config
 from sim_bus.params import PlantParams
 
 PLANT_KINDS = ("full", "control")
@@ -135,6 +137,7 @@ class BenchConfig:
     loop: LoopConfig
     bus: BusConfig
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    faults: tuple[FaultSpec, ...] = ()  # [[faults]]: what `rac sim` injects (sim_bus/faults.py)
     source: str = "defaults"
 
     def rac_gains(self, gain_set: str) -> RacGains:
@@ -197,7 +200,7 @@ def merge_tables(base: dict[str, Any], over: dict[str, Any], where: str = "") ->
 
 def config_from_table(table: dict[str, Any], source: str = "<table>") -> BenchConfig:
     """Validate a merged table into a :class:`BenchConfig`."""
-    known = set(_SECTIONS) | set(_PER_PLANT)
+    known = set(_SECTIONS) | set(_PER_PLANT) | {"faults"}
     for key in table:
         if key not in known:
             raise ConfigError(f"{source}: unknown section [{key}]; expected one of {sorted(known)}")
@@ -212,6 +215,13 @@ def config_from_table(table: dict[str, Any], source: str = "<table>") -> BenchCo
             if kind not in GAIN_SETS:
                 raise ConfigError(f"[{name}.{kind}]: unknown gain set; expected {GAIN_SETS}")
         built[name] = {k: build_dataclass(cls, sub.get(k, {}), f"{name}.{k}") for k in GAIN_SETS}
+    faults = table.get("faults", [])
+    if not isinstance(faults, list) or not all(isinstance(f, dict) for f in faults):
+        raise ConfigError("[[faults]] must be an array of tables: [[faults]] name = \"drop\"")
+    try:
+        built["faults"] = tuple(faults_from_config(faults))
+    except (ValueError, TypeError) as exc:  # FaultSpecError names the fault and the key
+        raise ConfigError(f"[[faults]]: {exc}") from exc
     return BenchConfig(source=source, **built)
 
 

@@ -137,10 +137,11 @@ def run(args: argparse.Namespace) -> int:
         rogue_bus = None
         try:
             faults = None
-            if args.faults:
-                if any(f.name == "rogue" for f in args.faults):
+            specs = [*cfg.faults, *args.faults]  # the config's [[faults]], then --fault
+            if specs:
+                if any(f.name == "rogue" for f in specs):
                     rogue_bus = open_bus(mapping)  # a second sender: its own handle
-                faults = FaultInjector(args.faults, seed=args.seed, rogue_bus=rogue_bus)
+                faults = FaultInjector(specs, seed=args.seed, rogue_bus=rogue_bus)
             try:
                 node = SimNode(bus, plant, codec, mode=args.mode, dt=cfg.loop.dt,
                                sensor_delay_s=args.sensor_delay, valve_watchdog_s=args.watchdog,

@@ -74,3 +74,21 @@ def test_config_is_frozen() -> None:
     cfg = load_config()
     with pytest.raises(dataclasses.FrozenInstanceError):
         cfg.loop = None  # type: ignore[misc]
+
+
+def test_faults_from_the_config(tmp_path: Path) -> None:
+    cfg = load_config(_write(tmp_path, '[[faults]]\nname = "drop"\np = 0.05\nat = 1.0\n'
+                                       '[[faults]]\nname = "stop"\nat = 3.0\n'))
+    assert [f.name for f in cfg.faults] == ["drop", "stop"]
+    assert cfg.faults[0].at == 1.0
+    assert load_config().faults == ()
+
+
+@pytest.mark.parametrize(("text", "names"), [
+    ('[[faults]]\nname = "melt"\n', "melt"),
+    ('[[faults]]\nname = "drop"\np = 2.0\n', "drop"),
+    ("faults = 3\n", "faults"),
+])
+def test_bad_faults_in_the_config_are_refused(tmp_path: Path, text: str, names: str) -> None:
+    with pytest.raises(ConfigError, match=names):
+        load_config(_write(tmp_path, text))

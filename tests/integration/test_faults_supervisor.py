@@ -93,7 +93,7 @@ def test_fault_reaches_the_documented_state_within_its_bound(tmp_path, spec, sta
 def test_faults_the_loop_rides_through(tmp_path, spec) -> None:
     """Frames on IDs the DBC does not define are ignored, and less stiff oil is within what
     the loop tolerates: no fault, and it tracks on (within 100 um)."""
-    node, result, cmds, log, _ = _run(tmp_path, spec)
+    node, result, _cmds, log, _ = _run(tmp_path, spec)
     assert node.sup.fault is F.NONE, node.sup.message
     assert not any(tr.to is S.FAULT for tr in node.sup.transitions)
     assert result.ticks == len(log) == round(DURATION / node.dt)
@@ -106,7 +106,7 @@ def test_an_unmodelled_sensor_delay_degrades_tracking_without_a_fault(tmp_path) 
     see it, and the RAC, which cancels the hydraulic stiffness, tracks to about a millimetre.
     Below the supervisor's 10 mm tracking limit: no fault, the loop runs on (a finding, noted
     in docs/safety.md; a frame-age check would need a sample timestamp in the frames)."""
-    node, result, cmds, log, _ = _run(tmp_path, "delay:ticks=2")
+    node, result, _cmds, log, _ = _run(tmp_path, "delay:ticks=2")
     assert node.sup.fault is F.NONE, node.sup.message
     assert result.ticks == len(log) == round(DURATION / node.dt)
     e = log["y"] - log["y_d"]
