@@ -24,6 +24,7 @@ LOG_COLUMNS: tuple[str, ...] = (
 """Columns of ``log.csv`` (docs/architecture.md); ``y, v, a`` are what the controller used."""
 
 FLOAT_FORMAT = "%.10g"
+CSV_CHUNK_ROWS = 10_000  # rows turned into Python floats at a time when writing
 
 StrPath = str | PathLike[str]
 
@@ -168,7 +169,8 @@ def write_csv(path: StrPath, columns: Sequence[str], data: np.ndarray) -> None:
     fmt = ",".join([FLOAT_FORMAT] * len(cols)) + "\n"
     with open(path, "w", encoding="ascii", newline="") as f:
         f.write(",".join(cols) + "\n")
-        f.writelines(fmt % r for r in map(tuple, data.tolist()))
+        for start in range(0, len(data), CSV_CHUNK_ROWS):  # bounded memory for long runs
+            f.writelines(fmt % r for r in map(tuple, data[start:start + CSV_CHUNK_ROWS].tolist()))
 
 
 def read_csv(path: StrPath) -> Log:
