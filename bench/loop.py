@@ -132,6 +132,7 @@ class ControllerNode:
         self.sim_time: float | None = None
         self._pos_fresh = False
         self._used_counter = -1  # POS_FB counter of the sample the last control step used
+        self._next_status = 0.0  # when the console status line is due next (our clock)
         self._t_pres_used = -math.inf  # arrival of the PRES_FB the last control step used
         self.u = cfg.loop.safe_command
         self.step: ControlStep | None = None
@@ -414,7 +415,7 @@ class ControllerNode:
         rate = FixedRate(self.dt, clock=self.clock, sleep=self.sleep, spin_s=self.opts.spin_s)
         if self.opts.sync_to_feedback:
             self._lock_in(rate)
-        next_status = self.clock()
+        self._next_status = self.clock()
         while True:
             k = rate.wait()
             if k >= self.n_ticks:  # ticks skipped past the end are not the run's overruns
@@ -430,9 +431,7 @@ class ControllerNode:
             if self.opts.sync_to_feedback:
                 self._phase_lock(rate)
             self._tick(k, rate.lateness)
-            if self.status is not None and self.clock() >= next_status:
-                next_status += self.opts.status_period_s
-                self.status(self.status_line())
+            self._maybe_status()
 
     def _lock_in(self, rate: FixedRate) -> None:
         """READY: phase-lock to the sensor frames for lock_in_s, valve disabled, before the
@@ -486,7 +485,7 @@ class ControllerNode:
         pending = self.sim_time
         got_pos = got_pres = pending is not None
         k = 0
-        next_status = self.clock()
+        self._next_status = self.clock()
         timeout = self.opts.lockstep_timeout_s
         while k < self.n_ticks:
             if pending is not None and got_pos and got_pres:
@@ -504,9 +503,7 @@ class ControllerNode:
                     last_time = pending
                     k += 1
                 pending = None
-                if self.status is not None and self.clock() >= next_status:
-                    next_status += self.opts.status_period_s
-                    self.status(self.status_line())
+                self._maybe_status()
                 continue
             msg = self._recv(timeout)
             if msg is None:  # a bus error (FAULT), or the simulator is gone (SAFE): no clock
@@ -527,6 +524,12 @@ class ControllerNode:
                 got_pos = True
             elif r.name == "PRES_FB":
                 got_pres = True
+
+    def _maybe_status(self) -> None:
+        """The console status line, every status_period_s."""
+        if self.status is not None and self.clock() >= self._next_status:
+            self._next_status += self.opts.status_period_s
+            self.status(self.status_line())
 
     def status_line(self) -> str:
         r = self.result

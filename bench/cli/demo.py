@@ -21,7 +21,7 @@ from bench.bus import open_bus
 from bench.cli.common import add_config_arg
 from bench.config import PLANT_KINDS, load_config
 from bench.control_step import CONTROLLERS
-from bench.loop import ControllerNode, LoopOptions
+from bench.loop import ControllerNode, LoopOptions, print_status
 from bench.report import report
 from bench.rt import NoGc
 from dbc.codec import Codec
@@ -82,6 +82,4 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _status(line: str, sim: SimNode) -> None:
-    end = "\r" if sys.stderr.isatty() else "\n"
-    sys.stderr.write(f"{line} | sim {sim.status_line()}{end}")
-    sys.stderr.flush()
+    print_status(f"{line} | sim {sim.status_line()}")
