@@ -181,9 +181,11 @@ def recv_foreign(
 def drain(bus: can.BusABC, own_ids: Collection[int], limit: int = 256) -> list[can.Message]:
     """Every queued frame not sent by this node (at most ``limit``), without blocking."""
     out: list[can.Message] = []
+    recv = bus.recv
     for _ in range(limit):
-        msg = recv_foreign(bus, own_ids, 0.0)
+        msg = recv(0.0)
         if msg is None:
             break
-        out.append(msg)
+        if msg.arbitration_id not in own_ids:
+            out.append(msg)
     return out

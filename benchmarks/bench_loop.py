@@ -14,15 +14,17 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shlex
 import subprocess
 import sys
 import tempfile
 import threading
 import time
+from collections import deque
 from pathlib import Path
 
-import numpy as np
+import can
 from common import fmt, machine, percentiles
 
 REPO = Path(__file__).resolve().parents[1]
@@ -30,35 +32,66 @@ NETNS = ("ip link set lo up && ip link set lo multicast on && "
          "ip route add 224.0.0.0/4 dev lo && exec \"$@\"")
 
 
-def bench_tick(n: int = 5000) -> None:
-    """drain + decode + validate + estimate + control + encode + send, per tick."""
+class _MemoryBus(can.BusABC):
+    """A bus of two deques: what the tick costs without any backend's send and receive."""
+
+    def __init__(self, **kwargs: object) -> None:
+        super().__init__(channel="memory", **kwargs)
+        self.rx: deque[can.Message] = deque()
+        self.tx: deque[can.Message] = deque()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.tx.append(msg)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        return (self.rx.popleft() if self.rx else None), False
+
+
+def bench_tick(n: int = 5000, backend: str = "virtual") -> list[float]:
+    """drain + decode + validate + estimate + control + encode + send, per tick [us]."""
     from bench.bus import open_bus
     from bench.config import load_config
     from bench.loop import ControllerNode, LoopOptions
     from dbc.codec import Codec
 
     cfg = load_config()
-    bus_cfg = {"interface": "virtual", "channel": "bench-tick"}
-    sensor, ctl = open_bus(bus_cfg), open_bus(bus_cfg)
+    if backend == "virtual":
+        bus_cfg = {"interface": "virtual", "channel": "bench-tick"}
+        sensor, ctl = open_bus(bus_cfg), open_bus(bus_cfg)
+        feed, take = sensor.send, lambda: sensor.recv(0)
+    else:  # the frames are handed over in memory: only our code is timed
+        sensor = ctl = _MemoryBus()
+        feed, take = sensor.rx.append, lambda: sensor.tx.popleft() if sensor.tx else None
     codec = Codec.load()
     with tempfile.TemporaryDirectory() as d:
         node = ControllerNode(ctl, cfg, LoopOptions(duration_s=n / 1000 + 1), d)
         us = []
         clock = time.perf_counter_ns
         for k in range(n):
-            y = 0.01 * np.sin(10e-3 * k)
-            sensor.send(codec.encode_position(float(y)))
-            sensor.send(codec.encode_pressures(36e5, 34e5, 70e5))
+            y = 0.01 * math.sin(10e-3 * k)
+            for msg in (codec.encode_position(y), codec.encode_pressures(36e5, 34e5, 70e5)):
+                msg.timestamp = time.time()
+                feed(msg)
             t0 = clock()
             node._drain()
             node._tick(k, 0.0)
             us.append((clock() - t0) / 1e3)
-            while sensor.recv(0) is not None:  # what the controller sent
+            while take() is not None:  # what the controller sent
                 pass
         node.writer.close(csv=False)
     sensor.shutdown()
     ctl.shutdown()
-    print(f"full tick [us]: {fmt(percentiles(us))}")
+    return us
+
+
+def report_tick(n: int = 5000) -> None:
+    """The tick on the `virtual` bus, and without a bus backend (memory deques)."""
+    virtual = percentiles(bench_tick(n, "virtual"))
+    memory = percentiles(bench_tick(n, "memory"))
+    print(f"full tick, virtual bus [us]:          {fmt(virtual)}")
+    print(f"full tick, no backend (memory) [us]:  {fmt(memory)}")
+    share = virtual["median"] - memory["median"]
+    print(f"the virtual backend's share of the median: {share:.1f} us")
 
 
 def bench_roundtrip(n: int = 5000) -> None:
@@ -150,7 +183,7 @@ def main() -> None:
     args = ap.parse_args()
     print(machine())
     if args.what in ("tick", "all"):
-        bench_tick()
+        report_tick()
     if args.what in ("roundtrip", "all"):
         bench_roundtrip()
     if args.what in ("lockstep", "all"):

@@ -6,7 +6,9 @@ cantools builds at load) is looked up once, and the per-frame E2E constants are 
 
 Sending (``Codec``, one per sending node: it owns the per-frame alive counters):
 
-1. ``message.encode(signals + counter + crc=0, scaling=True, strict=True)`` (range-checked);
+1. ``signals + counter + crc=0`` packed and range-checked by the frame's precompiled
+   ``dbc.layout.Layout`` (cantools' own rules, without its generic machinery: a few us instead
+   of 10-15); ``message.encode(..., strict=True)`` for frames a layout does not cover;
 2. CRC-8 SAE J1850 over the frame's data ID and the encoded bytes except the CRC byte;
 3. the CRC value is OR-ed in as the DBC's ``crc`` signal, packed by cantools: the 256 possible
    packings are computed with cantools at load (one table per frame), so no second encode.
@@ -36,6 +38,7 @@ from cantools.database.errors import Error as _CantoolsError
 from cantools.database.utils import create_encode_decode_formats, encode_data
 
 from dbc import e2e
+from dbc.layout import Layout, LayoutError
 
 DEFAULT_DBC = Path(__file__).with_name("rac_bench.dbc")
 CRC_SIGNAL = "crc"
@@ -160,6 +163,7 @@ class FrameSpec:
     data_id: int
     max_delta: int
     message: Message
+    layout: Layout | None  # the precompiled fast path; None: cantools' generic codec
     payload: tuple[str, ...]  # the signals a caller supplies (all but crc and counter)
     crc_start: int  # CRC register after the data ID bytes
     crc_index: int  # byte holding the CRC
@@ -257,6 +261,7 @@ def _frame_spec(message: Message) -> FrameSpec:
         data_id=data_id,
         max_delta=max_delta,
         message=message,
+        layout=Layout.of(message),
         payload=tuple(s.name for s in signals),
         crc_start=e2e.data_id_start(data_id),
         crc_index=crc_index,
@@ -384,9 +389,14 @@ class Codec:
         values[COUNTER_SIGNAL] = counter
         values[CRC_SIGNAL] = 0
         try:
-            data = spec.message.encode(values, scaling=True, padding=False, strict=strict)
-        except (_CantoolsError, KeyError, TypeError, ValueError, AttributeError) as exc:
-            raise EncodeError(f"{spec.name}: {exc}") from exc
+            if spec.layout is None:
+                raise LayoutError("no layout")
+            data = spec.layout.encode(values, check=strict)
+        except LayoutError:  # cantools decides (choice names) and words the error
+            try:
+                data = spec.message.encode(values, scaling=True, padding=False, strict=strict)
+            except (_CantoolsError, KeyError, TypeError, ValueError, AttributeError) as exc:
+                raise EncodeError(f"{spec.name}: {exc}") from exc
         crc = e2e.frame_crc(spec.crc_start, data, spec.crc_index)
         data = (int.from_bytes(data, "big") | spec.crc_bits[crc]).to_bytes(spec.length, "big")
         self._tx_counter[spec.frame_id] = (counter + 1) % e2e.COUNTER_MODULO
@@ -420,12 +430,15 @@ class Receiver:
         if data is None or len(data) != spec.length or msg.dlc != spec.length:
             return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
         data = bytes(data)
-        try:
-            signals = spec.message.decode(
-                data, decode_choices=False, scaling=True, allow_excess=False
-            )
-        except (_CantoolsDecodeError, ValueError):  # only on a length the check above let by
-            return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
+        if spec.layout is not None:
+            signals = spec.layout.decode(data)
+        else:
+            try:
+                signals = spec.message.decode(
+                    data, decode_choices=False, scaling=True, allow_excess=False
+                )
+            except (_CantoolsDecodeError, ValueError):  # only on a length let by above
+                return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
         if signals.pop(CRC_SIGNAL) != e2e.frame_crc(spec.crc_start, data, spec.crc_index):
             return Decoded(name, Status.CRC_ERROR, -1, {}, frame_id)
         counter = int(signals.pop(COUNTER_SIGNAL))

@@ -20,7 +20,7 @@ from __future__ import annotations
 import math
 from collections import deque
 
-from .model import CylinderModel, psi1, psi2
+from .model import CylinderModel
 
 
 class CommandTimeline:
@@ -85,28 +85,54 @@ class StatePredictor:
         # what the pressures do not explain (friction, load): held over the prediction
         d = a - (s_area * (p1 - p2) - b * v) / mass
 
-        def f(y: float, v: float, p1: float, p2: float, u: float) -> tuple[float, ...]:
-            q1 = eta * psi1(p1, pp, pt, u, alpha) * u  # eq. (3)
-            q2 = -eta * psi2(p2, pp, pt, u, alpha) * u
-            return (
-                v,
-                (s_area * (p1 - p2) - b * v) / mass + d,  # eq. (1)
-                beta / (v0 + s_area * y) * (q1 - s_area * v),  # eq. (2)
-                beta / (v0 - s_area * y) * (q2 + s_area * v),
-            )
-
+        sqrt = math.sqrt
+        s_m, b_m = s_area / mass, b / mass
+        k_beta_s = beta * s_area
         h = self._h
         h2 = 0.5 * h
+        h6 = h / 6.0
         for u in commands:  # classic RK4, command held over the tick (ZOH)
+            # eqs. (1)-(3) written out in each stage, with psi1, psi2 of eq. (4) inlined (in
+            # model.py they are functions): calls were half of this, the tick's largest part.
+            # The active orifice drops of eq. (4) are e1 = c1 + g1*p1, e2 = c2 + g2*p2.
+            if u >= 0.0:
+                c1, g1, c2, g2 = pp, -1.0, -pt, 1.0
+            else:
+                c1, g1, c2, g2 = -pt, 1.0, pp, -1.0
+            kq1 = beta * eta * alpha * u  # beta * eta * u * alpha * sqrt(drop), eqs. (2)-(4)
+            kq2 = -kq1
             for _ in range(self.substeps):
-                k1 = f(y, v, p1, p2, u)
-                k2 = f(y + h2 * k1[0], v + h2 * k1[1], p1 + h2 * k1[2], p2 + h2 * k1[3], u)
-                k3 = f(y + h2 * k2[0], v + h2 * k2[1], p1 + h2 * k2[2], p2 + h2 * k2[3], u)
-                k4 = f(y + h * k3[0], v + h * k3[1], p1 + h * k3[2], p2 + h * k3[3], u)
-                y += h / 6.0 * (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0])
-                v += h / 6.0 * (k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1])
-                p1 += h / 6.0 * (k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2])
-                p2 += h / 6.0 * (k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3])
+                e1, e2 = c1 + g1 * p1, c2 + g2 * p2
+                r1 = sqrt(e1) if e1 >= 0.0 else -sqrt(-e1)
+                r2 = sqrt(e2) if e2 >= 0.0 else -sqrt(-e2)
+                a1 = s_m * (p1 - p2) - b_m * v + d  # eq. (1)
+                b1 = (kq1 * r1 - k_beta_s * v) / (v0 + s_area * y)  # eq. (2)
+                c1_ = (kq2 * r2 + k_beta_s * v) / (v0 - s_area * y)
+                y2, v2, q1, q2 = y + h2 * v, v + h2 * a1, p1 + h2 * b1, p2 + h2 * c1_
+                e1, e2 = c1 + g1 * q1, c2 + g2 * q2
+                r1 = sqrt(e1) if e1 >= 0.0 else -sqrt(-e1)
+                r2 = sqrt(e2) if e2 >= 0.0 else -sqrt(-e2)
+                a2 = s_m * (q1 - q2) - b_m * v2 + d
+                b2 = (kq1 * r1 - k_beta_s * v2) / (v0 + s_area * y2)
+                c2_ = (kq2 * r2 + k_beta_s * v2) / (v0 - s_area * y2)
+                y3, v3, q1, q2 = y + h2 * v2, v + h2 * a2, p1 + h2 * b2, p2 + h2 * c2_
+                e1, e2 = c1 + g1 * q1, c2 + g2 * q2
+                r1 = sqrt(e1) if e1 >= 0.0 else -sqrt(-e1)
+                r2 = sqrt(e2) if e2 >= 0.0 else -sqrt(-e2)
+                a3 = s_m * (q1 - q2) - b_m * v3 + d
+                b3 = (kq1 * r1 - k_beta_s * v3) / (v0 + s_area * y3)
+                c3_ = (kq2 * r2 + k_beta_s * v3) / (v0 - s_area * y3)
+                y4, v4, q1, q2 = y + h * v3, v + h * a3, p1 + h * b3, p2 + h * c3_
+                e1, e2 = c1 + g1 * q1, c2 + g2 * q2
+                r1 = sqrt(e1) if e1 >= 0.0 else -sqrt(-e1)
+                r2 = sqrt(e2) if e2 >= 0.0 else -sqrt(-e2)
+                a4 = s_m * (q1 - q2) - b_m * v4 + d
+                b4 = (kq1 * r1 - k_beta_s * v4) / (v0 + s_area * y4)
+                c4_ = (kq2 * r2 + k_beta_s * v4) / (v0 - s_area * y4)
+                y += h6 * (v + 2.0 * (v2 + v3) + v4)
+                v += h6 * (a1 + 2.0 * (a2 + a3) + a4)
+                p1 += h6 * (b1 + 2.0 * (b2 + b3) + b4)
+                p2 += h6 * (c1_ + 2.0 * (c2_ + c3_) + c4_)
         a = (s_area * (p1 - p2) - b * v) / mass + d
         if not (math.isfinite(p1) and math.isfinite(p2)):
             return x, p
