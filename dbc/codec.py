@@ -429,10 +429,11 @@ class Receiver:
         data = msg.data
         if data is None or len(data) != spec.length or msg.dlc != spec.length:
             return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
-        data = bytes(data)
-        if spec.layout is not None:
-            signals = spec.layout.decode(data)
+        layout = spec.layout
+        if layout is not None:
+            signals = layout.decode_si(data)
         else:
+            data = bytes(data)
             try:
                 signals = spec.message.decode(
                     data, decode_choices=False, scaling=True, allow_excess=False
@@ -446,15 +447,16 @@ class Receiver:
         status = Status.OK
         last = self._last.get(frame_id)
         if last is not None:
-            delta = e2e.counter_delta(counter, last)
+            delta = (counter - last) % e2e.COUNTER_MODULO  # e2e.counter_delta, inlined
             if delta == 0:
                 status = Status.COUNTER_REPEAT
             elif delta > spec.max_delta:
                 status = Status.COUNTER_JUMP  # resynchronise on it, as E2E Profile 1 does
         self._last[frame_id] = counter
 
-        for key in spec.to_float:
-            signals[key] = float(signals[key])  # type: ignore[arg-type]
+        if layout is None:
+            for key in spec.to_float:
+                signals[key] = float(signals[key])  # type: ignore[arg-type]
         if status is Status.OK:
             for key in spec.ieee:
                 if not math.isfinite(signals[key]):  # type: ignore[arg-type]

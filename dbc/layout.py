@@ -86,6 +86,8 @@ class Layout:
         self.names = frozenset(f.name for f in self.fields)
         self.encode = self._compile_encode()  # type: ignore[method-assign]
         self.decode = self._compile_decode()  # type: ignore[method-assign]
+        #: as ``decode``, but every scaled signal a float (the codec's SI values)
+        self.decode_si = self._compile_decode(si=True)
 
     @classmethod
     def of(cls, message: Message) -> Layout | None:
@@ -161,14 +163,17 @@ class Layout:
                   f"    return ({' | '.join(word)}).to_bytes({self.length}, 'little')"]
         return self._exec(lines, "encode")
 
-    def _compile_decode(self) -> Any:
+    def _compile_decode(self, si: bool = False) -> Any:
         lines = ["def decode(data):", "    w = int.from_bytes(data, 'little')"]
         items = []
         for i, f in enumerate(self.fields):
             lines.append(f"    r{i} = (w >> {f.shift}) & {f.mask}")
             if f.sign_bit:
                 lines.append(f"    if r{i} & {f.sign_bit}: r{i} -= {f.mask + 1}")
-            items.append(f"{f.name!r}: " + (f"r{i}" if f.identity else f"r{i} * sc{i} + of{i}"))
+            value = f"r{i}" if f.identity else f"r{i} * sc{i} + of{i}"
+            if si and not (f.scale == 1 and f.offset == 0):  # as the codec's to_float
+                value = f"float({value})"
+            items.append(f"{f.name!r}: {value}")
         lines.append("    return {" + ", ".join(items) + "}")
         return self._exec(lines, "decode")
 

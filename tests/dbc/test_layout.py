@@ -110,3 +110,16 @@ SIG_VALTYPE_ 101 value : 1;
     db = cantools.database.load_string(text, database_format="dbc")
     assert Layout.of(db.get_message_by_name("BE")) is None
     assert Layout.of(db.get_message_by_name("F32")) is None
+
+
+@pytest.mark.parametrize("message", MESSAGES, ids=[m.name for m in MESSAGES])
+@PROPS
+@given(data=st.data())
+def test_decode_si_is_decode_with_scaled_signals_as_float(message, data) -> None:
+    raw = data.draw(st.binary(min_size=message.length, max_size=message.length))
+    layout = Layout.of(message)
+    exact, si = layout.decode(raw), layout.decode_si(raw)
+    assert si == exact
+    for s in message.signals:
+        identity = s.conversion.scale == 1 and s.conversion.offset == 0
+        assert type(si[s.name]) is (int if identity else float), s.name
