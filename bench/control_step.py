@@ -62,12 +62,25 @@ def build_reference(cfg: BenchConfig, name: str | None, y0: float) -> Reference:
     return traj
 
 
+class _Shifted:
+    """A reference that starts at t0: ``ref(t - t0)`` (a run armed mid-way through the loop)."""
+
+    __slots__ = ("ref", "t0")
+
+    def __init__(self, ref: Reference, t0: float) -> None:
+        self.ref, self.t0 = ref, t0
+
+    def __call__(self, t: float) -> tuple[float, float, float, float]:
+        return self.ref(t - self.t0)
+
+
 class ControlStep:
     """Estimator + reference + controller for one run; call once per tick.
 
     ``__call__`` returns the valve command and leaves the tick's log values (the first
     columns of ``LOG_COLUMNS`` up to ``b_hat``) in ``row``: reference, estimate (or truth) and
     pressures at the sample time; the law itself works on the predicted state (predictor).
+    ``t0``: when the run starts (the reference's time origin; the loop's time goes on).
     """
 
     def __init__(
@@ -78,6 +91,7 @@ class ControlStep:
         y0: float,
         trajectory: str | None = None,
         realtime: bool = False,
+        t0: float = 0.0,
     ) -> None:
         self.dt = cfg.loop.dt
         self.model = cfg.cylinder
@@ -85,7 +99,8 @@ class ControlStep:
         self.controller.reset(y0)
         self.estimator = StateEstimator(cfg.estimator, cfg.cylinder, self.dt)
         self.estimator.reset(y0)
-        self.reference = build_reference(cfg, trajectory, y0)
+        ref = build_reference(cfg, trajectory, y0)
+        self.reference: Reference = _Shifted(ref, t0) if t0 else ref
         self.lag_ticks = cfg.predictor[gain_set].valve_lag_ticks
         self.timeline = CommandTimeline(self.dt, cfg.loop.bus_latency_s if realtime else 0.0)
         self.predictor = StatePredictor(cfg.cylinder, self.dt, cfg.predictor[gain_set].substeps)

@@ -4,10 +4,12 @@ Each tick: drain the newest valid feedback frames without blocking, let the supe
 (:class:`bench.supervisor.Supervisor`) check them, run the estimator and the control law
 (:class:`ControlStep`) while it says RUNNING, send VALVE_CMD (the safe command, enable off, in
 every other state); CTRL_STATUS goes out at its DBC cycle time and on every state change, the
-telemetry frames at theirs. The per-tick log is appended to a preallocated buffer and written
-by a background thread (:class:`LogWriter`). python-can errors on send or receive are faults,
-never crashes; whatever ends the run, the safe command and a final CTRL_STATUS go out and the
-log is closed complete (docs/safety.md).
+telemetry frames at theirs. Valid OPERATOR_CMD frames go to the supervisor (arm, stop, reset);
+each entry into RUNNING starts a new control step, its reference from the measured position.
+The per-tick log is appended to a preallocated buffer and written by a background thread
+(:class:`LogWriter`). python-can errors on send or receive are faults, never crashes; whatever
+ends the run, the safe command and a final CTRL_STATUS go out and the log is closed complete
+(docs/safety.md).
 """
 
 from __future__ import annotations
@@ -30,9 +32,12 @@ from bench.logfile import LOG_COLUMNS
 from bench.logwriter import LogWriter
 from bench.rate import FixedRate
 from bench.supervisor import Supervisor
-from dbc.codec import Codec, ControllerState, Decoded, FaultCode
+from dbc.codec import Codec, ControllerState, Decoded, FaultCode, Status
 
 TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state", "fault")
+#: An operator tool starts a new alive-counter stream per session (rac ctl): its first frame
+#: may repeat or jump the counter. Such a frame is not used, and not an E2E error.
+OPERATOR_RESYNC = frozenset({Status.COUNTER_REPEAT, Status.COUNTER_JUMP})
 BUS_ERRORS = (can.CanError, OSError)
 BUS_LOG_COLUMNS = (*LOG_COLUMNS[: LOG_COLUMNS.index("b_hat") + 1], *TIMING_COLUMNS)
 MODES = ("realtime", "lockstep")
@@ -136,6 +141,7 @@ class ControllerNode:
         self._t_pres_used = -math.inf  # arrival of the PRES_FB the last control step used
         self.u = cfg.loop.safe_command
         self.step: ControlStep | None = None
+        self._run_no = 0  # the supervisor's run count the current control step belongs to
         self._periods = {
             name: max(1, round(self.codec.frame(name).cycle_time / self.dt))
             for name in ("CTRL_STATUS", "CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS")
@@ -157,7 +163,8 @@ class ControllerNode:
         if not r.ok:
             key = r.status.name
             self.result.rx_bad[key] = self.result.rx_bad.get(key, 0) + 1
-            self.sup.frame_error(r.status, r.name, self._k)
+            if not (r.name == "OPERATOR_CMD" and r.status in OPERATOR_RESYNC):
+                self.sup.frame_error(r.status, r.name, self._k)
             return
         self.result.rx_ok += 1
         s = r.signals
@@ -179,6 +186,8 @@ class ControllerNode:
             self._got_pres = True
         elif name == "PRES_TANK_FB":
             self.pt = s["pt"]
+        elif name == "OPERATOR_CMD":
+            self.sup.operator(s["request"])
         elif name == "SIM_STATUS":
             self.sim_time = s["sim_time"]
 
@@ -279,10 +288,11 @@ class ControllerNode:
             self.result.stale_ticks += 1
         control = sup.tick(k, t, new_pos, new_pres, self.y, self.p1, self.p2, self.ps,
                            self.result.overruns)
-        if control and self.step is None:
+        if control and self._run_no != sup.runs:  # a new run: fresh estimates, reference
+            self._run_no = sup.runs
             self.step = ControlStep(
                 self.cfg, self.opts.controller, self.opts.gain_set, self.y, self.opts.trajectory,
-                realtime=self.opts.mode == "realtime",
+                realtime=self.opts.mode == "realtime", t0=t,
             )
             bounds = getattr(self.step.controller, "bounds", None)
             if bounds is not None:
@@ -312,6 +322,8 @@ class ControllerNode:
                    nan, nan, nan, nan, nan, nan, nan)
         self.u = u
         self._send_command(u)
+        if sup.state is ControllerState.STOPPING and not self.closing:  # an operator STOP
+            sup.stopped(k, t)
         self._send_slow(k, row[2] - row[1])
         compute = self.clock() - t0
         self.writer.append((*row, late, compute, self.fb_age, float(sup.state), float(sup.fault)))

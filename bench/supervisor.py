@@ -5,16 +5,20 @@ what it saw (new valid feedback, the values, bad frames, overruns, the control o
 test drives it exactly as the loop does. States and fault codes are those of ``CTRL_STATUS``
 (``dbc.codec.ControllerState``, ``FaultCode``)::
 
-    INIT --feedback valid--> READY --arm()--> ARMED --next tick--> RUNNING
+    INIT --feedback valid, supply up--> READY --arm()--> ARMED --feedback valid--> RUNNING
+    READY --supply low--> INIT
     RUNNING --stop()--> STOPPING --stopped()--> SAFE          (end of run, SIGINT, SIGTERM)
     any but FAULT --recoverable detection--> SAFE             (stale feedback)
     any --latched detection--> FAULT --reset()--> INIT        (everything else)
     SAFE --rearm()--> READY                                   (once feedback is valid)
 
-Outside RUNNING the command is ``safe_command`` (``[loop] safe_command``). Every transition
-is appended to ``transitions`` (tick, time, from, to, fault code, message); ``docs/safety.md``
-lists each detection with its bound in ticks. The per-tick calls use plain floats and ints
-and allocate nothing unless something happens.
+``auto_arm`` arms the first READY of the supervisor's life only: after a stop or a fault,
+running again takes an operator ARM. Operator requests (``OPERATOR_CMD``, :meth:`operator`)
+act at the start of the next tick: ARM (READY -> ARMED), STOP (-> STOPPING), RESET (FAULT or
+SAFE -> INIT). Outside RUNNING the command is ``safe_command`` (``[loop] safe_command``).
+Every transition is appended to ``transitions`` (tick, time, from, to, fault code, message);
+``docs/safety.md`` lists each detection with its bound in ticks. The per-tick calls use plain
+floats and ints and allocate nothing unless something happens.
 """
 
 from __future__ import annotations
@@ -23,10 +27,11 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from dbc.codec import ControllerState, FaultCode, Status
+from dbc.codec import ControllerState, FaultCode, OperatorRequest, Status
 
 S = ControllerState
 F = FaultCode
+R = OperatorRequest
 
 #: Decoder outcomes counted as E2E errors (a burst of them latches FAULT).
 E2E_STATUSES = frozenset({Status.CRC_ERROR, Status.COUNTER_REPEAT, Status.COUNTER_JUMP,
@@ -37,8 +42,10 @@ E2E_STATUSES = frozenset({Status.CRC_ERROR, Status.COUNTER_REPEAT, Status.COUNTE
 class SupervisorConfig:
     """Limits and bounds of the detections; SI units, bounds in ticks (docs/safety.md)."""
 
-    auto_arm: bool = True  # `rac run`: arm as soon as READY (no operator enable yet)
+    auto_arm: bool = True  # arm the first READY without an operator ARM (`rac run --arm`)
     stale_ticks: int = 10  # no new valid POS_FB or PRES_FB for this many ticks -> SAFE
+    rx_miss_burst: int = 50  # ticks without a new POS_FB and PRES_FB (shorter gaps) ...
+    rx_miss_window_ticks: int = 200  # ... within this many ticks -> FAULT (RX_JITTER)
     e2e_burst: int = 5  # this many E2E errors ...
     e2e_window_ticks: int = 100  # ... within this many ticks -> FAULT
     overrun_burst: int = 100  # this many overruns (skipped deadlines) ...
@@ -48,13 +55,25 @@ class SupervisorConfig:
     pressure_max: float = 250e5
     tracking_limit: float = 0.01  # |y - y_d| [m] ...
     tracking_ticks: int = 10  # ... for this many consecutive ticks -> FAULT
+    supply_min: float = 35e5  # supply pressure ps below this [Pa] ...
+    supply_ticks: int = 20  # ... for this many PRES_FB in a row: FAULT (armed), else not READY
+    freeze_ticks: int = 10  # commands of this many ticks averaging |u| >= freeze_u_min ...
+    freeze_u_min: float = 1.0  # [V] ... with POS_FB bit-identical throughout -> FAULT
+    freeze_lag_ticks: int = 3  # ticks from a command to the first sample it moves (bus, valve)
     bound_warn_ticks: int = 2000  # an estimate at its projection bound this long: a warning
 
     def __post_init__(self) -> None:
-        for name in ("stale_ticks", "e2e_burst", "e2e_window_ticks", "overrun_burst",
-                     "overrun_window_ticks", "tracking_ticks", "bound_warn_ticks"):
+        for name in ("stale_ticks", "rx_miss_burst", "rx_miss_window_ticks", "e2e_burst",
+                     "e2e_window_ticks", "overrun_burst", "overrun_window_ticks",
+                     "tracking_ticks", "supply_ticks", "freeze_ticks", "bound_warn_ticks"):
             if getattr(self, name) < 1:
                 raise ValueError(f"{name} must be >= 1")
+        if self.freeze_lag_ticks < 0:
+            raise ValueError("freeze_lag_ticks must be >= 0")
+        if not self.freeze_u_min > 0.0:
+            raise ValueError("freeze_u_min must be > 0")
+        if not self.supply_min < self.pressure_max:
+            raise ValueError("supply_min must be < pressure_max")
         if not self.position_limit > 0.0:
             raise ValueError("position_limit must be > 0")
         if not self.pressure_min < self.pressure_max:
@@ -112,6 +131,13 @@ class Supervisor:
         self.message = ""
         self.transitions: list[Transition] = []
         self.warnings: list[Transition] = []
+        self.runs = 0  # times RUNNING was entered (the loop starts a new control step on each)
+        self._auto_armed = False  # auto_arm arms once per supervisor, never after a stop
+        self._op_last = R.NONE  # request of the last valid OPERATOR_CMD (requests act on a change)
+        self._requests: list[OperatorRequest] = []  # operator requests for the next tick
+        n = self.cfg.freeze_ticks + self.cfg.freeze_lag_ticks
+        self._u_ring = [0.0] * n  # |u| of the last n commands in RUNNING (freeze check)
+        self._u_i = 0
         self._reset_counters()
 
     def _reset_counters(self) -> None:
@@ -121,6 +147,10 @@ class Supervisor:
         self._e2e = _Burst(c.e2e_burst, c.e2e_window_ticks)
         self._overrun = _Burst(c.overrun_burst, c.overrun_window_ticks)
         self._overruns_seen = 0
+        self._miss = _Burst(c.rx_miss_burst, c.rx_miss_window_ticks)
+        self._supply_low = 0  # PRES_FB in a row with ps < supply_min
+        self._y_prev = math.nan
+        self._frozen = 0  # new POS_FB in a row bit-identical to the one before
         self._track_over = 0
         self._at_bound = 0
         self._pending: tuple[FaultCode, str] | None = None  # a detection between ticks
@@ -136,6 +166,14 @@ class Supervisor:
             message: str) -> None:
         self.transitions.append(Transition(tick, t, self.state, to, fault, message))
         self.state, self.fault, self.message = to, fault, message
+        if to is S.RUNNING:
+            self.runs += 1
+            ring = self._u_ring
+            for i in range(len(ring)):  # no command of an earlier run counts
+                ring[i] = 0.0
+
+    def _warn(self, tick: int, t: float, message: str) -> None:
+        self.warnings.append(Transition(tick, t, self.state, self.state, F.NONE, message))
 
     def trip(self, tick: int, t: float, fault: FaultCode, message: str,
              latch: bool = True) -> None:
@@ -179,6 +217,33 @@ class Supervisor:
         self._reset_counters()
         self._go(tick, t, S.INIT, F.NONE, message)
         return True
+
+    def operator(self, request: int) -> None:
+        """A valid OPERATOR_CMD: a request acts once, when it differs from the last frame's
+        (a request held over several frames does not repeat); applied at the next tick."""
+        if request == self._op_last:
+            return
+        self._op_last = R(request)
+        if request != R.NONE:
+            self._requests.append(R(request))
+
+    def _apply_requests(self, tick: int, t: float) -> None:
+        """Operator requests in the order they came; one that does not apply is a warning."""
+        for req in self._requests:
+            state = self.state
+            if req is R.ARM:
+                if not self.arm(tick, t, "armed by the operator"):
+                    why = "RESET first" if state in (S.FAULT, S.SAFE) else (
+                        "feedback or supply not ready" if state is S.INIT else "already armed")
+                    self._warn(tick, t, f"operator ARM ignored in {state.name}: {why}")
+            elif req is R.STOP:
+                if state in (S.FAULT, S.SAFE, S.STOPPING):
+                    self._warn(tick, t, f"operator STOP: already {state.name}")
+                else:
+                    self.stop(tick, t, F.OPERATOR_STOP, "stopped by the operator")
+            elif not self.reset(tick, t, "reset by the operator"):
+                self._warn(tick, t, f"operator RESET ignored in {state.name}: nothing to reset")
+        self._requests.clear()
 
     # -- observations between ticks (any number per tick) ------------------------------------
 
@@ -228,15 +293,27 @@ class Supervisor:
         if new_pos:
             self._since_pos = 0
             self._have_pos = True
+            if y == self._y_prev:
+                self._frozen += 1
+            else:
+                self._frozen = 0
+                self._y_prev = y
         else:
             self._since_pos += 1
         if new_pres:
             self._since_pres = 0
             self._have_pres = True
+            self._supply_low = self._supply_low + 1 if ps < c.supply_min else 0
         else:
             self._since_pres += 1
         if self._pending is not None:
             self.apply_pending(tick, t)
+        if self._requests:
+            self._apply_requests(tick, t)
+        if (not (new_pos and new_pres) and self._since_pos < c.stale_ticks
+                and self._since_pres < c.stale_ticks and self._miss.add(tick)):
+            self.trip(tick, t, F.RX_JITTER, f"{c.rx_miss_burst} ticks without a new POS_FB and "
+                      f"PRES_FB within {c.rx_miss_window_ticks} ticks")
         if overruns > self._overruns_seen:
             burst = self._overrun
             fired = False
@@ -261,6 +338,16 @@ class Supervisor:
                           f"pressures p1 {p1 / 1e5:.1f} p2 {p2 / 1e5:.1f} ps {ps / 1e5:.1f} bar "
                           f"outside {lo / 1e5:.1f}..{hi / 1e5:.1f} bar")
                 return False
+        supply_low = self._supply_low >= c.supply_ticks
+        if supply_low and state in (S.ARMED, S.RUNNING):
+            self.trip(tick, t, F.SUPPLY_LOW, f"supply pressure {ps / 1e5:.1f} bar below "
+                      f"{c.supply_min / 1e5:.1f} bar for {c.supply_ticks} samples")
+            return False
+        if state is S.RUNNING and self._frozen >= len(self._u_ring) and self._frozen_u():
+            self.trip(tick, t, F.SENSOR_FAULT, f"position unchanged at {y * 1e3:.4f} mm for "
+                      f"{self._frozen + 1} samples under a mean valve command >= "
+                      f"{c.freeze_u_min:g} V: position sensor frozen (or valve not moving)")
+            return False
         valid = self._since_pos < c.stale_ticks and self._since_pres < c.stale_ticks
         if state is S.RUNNING:
             if not valid:
@@ -269,16 +356,30 @@ class Supervisor:
                           f"no valid {which} for {c.stale_ticks} ticks", latch=False)
                 return False
             return True
-        if state is S.INIT and valid:
+        if state is S.INIT and valid and self._supply_low == 0:
             self._go(tick, t, S.READY, F.NONE, "feedback valid")
-        if self.state is S.READY and c.auto_arm and valid:
-            self._go(tick, t, S.ARMED, F.NONE, "armed automatically (rac run)")
+        elif state is S.READY and supply_low:
+            self._go(tick, t, S.INIT, F.NONE, f"supply pressure {ps / 1e5:.1f} bar below "
+                     f"{c.supply_min / 1e5:.1f} bar: not ready")
+        if self.state is S.READY and c.auto_arm and not self._auto_armed and valid:
+            self._auto_armed = True
+            self._go(tick, t, S.ARMED, F.NONE, "armed automatically (rac run --arm auto)")
         if self.state is S.ARMED:  # armed on an earlier tick, or just now: run at once
             if valid:
                 self._go(tick, t, S.RUNNING, F.NONE, "running")
                 return True
             self._go(tick, t, S.READY, F.NONE, "feedback lost while armed")
         return False
+
+    def _frozen_u(self) -> bool:
+        """The oldest freeze_ticks commands of the ring (all old enough to have moved the
+        piston by now) average |u| >= freeze_u_min."""
+        c = self.cfg
+        ring, i, n = self._u_ring, self._u_i, c.freeze_ticks
+        total = 0.0
+        for j in range(n):
+            total += ring[(i + j) % len(ring)]
+        return total >= n * c.freeze_u_min
 
     def command(self, tick: int, t: float, u: float, e_y: float, th1: float = math.nan,
                 th2: float = math.nan, th3: float = math.nan) -> float:
@@ -312,4 +413,8 @@ class Supervisor:
                         f" ticks: theta_hat ({th1:.4g}, {th2:.4g}, {th3:.4g})"))
             else:
                 self._at_bound = 0
-        return u if self.state is S.RUNNING else self.safe_command
+        if self.state is not S.RUNNING:
+            return self.safe_command
+        self._u_ring[self._u_i] = abs(u)
+        self._u_i = (self._u_i + 1) % len(self._u_ring)
+        return u

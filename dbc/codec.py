@@ -102,6 +102,8 @@ class FaultCode(enum.IntEnum):
     NOT_FINITE = 7
     OPERATOR_STOP = 8
     INTERNAL = 9
+    SUPPLY_LOW = 10
+    RX_JITTER = 11
 
 
 class ValveMode(enum.IntEnum):
@@ -137,6 +139,15 @@ class PlantModel(enum.IntEnum):
     FULL_MODEL = 1
 
 
+class OperatorRequest(enum.IntEnum):
+    """``OPERATOR_CMD.request`` (VAL_ table)."""
+
+    NONE = 0
+    ARM = 1
+    STOP = 2
+    RESET = 3
+
+
 #: Which enum mirrors which DBC VAL_ table (the tests hold them equal).
 ENUM_SIGNALS: tuple[tuple[str, str, type[enum.IntEnum]], ...] = (
     ("CTRL_STATUS", "state", ControllerState),
@@ -147,6 +158,7 @@ ENUM_SIGNALS: tuple[tuple[str, str, type[enum.IntEnum]], ...] = (
     ("PRES_TANK_FB", "status", SensorStatus),
     ("SIM_STATUS", "mode", SimMode),
     ("SIM_STATUS", "plant_model", PlantModel),
+    ("OPERATOR_CMD", "request", OperatorRequest),
 )
 
 

@@ -4,12 +4,17 @@ Exit codes (docs/safety.md): 0 the run completed (or stopped safely at its end),
 before anything moved (config, bus, no feedback), 4 the run ended in FAULT, 5 it ended early
 in SAFE (stale feedback, the lockstep simulator gone), 130 SIGINT, 143 SIGTERM. Every way
 out sends the safe command with enable off and a final CTRL_STATUS, and closes the log.
+
+``--arm operator`` waits in READY for `rac ctl arm`; `rac ctl stop` and `rac ctl reset` work in
+either mode, and the run goes on after a FAULT until its duration ends or a signal comes, so
+that the operator can reset and arm again (docs/safety.md, "Operator path").
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import json
 import signal
 import sys
@@ -17,7 +22,7 @@ from pathlib import Path
 
 from bench.bus import open_bus
 from bench.cli.common import add_bus_args, add_config_arg, bus_settings
-from bench.config import GAIN_SETS, load_config
+from bench.config import GAIN_SETS, BenchConfig, load_config
 from bench.control_step import CONTROLLERS
 from bench.errors import BenchError
 from bench.loop import MODES, ControllerNode, LoopOptions, print_status
@@ -37,7 +42,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gains", choices=GAIN_SETS, default=None,
                    help="gain set (default: 'bench' in real time, 'full' in lockstep)")
     p.add_argument("--trajectory", choices=sorted(TRAJECTORIES), default=None)
-    p.add_argument("--duration", type=float, default=10.0, metavar="S")
+    p.add_argument("--duration", type=float, default=10.0, metavar="S",
+                   help="how long the loop runs, waiting for an operator ARM included")
+    p.add_argument("--arm", choices=ARM_MODES, default=None,
+                   help="auto: arm once the feedback is valid; operator: wait in READY for "
+                   "`rac ctl arm` (default: [supervisor] auto_arm of the config)")
     p.add_argument("--log", metavar="DIR", default="runs/run", help="log directory")
     p.add_argument("--trace", metavar="FILE", help="raw CAN trace (.log candump, .asc, .blf)")
     p.add_argument("--no-rt", action="store_true", help="skip SCHED_FIFO/mlockall set-up")
@@ -48,6 +57,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 
 EXIT_OK, EXIT_ERROR, EXIT_FAULT, EXIT_SAFE, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 4, 5, 130, 143
+ARM_MODES = ("auto", "operator")
 _signalled: list[int] = []
 _node: list[ControllerNode] = []
 
@@ -79,8 +89,16 @@ def exit_code(node: ControllerNode) -> int:
     return EXIT_OK
 
 
+def with_arm_mode(cfg: BenchConfig, arm: str | None) -> BenchConfig:
+    """The config with ``[supervisor] auto_arm`` set by ``--arm`` (None: as configured)."""
+    if arm is None:
+        return cfg
+    sup = dataclasses.replace(cfg.supervisor, auto_arm=arm == "auto")
+    return dataclasses.replace(cfg, supervisor=sup)
+
+
 def run(args: argparse.Namespace) -> int:
-    cfg = load_config(args.config)
+    cfg = with_arm_mode(load_config(args.config), args.arm)
     gains = args.gains or ("bench" if args.mode == "realtime" else "full")
     opts = LoopOptions(mode=args.mode, duration_s=args.duration, controller=args.controller,
                        gain_set=gains, trajectory=args.trajectory)
@@ -93,6 +111,12 @@ def run(args: argparse.Namespace) -> int:
                           trace=trace.record if trace else None, event=print_event)
     _node[:] = [node]
     _signalled.clear()
+    if not cfg.supervisor.auto_arm:
+        flags = [f"--{k} {v}" for k, v in (("interface", args.interface),
+                                           ("channel", args.channel)) if v]
+        ctl = " ".join(["rac ctl arm", *flags])
+        print(f"rac run: operator arming: waiting in READY for `{ctl}` (stop, reset likewise)",
+              file=sys.stderr)
     old = {sig: signal.signal(sig, _terminate) for sig in (signal.SIGTERM, signal.SIGINT)}
     code = 0
     try:
@@ -137,6 +161,7 @@ def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=No
         "truth": {"eta": ref.eta, "beta": ref.beta, "b": ref.b},
         "extra": {
             "mode": opts.mode, "controller": opts.controller, "gains": opts.gain_set,
+            "arm": "auto" if cfg.supervisor.auto_arm else "operator",
             "duration_s": opts.duration_s, "config": cfg.source, "ticks": r.ticks,
             "overruns": r.overruns, "stale_ticks": r.stale_ticks, "rx_ok": r.rx_ok,
             "rx_bad": r.rx_bad, "wall_time_s": r.wall_s, "reason": r.reason,

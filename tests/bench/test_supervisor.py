@@ -20,9 +20,9 @@ from bench.logfile import read_csv
 from bench.loop import ControllerNode, LoopOptions
 from bench.rate import VirtualClock
 from bench.supervisor import Supervisor, SupervisorConfig
-from dbc.codec import Codec, ControllerState, FaultCode, Status
+from dbc.codec import Codec, ControllerState, FaultCode, OperatorRequest, Status
 
-S, F = ControllerState, FaultCode
+S, F, R = ControllerState, FaultCode, OperatorRequest
 CFG = SupervisorConfig()
 SAFE_U = -0.25  # a non-zero safe command, to tell it from a computed one
 Y, P1, P2, PS = 0.0, 35e5, 35e5, 70e5
@@ -192,7 +192,8 @@ def test_fault_latches_until_reset_and_is_not_overwritten() -> None:
     assert sup.state is S.FAULT and sup.message == first and not sup.rearm(62, 0.0)
     assert sup.command(62, 0.0, 3.0, 0.0) == SAFE_U
     assert sup.reset(63, 0.063) and sup.state is S.INIT and sup.fault is F.NONE
-    assert feed(sup, 64, 1) == [True]  # a fresh start
+    assert feed(sup, 64, 1) == [False] and sup.state is S.READY  # auto_arm arms only once
+    assert sup.arm(65, 0.065) and feed(sup, 65, 1) == [True]  # a fresh start takes an ARM
     tos = [tr.to for tr in sup.transitions]
     assert tos == [S.READY, S.ARMED, S.RUNNING, S.FAULT, S.INIT, S.READY, S.ARMED, S.RUNNING]
 
@@ -217,11 +218,174 @@ def test_estimates_at_a_projection_bound_for_long_give_one_warning_not_a_fault()
     assert len(sup.warnings) == 1
 
 
+# -- operator requests (OPERATOR_CMD) -------------------------------------------------------
+
+
+def test_operator_mode_waits_in_ready_for_an_arm() -> None:
+    sup = Supervisor(SupervisorConfig(auto_arm=False), SAFE_U)
+    assert feed(sup, 0, 50) == [False] * 50 and sup.state is S.READY
+    sup.operator(R.ARM)
+    assert sup.state is S.READY  # acted on at the next tick, not between ticks
+    assert feed(sup, 50, 1) == [True] and sup.state is S.RUNNING
+    assert [(tr.tick, tr.to, tr.message) for tr in sup.transitions[-2:]] == [
+        (50, S.ARMED, "armed by the operator"), (50, S.RUNNING, "running")]
+    assert sup.runs == 1
+
+
+def test_a_request_acts_once_until_another_comes() -> None:
+    sup = running()
+    for _ in range(5):  # a held STOP: one stop
+        sup.operator(R.STOP)
+    feed(sup, 1, 1)
+    sup.stopped(1, 1e-3)
+    for _ in range(3):
+        sup.operator(R.STOP)  # the same request again: nothing new, no warning either
+    feed(sup, 2, 1)
+    assert sup.state is S.SAFE and sup.warnings == []
+    sup.operator(R.NONE)
+    sup.operator(R.STOP)  # after a NONE it is a new request: already SAFE, a warning
+    feed(sup, 3, 1)
+    assert len(sup.warnings) == 1 and "already SAFE" in sup.warnings[0].message
+
+
+def test_operator_stop_goes_to_safe_with_the_safe_command() -> None:
+    sup = running()
+    sup.operator(R.STOP)
+    assert feed(sup, 1, 1) == [False] and sup.state is S.STOPPING
+    assert sup.command(1, 1e-3, 2.0, 0.0) == SAFE_U
+    sup.stopped(1, 1e-3)
+    assert sup.state is S.SAFE and sup.fault is F.OPERATOR_STOP
+    assert sup.message == "stopped by the operator"
+    sup.operator(R.ARM)  # SAFE needs a RESET before an ARM
+    assert feed(sup, 2, 1) == [False] and sup.state is S.SAFE
+    assert "RESET first" in sup.warnings[-1].message
+
+
+def test_reset_leaves_fault_and_running_again_needs_a_new_arm() -> None:
+    sup = running()  # auto_arm: it armed itself once
+    feed(sup, 1, 1, y=0.2)
+    assert sup.state is S.FAULT
+    sup.operator(R.ARM)
+    feed(sup, 2, 1)
+    assert sup.state is S.FAULT and "RESET first" in sup.warnings[-1].message
+    sup.operator(R.RESET)
+    assert feed(sup, 3, 1) == [False] and sup.state is S.INIT and sup.fault is F.NONE
+    assert feed(sup, 4, 20) == [False] * 20 and sup.state is S.READY  # no second auto-arm
+    sup.operator(R.ARM)
+    assert feed(sup, 24, 1) == [True] and sup.runs == 2
+    assert [tr.to for tr in sup.transitions][3:] == [S.FAULT, S.INIT, S.READY, S.ARMED,
+                                                     S.RUNNING]
+
+
+def test_requests_that_do_not_apply_are_warnings_and_change_nothing() -> None:
+    sup = running()
+    for req in (R.ARM, R.RESET):
+        sup.operator(req)
+        assert feed(sup, 1, 1) == [True] and sup.state is S.RUNNING
+    assert [w.message for w in sup.warnings] == [
+        "operator ARM ignored in RUNNING: already armed",
+        "operator RESET ignored in RUNNING: nothing to reset"]
+
+
+def test_requests_of_one_tick_apply_in_their_order() -> None:
+    sup = running()
+    sup.operator(R.STOP)
+    sup.operator(R.ARM)  # both drained before the same tick: STOP first, then ARM is refused
+    assert feed(sup, 1, 1) == [False] and sup.state is S.STOPPING
+    assert "ARM ignored in STOPPING" in sup.warnings[-1].message
+
+
+# -- plausibility: frozen position, supply, gaps -----------------------------------------------
+
+
+def test_a_position_frozen_under_a_driven_valve_latches_sensor_fault() -> None:
+    sup = running()  # sample of tick 0 is Y
+    n = CFG.freeze_ticks + CFG.freeze_lag_ticks
+    ok = []
+    for k in range(1, n + 1):
+        ok.append(sup.tick(k, k * 1e-3, True, True, Y, P1, P2, PS))
+        if ok[-1]:
+            sup.command(k, k * 1e-3, 2.0, 0.0)
+    assert ok == [True] * (n - 1) + [False]  # on the (freeze + lag)-th repeated sample
+    assert sup.state is S.FAULT and sup.fault is F.SENSOR_FAULT and "frozen" in sup.message
+
+
+def test_commands_too_recent_to_have_moved_the_piston_do_not_count() -> None:
+    sup = running()
+    lag = CFG.freeze_lag_ticks
+    first_big = 3 * CFG.freeze_ticks
+    trip = None
+    for k in range(1, first_big + 50):
+        if not sup.tick(k, k * 1e-3, True, True, Y, P1, P2, PS):
+            trip = k
+            break
+        sup.command(k, k * 1e-3, 0.0 if k < first_big else 10.0, 0.0)
+    # one 10 V command averages 1 V over freeze_ticks: it counts once older than the lag
+    assert trip == first_big + lag + 1 and sup.fault is F.SENSOR_FAULT
+
+
+@pytest.mark.parametrize("moving", [False, True])
+def test_a_still_position_under_a_small_command_or_a_moving_one_never_trips(moving) -> None:
+    sup = running()
+    for k in range(1, 3000):
+        y = Y + 1e-6 * (k % 2) if moving else Y
+        assert sup.tick(k, k * 1e-3, True, True, y, P1, P2, PS)
+        sup.command(k, k * 1e-3, 5.0 if moving else 0.9 * CFG.freeze_u_min, 0.0)
+    assert sup.state is S.RUNNING
+
+
+def test_low_supply_while_running_latches_supply_low_after_supply_ticks() -> None:
+    sup = running()
+    n = CFG.supply_ticks
+    assert feed(sup, 1, n - 1, ps=20e5) == [True] * (n - 1)  # a dip shorter than the bound
+    assert feed(sup, n, 5) == [True] * 5
+    assert feed(sup, n + 5, n, ps=20e5) == [True] * (n - 1) + [False]
+    assert sup.state is S.FAULT and sup.fault is F.SUPPLY_LOW and "20.0 bar" in sup.message
+    assert sup.transitions[-1].tick == 2 * n + 4
+
+
+def test_low_supply_before_arming_is_not_ready_not_a_fault() -> None:
+    sup = Supervisor(CFG, SAFE_U)  # auto_arm: it arms once the supply is up
+    assert feed(sup, 0, 100, ps=0.0) == [False] * 100 and sup.state is S.INIT
+    assert feed(sup, 100, 1) == [True] and sup.state is S.RUNNING
+    sup = Supervisor(SupervisorConfig(auto_arm=False), SAFE_U)
+    feed(sup, 0, 5)
+    assert sup.state is S.READY
+    feed(sup, 5, CFG.supply_ticks, ps=10e5)
+    assert sup.state is S.INIT and sup.fault is F.NONE and "not ready" in sup.message
+    sup.operator(R.ARM)
+    assert feed(sup, 100, 1, ps=10e5) == [False] and sup.state is S.INIT
+    assert "ignored in INIT" in sup.warnings[-1].message
+
+
+def test_gaps_in_the_feedback_burst_to_rx_jitter() -> None:
+    sup = running()
+    trip = None
+    for k in range(1, 1000):  # every other tick without a new sample
+        if not sup.tick(k, k * 1e-3, k % 2 == 0, True, Y, P1, P2, PS):
+            trip = k
+            break
+    assert trip == 2 * CFG.rx_miss_burst - 1  # the 50th miss, 99 ticks in (window 200)
+    assert sup.state is S.FAULT and sup.fault is F.RX_JITTER
+
+
+def test_sparse_gaps_and_one_long_gap_are_not_jitter() -> None:
+    sup = running()
+    for k in range(1, 5000):  # one tick in five without a new sample: 20 % < 25 %
+        assert sup.tick(k, k * 1e-3, k % 5 != 0, True, Y, P1, P2, PS)
+    feed(sup, 5000, 60, new_pos=False)  # a long gap is stale feedback, counted once as such
+    assert sup.state is S.SAFE and sup.fault is F.RX_TIMEOUT
+
+
 def test_config_is_validated_and_loaded_from_toml(tmp_path) -> None:
     with pytest.raises(ValueError):
         SupervisorConfig(stale_ticks=0)
     with pytest.raises(ValueError):
         SupervisorConfig(pressure_min=1.0, pressure_max=0.0)
+    for bad in ({"freeze_u_min": 0.0}, {"freeze_lag_ticks": -1}, {"rx_miss_burst": 0},
+                {"supply_ticks": 0}, {"supply_min": 300e5}):
+        with pytest.raises(ValueError):
+            SupervisorConfig(**bad)
     assert load_config().supervisor == SupervisorConfig()
     f = tmp_path / "c.toml"
     f.write_text("[supervisor]\nstale_ticks = 4\n")
@@ -233,7 +397,9 @@ def test_config_is_validated_and_loaded_from_toml(tmp_path) -> None:
 
 class Sender:
     """Scripted sensors: POS_FB and PRES_FB each tick (called as the loop's peer) until
-    ``stop_after`` samples; ``corrupt`` flips a CRC bit in frames from that sample on."""
+    ``stop_after`` samples; ``corrupt`` flips a CRC bit in frames from that sample on. The
+    position creeps 1 um a sample: a position that never changes while the valve is driven is
+    a frozen sensor to the supervisor (docs/safety.md)."""
 
     def __init__(self, channel: str, stop_after: int, corrupt: int | None = None) -> None:
         self.codec = Codec.load()
@@ -247,7 +413,8 @@ class Sender:
     def __call__(self, now: float) -> None:
         if self.sent >= self.stop_after:
             return
-        for msg in (self.codec.encode_position(1e-3), self.codec.encode_pressures(P1, P2, PS)):
+        y = 1e-3 + 1e-6 * self.sent
+        for msg in (self.codec.encode_position(y), self.codec.encode_pressures(P1, P2, PS)):
             if self.corrupt is not None and self.sent >= self.corrupt:
                 msg.data[0] ^= 0x01
                 if self.first_bad_tick < 0:

@@ -3,18 +3,22 @@
 The simulator node (with its FaultInjector) runs as the controller loop's peer on one virtual
 clock, over the python-can `virtual` bus: deterministic. For each fault: the controller ends in
 the documented state (docs/safety.md) within the stated bound, every command after that is the
-safe one with enable off, the loop stays up to its end, and the log holds every tick.
+safe one with enable off, the loop stays up to its end, and the log holds every tick. The
+frames' receive stamps and the loop's wall clock read the virtual clock too (``vclock``).
 """
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
 import uuid
 
 import can
 import numpy as np
 import pytest
+from vclock import virtual_wall_clock
 
-from bench.config import load_config
+from bench.config import BenchConfig, load_config
 from bench.logfile import read_csv
 from bench.loop import ControllerNode, LoopOptions
 from bench.rate import VirtualClock
@@ -37,23 +41,34 @@ CASES = [
     ("spike:sensor=position,offset=0.16", S.FAULT, F.POSITION_LIMIT, 2),  # inside the DBC range
     ("spike:sensor=position,offset=0.3", S.FAULT, F.SENSOR_FAULT, 2),  # beyond: OUT_OF_RANGE
     ("spike:sensor=pressure,offset=3e7", S.FAULT, F.PRESSURE_LIMIT, 2),
+    # bit-identical position under a mean command >= 1 V: freeze_ticks + freeze_lag_ticks = 13
+    # samples at the least; the RAC's command passes 1 V a few ticks after the freeze
+    ("freeze:sensor=position", S.FAULT, F.SENSOR_FAULT, 26),
+    ("supply", S.FAULT, F.SUPPLY_LOW, 20),  # ps 14 bar: supply_ticks samples below 35 bar
+    # ticks without a complete new sample (40 % of them here): rx_miss_burst = 50 within
+    # rx_miss_window_ticks = 200
+    ("delay:ticks=2,jitter=2", S.FAULT, F.RX_JITTER, 200),
 ]
 
 
-def _run(tmp_path, spec: str):
+def _run(tmp_path, monkeypatch, spec: str | None, cfg: BenchConfig | None = None,
+         duration: float = DURATION, plant: str = "control", gain_set: str = "control",
+         controller: str = "rac", trace=None):
     channel = f"test-fs-{uuid.uuid4().hex[:8]}"
-    cfg = load_config()
+    cfg = cfg or load_config()
     sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     ctl_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     mon = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     vc = VirtualClock()
-    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0), Codec.load(),
+    virtual_wall_clock(monkeypatch, vc)
+    specs = [f"{spec}{',' if ':' in spec else ':'}at={AT}"] if spec else []
+    sim = SimNode(sim_bus, make_plant(plant, cfg.plant, seed=0), Codec.load(),
                   mode="realtime", clock=vc, sleep=vc.sleep, spin_s=0.0,
-                  faults=FaultInjector([f"{spec}{',' if ':' in spec else ':'}at={AT}"], seed=0))
-    opts = LoopOptions(duration_s=DURATION, controller="rac", gain_set="control",
+                  faults=FaultInjector(specs, seed=0))
+    opts = LoopOptions(duration_s=duration, controller=controller, gain_set=gain_set,
                        sync_to_feedback=False, spin_s=0.0)
     node = ControllerNode(ctl_bus, cfg, opts, tmp_path / "run", clock=vc, sleep=vc.sleep,
-                          peer=sim.realtime_tick, event=lambda line: None)
+                          peer=sim.realtime_tick, event=lambda line: None, trace=trace)
     try:
         result = node.run()
         rx = Codec.load().receiver()
@@ -72,9 +87,9 @@ def _run(tmp_path, spec: str):
 @pytest.mark.parametrize(("spec", "state", "code", "bound"), CASES,
                          ids=[c[0].split(":")[0] + ":" + c[0].split(",")[0].split("=")[-1]
                               for c in CASES])
-def test_fault_reaches_the_documented_state_within_its_bound(tmp_path, spec, state, code,
-                                                             bound) -> None:
-    node, result, cmds, log, offset = _run(tmp_path, spec)
+def test_fault_reaches_the_documented_state_within_its_bound(tmp_path, monkeypatch, spec,
+                                                             state, code, bound) -> None:
+    node, result, cmds, log, offset = _run(tmp_path, monkeypatch, spec)
     sup = node.sup
     assert sup.state is state and sup.fault is code, sup.message
     trip = next(tr for tr in sup.transitions if tr.to is state)
@@ -90,10 +105,10 @@ def test_fault_reaches_the_documented_state_within_its_bound(tmp_path, spec, sta
 
 
 @pytest.mark.parametrize("spec", ["unknown:id=0x7F0", "flood:n=4", "beta:fraction=0.7"])
-def test_faults_the_loop_rides_through(tmp_path, spec) -> None:
+def test_faults_the_loop_rides_through(tmp_path, monkeypatch, spec) -> None:
     """Frames on IDs the DBC does not define are ignored, and less stiff oil is within what
     the loop tolerates: no fault, and it tracks on (within 100 um)."""
-    node, result, _cmds, log, _ = _run(tmp_path, spec)
+    node, result, _cmds, log, _ = _run(tmp_path, monkeypatch, spec)
     assert node.sup.fault is F.NONE, node.sup.message
     assert not any(tr.to is S.FAULT for tr in node.sup.transitions)
     assert result.ticks == len(log) == round(DURATION / node.dt)
@@ -101,13 +116,65 @@ def test_faults_the_loop_rides_through(tmp_path, spec) -> None:
     assert np.max(np.abs(e[len(e) // 2:])) < 100e-6
 
 
-def test_an_unmodelled_sensor_delay_degrades_tracking_without_a_fault(tmp_path) -> None:
+def test_an_unmodelled_sensor_delay_degrades_tracking_without_a_fault(tmp_path,
+                                                                     monkeypatch) -> None:
     """Feedback held 2 ticks: the frames carry no sample time, so the delay predictor cannot
     see it, and the RAC, which cancels the hydraulic stiffness, tracks to about a millimetre.
     Below the supervisor's 10 mm tracking limit: no fault, the loop runs on (a finding, noted
     in docs/safety.md; a frame-age check would need a sample timestamp in the frames)."""
-    node, result, _cmds, log, _ = _run(tmp_path, "delay:ticks=2")
+    node, result, _cmds, log, _ = _run(tmp_path, monkeypatch, "delay:ticks=2")
     assert node.sup.fault is F.NONE, node.sup.message
     assert result.ticks == len(log) == round(DURATION / node.dt)
     e = log["y"] - log["y_d"]
     assert 100e-6 < np.max(np.abs(e[len(e) // 2:])) < node.sup.cfg.tracking_limit
+
+
+def test_a_frozen_pressure_sensor_is_not_detected(tmp_path, monkeypatch) -> None:
+    """Pressures held (a live counter, constant values): a steady flow gives steady pressures,
+    so nothing tells a frozen pressure sensor from a healthy one but its noise, which a sensor
+    need not have. The RAC, whose law uses the pressures, tracks worse but within the tracking
+    limit (a finding, in docs/safety.md)."""
+    node, result, _cmds, log, _ = _run(tmp_path, monkeypatch, "freeze:sensor=pressure")
+    assert node.sup.fault is F.NONE, node.sup.message
+    assert result.ticks == len(log) == round(DURATION / node.dt)
+    e = log["y"] - log["y_d"]
+    assert 100e-6 < np.max(np.abs(e[len(e) // 2:])) < node.sup.cfg.tracking_limit
+
+
+def test_a_moderate_frame_loss_stays_below_the_jitter_bound(tmp_path, monkeypatch) -> None:
+    """5 % of the feedback frames dropped: about a tenth of the ticks lack a new sample, below
+    the 25 % of rx_miss_burst / rx_miss_window_ticks; the loop rides through."""
+    node, result, _cmds, _log, _ = _run(tmp_path, monkeypatch, "drop:p=0.05")
+    assert node.sup.fault is F.NONE, node.sup.message
+    after = result.ticks - round(AT / node.dt)
+    assert 0.05 * after < result.stale_ticks < 0.2 * after
+
+
+def _standstill(cfg: BenchConfig) -> BenchConfig:
+    ref = dataclasses.replace(cfg.reference, params={"paper-sine": {"amplitude": 0.0}})
+    return dataclasses.replace(cfg, reference=ref)
+
+
+@pytest.mark.parametrize(("plant", "gain_set", "controller"), [
+    ("control", "control", "rac"), ("full", "bench", "rac"), ("full", "bench", "pid")])
+def test_a_healthy_bench_at_standstill_never_trips_the_freeze_check(
+        tmp_path, monkeypatch, plant, gain_set, controller) -> None:
+    """Holding still with sensor noise: the 1 um position sensor reads bit-identical samples
+    for as long as the check's window or longer, but the command stays well below 1 V."""
+    frames: list[can.Message] = []
+    cfg = _standstill(load_config())
+    node, result, _cmds, log, _ = _run(tmp_path, monkeypatch, None, cfg=cfg, duration=2.0,
+                                       plant=plant, gain_set=gain_set, controller=controller,
+                                       trace=frames.append)
+    assert [tr.to for tr in node.sup.transitions] == [S.READY, S.ARMED, S.RUNNING, S.STOPPING,
+                                                      S.SAFE]
+    assert node.sup.fault is F.NONE and result.ticks == len(log) == 2000
+    rx = Codec.load().receiver()
+    y = [r.signals["position"] for r in map(rx.decode, frames) if r.ok and r.name == "POS_FB"]
+    longest = run = 0
+    for a, b in itertools.pairwise(y):
+        run = run + 1 if a == b else 0
+        longest = max(longest, run)
+    c = node.sup.cfg
+    assert longest >= c.freeze_ticks + c.freeze_lag_ticks  # the window was filled
+    assert np.max(np.abs(log["u"])) < 0.5 * c.freeze_u_min

@@ -50,7 +50,7 @@ def test_realtime_run_over_the_bus(tmp_path, controller) -> None:
     sim_overruns = _sim_overruns(sim_err.read_text() if sim_err.exists() else "") or 0
     timing = (f"controller {meta['overruns']}, simulator {sim_overruns} overruns of {n}, "
               f"{100 * _late_fraction(log):.1f}% late ticks")
-    if done.returncode in (4, 5) and meta.get("fault") in ("OVERRUN", "RX_TIMEOUT"):
+    if done.returncode in (4, 5) and meta.get("fault") in ("OVERRUN", "RX_TIMEOUT", "RX_JITTER"):
         pytest.skip(f"machine could not hold 1 kHz ({timing}): the supervisor stopped the run "
                     f"({meta['fault']}: {meta.get('fault_message')}), as it must")
     assert done.returncode == 0, done.stdout + done.stderr
