@@ -131,7 +131,10 @@ class Layout:
             value = values[f.name]
             if not isinstance(value, _NUMBER):
                 raise LayoutError(f"{self.name}.{f.name}: not a number: {value!r}")
-            raw = _raw(f, value)
+            try:
+                raw = _raw(f, value)
+            except (ValueError, OverflowError):  # round() of nan or inf
+                raise LayoutError(f"{self.name}.{f.name}: not finite: {value}") from None
             if check and not (f.lo <= value <= f.hi) and raw not in f.choices:
                 raise LayoutError(f"{self.name}.{f.name}: {value} outside [{f.lo}, {f.hi}]")
             if not f.raw_lo <= raw <= f.raw_hi:

@@ -123,3 +123,11 @@ def test_decode_si_is_decode_with_scaled_signals_as_float(message, data) -> None
     for s in message.signals:
         identity = s.conversion.scale == 1 and s.conversion.offset == 0
         assert type(si[s.name]) is (int if identity else float), s.name
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+@pytest.mark.parametrize("check", [True, False])
+def test_non_finite_values_raise_layout_error(bad: float, check: bool) -> None:
+    pos = Layout.of(DB.get_message_by_name("POS_FB"))
+    with pytest.raises(LayoutError):
+        pos.encode({"crc": 0, "counter": 0, "status": 0, "position": bad}, check=check)
