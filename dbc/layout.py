@@ -161,7 +161,7 @@ class Layout:
                          " raise ValueError")
             lines.append(f"        if not {f.raw_lo} <= r{i} <= {f.raw_hi}: raise ValueError")
             word.append(f"((r{i} & {f.mask}) << {f.shift})")
-        lines += ["    except (KeyError, TypeError, ValueError):",
+        lines += ["    except (KeyError, TypeError, ValueError, OverflowError):",
                   "        _fail(values, check)",
                   f"    return ({' | '.join(word)}).to_bytes({self.length}, 'little')"]
         return self._exec(lines, "encode")
