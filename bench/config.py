@@ -18,6 +18,7 @@ from typing import Any
 
 from bench.errors import ConfigError
 from bench.supervisor import SupervisorConfig
+from dbc import secoc
 from rac_core.baselines import PidGains
 from rac_core.estimator import EstimatorParams
 from rac_core.model import CylinderModel
@@ -120,6 +121,37 @@ class BusConfig:
     options: dict[str, Any] = field(default_factory=dict)
 
 
+#: The shipped development key (ASCII "rac-bench development key public"): everyone has it.
+#: A real bench must set its own ``[secoc] key`` (docs/safety.md "Source authentication").
+DEV_SECOC_KEY = "7261632d62656e636820646576656c6f706d656e74206b6579207075626c6963"
+
+
+@dataclass(frozen=True, slots=True)
+class SecocConfig:
+    """SecOC on VALVE_CMD (docs/can.md): on or off, and the shared MAC key as hex."""
+
+    enabled: bool = True
+    key: str = DEV_SECOC_KEY  # 16..32 bytes as hex
+
+    def __post_init__(self) -> None:
+        try:
+            raw = bytes.fromhex(self.key)
+        except ValueError:
+            raise ValueError("key must be hex digits (16..32 bytes, e.g. 32 or 64 digits)"
+                             ) from None
+        secoc.check_key(raw)  # SecocError is a ValueError: ConfigError names [secoc]
+
+    @property
+    def key_bytes(self) -> bytes | None:
+        """The key for ``Codec.load(secoc_key=...)``; None with SecOC off."""
+        return bytes.fromhex(self.key) if self.enabled else None
+
+    @property
+    def development_key(self) -> bool:
+        """True when SecOC is on with the shipped (public) development key."""
+        return self.enabled and bytes.fromhex(self.key) == bytes.fromhex(DEV_SECOC_KEY)
+
+
 @dataclass(frozen=True, slots=True)
 class BenchConfig:
     """Everything a run needs; built only through :func:`load_config`."""
@@ -137,6 +169,7 @@ class BenchConfig:
     loop: LoopConfig
     bus: BusConfig
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
+    secoc: SecocConfig = field(default_factory=SecocConfig)
     faults: tuple[FaultSpec, ...] = ()  # [[faults]]: what `rac sim` injects (sim_bus/faults.py)
     source: str = "defaults"
 
@@ -161,6 +194,7 @@ _SECTIONS: dict[str, type] = {
     "loop": LoopConfig,
     "bus": BusConfig,
     "supervisor": SupervisorConfig,
+    "secoc": SecocConfig,
 }
 _PER_PLANT: dict[str, type] = {"rac": RacGains, "pid": PidGains, "predictor": PredictorConfig}
 

@@ -6,6 +6,8 @@ Each tick: drain the newest valid feedback frames without blocking, let the supe
 every other state); CTRL_STATUS goes out at its DBC cycle time and on every state change, the
 telemetry frames at theirs. Valid OPERATOR_CMD frames go to the supervisor (arm, stop, reset);
 each entry into RUNNING starts a new control step, its reference from the measured position.
+With SecOC on (``[secoc]``), every VALVE_CMD carries a MAC, and a SECOC_SYNC goes out before
+the first command and then before every ``SECOC_SYNC`` cycle's worth of commands.
 The per-tick log is appended to a preallocated buffer and written by a background thread
 (:class:`LogWriter`). python-can errors on send or receive are faults, never crashes; whatever
 ends the run, the safe command and a final CTRL_STATUS go out and the log is closed complete
@@ -109,7 +111,7 @@ class ControllerNode:
         self.bus = bus
         self.cfg = cfg
         self.opts = opts
-        self.codec = codec or Codec.load()
+        self.codec = codec or Codec.load(secoc_key=cfg.secoc.key_bytes)
         self.rx = self.codec.receiver()
         self.own_ids = self.codec.ids_sent_by("CONTROLLER")
         self.clock = clock
@@ -142,6 +144,8 @@ class ControllerNode:
         self.u = cfg.loop.safe_command
         self.step: ControlStep | None = None
         self._run_no = 0  # the supervisor's run count the current control step belongs to
+        self._sync_every = max(1, round(self.codec.frame("SECOC_SYNC").cycle_time / self.dt))
+        self._sync_left = 0  # commands until the next SECOC_SYNC (0: before the next one)
         self._periods = {
             name: max(1, round(self.codec.frame(name).cycle_time / self.dt))
             for name in ("CTRL_STATUS", "CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS")
@@ -232,8 +236,17 @@ class ControllerNode:
             self.trace(msg)
 
     def _send_command(self, u: float) -> None:
-        enable = self.state == ControllerState.RUNNING
-        self._send(self.codec.encode_valve_command(u, enable=enable, fb_counter=self.pos_counter))
+        self._send_valve(u, self.state == ControllerState.RUNNING)
+
+    def _send_valve(self, u: float, enable: bool) -> None:
+        """VALVE_CMD, preceded by SECOC_SYNC when one is due (SecOC on)."""
+        codec = self.codec
+        if codec.secured:
+            if self._sync_left <= 0:
+                self._sync_left = self._sync_every
+                self._send(codec.encode_secoc_sync())
+            self._sync_left -= 1
+        self._send(codec.encode_valve_command(u, enable=enable, fb_counter=self.pos_counter))
 
     def _send_status(self) -> None:
         self._send(self.codec.encode("CTRL_STATUS", {
@@ -402,8 +415,7 @@ class ControllerNode:
         for _ in range(self.final_send_tries):  # a full TX queue may drain: try a few times
             errors = self.result.tx_errors
             try:
-                self._send(self.codec.encode_valve_command(sup.safe_command, enable=False,
-                                                           fb_counter=self.pos_counter))
+                self._send_valve(sup.safe_command, False)
             except Exception as exc:
                 self.result.tx_errors += 1
                 self.sup.bus_error("send", exc)
@@ -455,8 +467,7 @@ class ControllerNode:
             self._drain()
             self.fb_age = time.time() - self.pos_stamp
             self._phase_lock(rate)
-            self._send(self.codec.encode_valve_command(
-                self.cfg.loop.safe_command, enable=False, fb_counter=self.pos_counter))
+            self._send_valve(self.cfg.loop.safe_command, False)
         rate.start = rate.deadline()  # the next deadline is control tick 0
         rate.tick = 0
         rate.overruns = 0

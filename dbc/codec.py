@@ -13,6 +13,13 @@ Sending (``Codec``, one per sending node: it owns the per-frame alive counters):
 3. the CRC value is OR-ed in as the DBC's ``crc`` signal, packed by cantools: the 256 possible
    packings are computed with cantools at load (one table per frame), so no second encode.
 
+SecOC (``dbc/secoc.py``, docs/can.md "Source authentication"): a codec loaded with a key puts
+a truncated MAC into every frame with a ``mac`` signal, before the CRC. ``VALVE_CMD``'s MAC runs
+over its 64-bit freshness value FV (a per-codec message counter from ``secoc.initial_fv``,
+whose low 4 bits are the alive counter); ``SECOC_SYNC`` tells receivers where FV stands. A
+receiver with the key rebuilds FV from the counter and checks the MAC (``AUTH_ERROR``); without
+a key the ``mac`` signal is ignored and the frame is handled as before.
+
 Receiving (``Receiver``, one per receiving node: it keeps the last counter per frame ID) never
 raises; it returns ``Decoded(name, status, counter, signals, frame_id)`` with a ``Status``.
 Physical values in the DBC are SI (m, Pa, V, s), so there is no unit conversion here: scaled
@@ -37,13 +44,17 @@ from cantools.database.errors import DecodeError as _CantoolsDecodeError
 from cantools.database.errors import Error as _CantoolsError
 from cantools.database.utils import create_encode_decode_formats, encode_data
 
-from dbc import e2e
+from dbc import e2e, secoc
 from dbc.layout import Layout, LayoutError
 
 DEFAULT_DBC = Path(__file__).with_name("rac_bench.dbc")
 CRC_SIGNAL = "crc"
 COUNTER_SIGNAL = "counter"
 E2E_SIGNALS = frozenset({CRC_SIGNAL, COUNTER_SIGNAL})
+MAC_SIGNAL = "mac"
+CODEC_SIGNALS = E2E_SIGNALS | {MAC_SIGNAL}  # set by the codec, never by a caller
+SECURED_FRAME = "VALVE_CMD"  # the frame whose MAC runs over the sender's freshness value
+SYNC_FRAME = "SECOC_SYNC"  # carries that freshness value (its bits 4..) to the receivers
 DATA_ID_ATTRIBUTE = "E2EDataID"
 MAX_DELTA_ATTRIBUTE = "E2EMaxDeltaCounter"
 DEFAULT_BITRATE = 1_000_000
@@ -75,6 +86,8 @@ class Status(enum.IntEnum):
     UNKNOWN_ID = 5
     OUT_OF_RANGE = 6
     NOT_FINITE = 7
+    AUTH_ERROR = 8  # SecOC: the MAC does not verify with the rebuilt freshness value
+    NO_FRESHNESS = 9  # SecOC: no freshness value yet (no SECOC_SYNC adopted)
 
 
 class ControllerState(enum.IntEnum):
@@ -180,6 +193,8 @@ class FrameSpec:
     crc_start: int  # CRC register after the data ID bytes
     crc_index: int  # byte holding the CRC
     crc_bits: tuple[int, ...]  # cantools' packing of each CRC value, as a big-endian int
+    mac_index: int  # first byte of the SecOC MAC (the frame's last bytes); -1: no MAC
+    mac_bytes: int
     limits: tuple[tuple[str, float, float], ...]  # (signal, min, max) with cantools' tolerance
     clamps: tuple[tuple[str, float, float], ...]  # (signal, min, max) of non-enum signals
     to_float: tuple[str, ...]  # scaled integer signals, decoded as float
@@ -234,6 +249,21 @@ def _e2e_byte(message: Message, signal_name: str, length: int) -> int:
     return signal.start // 8
 
 
+def _mac_field(message: Message) -> tuple[int, int]:
+    """(first byte, bytes) of the frame's ``mac`` signal, (-1, 0) without one."""
+    try:
+        signal = message.get_signal_by_name(MAC_SIGNAL)
+    except KeyError:
+        return -1, 0
+    identity = signal.conversion.scale == 1 and signal.conversion.offset == 0
+    if (signal.byte_order != "little_endian" or signal.start % 8 or signal.length % 8
+            or signal.is_signed or not identity
+            or signal.start + signal.length != 8 * message.length):
+        raise DatabaseError(f"{message.name}.{MAC_SIGNAL}: must be an unsigned, unscaled, "
+                            "little-endian, byte-aligned signal in the frame's last bytes")
+    return signal.start // 8, signal.length // 8
+
+
 def _frame_spec(message: Message) -> FrameSpec:
     name = message.name
     if message.is_container or message.is_multiplexed():
@@ -254,7 +284,8 @@ def _frame_spec(message: Message) -> FrameSpec:
     crc_bits = tuple(
         encode_data({CRC_SIGNAL: value}, [crc_signal], formats, False) for value in range(256)
     )
-    signals = [s for s in message.signals if s.name not in E2E_SIGNALS]
+    mac_index, mac_bytes = _mac_field(message)
+    signals = [s for s in message.signals if s.name not in CODEC_SIGNALS]
     limits, clamps = [], []
     for s in signals:
         if s.minimum is None or s.maximum is None:
@@ -278,6 +309,8 @@ def _frame_spec(message: Message) -> FrameSpec:
         crc_start=e2e.data_id_start(data_id),
         crc_index=crc_index,
         crc_bits=crc_bits,
+        mac_index=mac_index,
+        mac_bytes=mac_bytes,
         limits=tuple(limits),
         clamps=tuple(clamps),
         to_float=tuple(
@@ -289,10 +322,23 @@ def _frame_spec(message: Message) -> FrameSpec:
     )
 
 
-class Codec:
-    """The database's frames, and the sender side: per-frame alive counters, encode."""
+def _macs(key: bytes | None, specs: Iterable[FrameSpec]) -> dict[int, secoc.Mac]:
+    """Per frame ID with a ``mac`` signal, its MAC function for ``key`` (none without)."""
+    if key is None:
+        return {}
+    return {f.frame_id: secoc.Mac(key, f.data_id, f.mac_bytes) for f in specs if f.mac_index >= 0}
 
-    def __init__(self, database: Database) -> None:
+
+class Codec:
+    """The database's frames, and the sender side: per-frame alive counters, encode.
+
+    ``secoc_key`` (16..32 bytes) turns SecOC on: MACs in the frames that have a ``mac``
+    signal, and ``VALVE_CMD``'s freshness value starting at ``fv`` (default
+    ``secoc.initial_fv()``, from the wall clock). Receivers of this codec check them.
+    """
+
+    def __init__(self, database: Database, secoc_key: bytes | None = None,
+                 fv: int | None = None) -> None:
         specs = [_frame_spec(m) for m in database.messages]
         data_ids = [f.data_id for f in specs]
         if len(set(data_ids)) != len(data_ids):
@@ -305,16 +351,42 @@ class Codec:
         if "VALVE_CMD" in self.frames:  # a test database may have no valve
             command = self.frames["VALVE_CMD"].message.get_signal_by_name("command")
             self._valve_range = (float(command.minimum), float(command.maximum))
+        self._key = None if secoc_key is None else secoc.check_key(secoc_key)
+        self._macs = _macs(self._key, specs)
+        secured = self.frames.get(SECURED_FRAME)
+        sync = self.frames.get(SYNC_FRAME)
+        self._secured_id = secured.frame_id if secured is not None else -1
+        self._sync_id = sync.frame_id if sync is not None else -1
+        if self._key is not None and (secured is None or sync is None or secured.mac_index < 0
+                                      or sync.mac_index < 0):
+            raise DatabaseError(f"SecOC needs {SECURED_FRAME} and {SYNC_FRAME} with a "
+                                f"{MAC_SIGNAL} signal")
+        self._fv = secoc.initial_fv() if fv is None else int(fv)
+        if not 0 <= self._fv < 1 << 64:
+            raise EncodeError(f"freshness value {self._fv} is not a 64-bit unsigned integer")
+        if self._key is not None:
+            self._tx_counter[self._secured_id] = self._fv & secoc.COUNTER_MASK
 
     @classmethod
-    def load(cls, path: str | Path | None = None) -> Codec:
-        """Load the packaged DBC (or ``path``) strictly."""
+    def load(cls, path: str | Path | None = None, *, secoc_key: bytes | None = None,
+             fv: int | None = None) -> Codec:
+        """Load the packaged DBC (or ``path``) strictly; ``secoc_key``, ``fv``: as ``Codec``."""
         db = cantools.database.load_file(
             str(path or DEFAULT_DBC), database_format="dbc", strict=True
         )
         if not isinstance(db, Database):
             raise DatabaseError(f"{path or DEFAULT_DBC}: not a CAN database")
-        return cls(db)
+        return cls(db, secoc_key, fv)
+
+    @property
+    def secured(self) -> bool:
+        """True when this codec has a SecOC key (MACs are computed and checked)."""
+        return self._key is not None
+
+    @property
+    def freshness(self) -> int:
+        """The freshness value the next ``VALVE_CMD`` of this codec will carry."""
+        return self._fv
 
     def frame(self, name: str) -> FrameSpec:
         """The frame called ``name``; KeyError names the known frames."""
@@ -337,9 +409,20 @@ class Codec:
         """Alive counter (0..15) the next frame ``name`` encoded by this codec will carry."""
         return self._tx_counter[self.frame(name).frame_id]
 
+    def set_next_counter(self, name: str, counter: int) -> None:
+        """Make the next frame ``name`` carry alive counter ``counter`` (fault injection);
+        for the secured frame FV moves up to the next value with those low bits."""
+        spec = self.frame(name)
+        if not 0 <= counter < e2e.COUNTER_MODULO:
+            raise EncodeError(f"{name}: counter {counter} is not 0..15")
+        if self._key is not None and spec.frame_id == self._secured_id:
+            self._fv = secoc.fv_at_or_after(self._fv, counter)
+        self._tx_counter[spec.frame_id] = counter
+
     def receiver(self) -> Receiver:
-        """A new receiver with its own counter history."""
-        return Receiver(self.by_id)
+        """A new receiver with its own counter history (and this codec's SecOC key)."""
+        return Receiver(self.by_id, self._key, self._secured_id, self._sync_id)
+
 
     # -- sending ---------------------------------------------------------------------------
 
@@ -355,8 +438,8 @@ class Codec:
         spec = self.frames.get(name)
         if spec is None:
             raise EncodeError(f"no frame {name!r}; known: {sorted(self.frames)}")
-        if E2E_SIGNALS & signals.keys():
-            raise EncodeError(f"{name}: crc and counter are set by the codec")
+        if CODEC_SIGNALS & signals.keys():
+            raise EncodeError(f"{name}: crc, counter and mac are set by the codec")
         values = dict(signals)
         for key, value in values.items():
             if isinstance(value, float) and not math.isfinite(value):
@@ -386,6 +469,15 @@ class Codec:
         # every value is checked above: skip cantools' strict pass (a third of the cost)
         return self._pack(self.frame("VALVE_CMD"), values, strict=False)
 
+    def encode_secoc_sync(self) -> can.Message:
+        """``SECOC_SYNC`` with where ``VALVE_CMD``'s freshness value stands (needs a key);
+        send it just before the next ``VALVE_CMD``."""
+        if self._key is None:
+            raise EncodeError(f"{SYNC_FRAME}: SecOC is off (no key)")
+        fv_high = self._fv >> secoc.COUNTER_BITS
+        spec = self.by_id[self._sync_id]
+        return self._pack(spec, {"fv_high": fv_high})
+
     def encode_position(self, y: float, status: int = SensorStatus.OK) -> can.Message:
         """``POS_FB`` with position ``y`` [m]."""
         return self.encode("POS_FB", {"status": status, "position": y})
@@ -400,6 +492,9 @@ class Codec:
         counter = self._tx_counter[spec.frame_id]
         values[COUNTER_SIGNAL] = counter
         values[CRC_SIGNAL] = 0
+        mac_index = spec.mac_index
+        if mac_index >= 0:
+            values[MAC_SIGNAL] = 0
         try:
             if spec.layout is None:
                 raise LayoutError("no layout")
@@ -409,6 +504,15 @@ class Codec:
                 data = spec.message.encode(values, scaling=True, padding=False, strict=strict)
             except (_CantoolsError, KeyError, TypeError, ValueError, AttributeError) as exc:
                 raise EncodeError(f"{spec.name}: {exc}") from exc
+        key = self._key
+        if mac_index >= 0 and key is not None:
+            if spec.frame_id == self._secured_id:
+                fv = self._fv
+                self._fv = fv + 1
+            else:  # the sync: over the freshness value it announces
+                fv = values["fv_high"] << secoc.COUNTER_BITS
+            tag = self._macs[spec.frame_id](fv, data[1:mac_index])
+            data = data[:mac_index] + tag.to_bytes(spec.mac_bytes, "little")
         crc = e2e.frame_crc(spec.crc_start, data, spec.crc_index)
         data = (int.from_bytes(data, "big") | spec.crc_bits[crc]).to_bytes(spec.length, "big")
         self._tx_counter[spec.frame_id] = (counter + 1) % e2e.COUNTER_MODULO
@@ -421,11 +525,69 @@ _VALVE_MODES = frozenset(int(m) for m in ValveMode)
 
 
 class Receiver:
-    """Receiving side: checks ID, length, CRC, counter and ranges; never raises."""
+    """Receiving side: checks ID, length, CRC, counter, MAC and ranges; never raises.
 
-    def __init__(self, frames: Mapping[int, FrameSpec]) -> None:
+    With a SecOC key the secured frame's counter check is the freshness check: its FV is the
+    next value above the last authenticated one (``fv``) with the frame's counter as low bits,
+    at most ``E2EMaxDeltaCounter`` ahead, and its MAC must verify with it. A verified
+    ``SECOC_SYNC`` decodes as OK; whether to ``adopt`` it is the receiving node's decision.
+    """
+
+    def __init__(self, frames: Mapping[int, FrameSpec], secoc_key: bytes | None = None,
+                 secured_id: int = -1, sync_id: int = -1) -> None:
         self._frames = frames
         self._last: dict[int, int] = {}
+        self._key = secoc_key
+        self._macs = _macs(secoc_key, frames.values())
+        self._secured_id = secured_id if secoc_key is not None else -1
+        self._sync_id = sync_id
+        self.fv: int | None = None  # FV of the last authenticated secured frame
+        self._base: int | None = None  # adopted sync: the secured frame's FV is >= this
+
+    @property
+    def secured(self) -> bool:
+        """True when this receiver checks MACs."""
+        return self._key is not None
+
+    def adopt(self, fv_high: int) -> bool:
+        """Take a verified ``SECOC_SYNC``'s ``fv_high`` as the sender's new session: the next
+        secured frame may carry any FV from ``fv_high * 16`` on (its MAC decides). Refused
+        (False) unless above the last authenticated FV: an old session is a replay."""
+        base = fv_high << secoc.COUNTER_BITS
+        if self.fv is not None and base + secoc.COUNTER_MASK <= self.fv:
+            return False
+        self._base = base if self.fv is None else max(base, self.fv + 1)
+        return True
+
+    def _fresh(self, spec: FrameSpec, data: bytes | bytearray, counter: int, tag: int
+               ) -> Status:
+        """Freshness and MAC of the secured frame; FV moves on only when the MAC verifies."""
+        mac = self._macs[spec.frame_id]
+        payload = data[1:spec.mac_index]
+        fv = self.fv
+        base = self._base
+        if fv is not None:
+            delta = (counter - fv) & secoc.COUNTER_MASK
+            if delta == 0 and base is None:
+                return Status.COUNTER_REPEAT
+            if 0 < delta <= spec.max_delta:
+                candidate = fv + delta
+                if mac(candidate, payload) == tag:
+                    self.fv = candidate
+                    self._base = None
+                    return Status.OK
+                if base is None:
+                    return Status.AUTH_ERROR
+            elif base is None:
+                return Status.COUNTER_JUMP
+        elif base is None:
+            return Status.NO_FRESHNESS
+        candidate = secoc.fv_at_or_after(base, counter)
+        if mac(candidate, payload) == tag:
+            self.fv = candidate
+            self._base = None
+            return Status.OK
+        return Status.AUTH_ERROR
 
     def reset(self) -> None:
         """Forget the counter history (after a timeout or a restart of the sender)."""
@@ -457,14 +619,25 @@ class Receiver:
         counter = int(signals.pop(COUNTER_SIGNAL))
 
         status = Status.OK
+        if spec.mac_index >= 0:
+            tag = signals.pop(MAC_SIGNAL)
+            if frame_id == self._secured_id:
+                status = self._fresh(spec, data, counter, tag)  # type: ignore[arg-type]
+            elif self._key is not None and frame_id == self._sync_id:
+                fv = signals["fv_high"] << secoc.COUNTER_BITS  # type: ignore[operator]
+                if self._macs[frame_id](fv, data[1:spec.mac_index]) != tag:
+                    status = Status.AUTH_ERROR
         last = self._last.get(frame_id)
-        if last is not None:
+        if status is not Status.OK or (spec.mac_index >= 0 and self._key is not None):
+            pass  # MAC failed, or freshness checked instead (secured frame; sync: by adopt)
+        elif last is not None:
             delta = (counter - last) % e2e.COUNTER_MODULO  # e2e.counter_delta, inlined
             if delta == 0:
                 status = Status.COUNTER_REPEAT
             elif delta > spec.max_delta:
                 status = Status.COUNTER_JUMP  # resynchronise on it, as E2E Profile 1 does
-        self._last[frame_id] = counter
+        if status is not Status.AUTH_ERROR:
+            self._last[frame_id] = counter
 
         if layout is None:
             for key in spec.to_float:

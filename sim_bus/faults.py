@@ -4,7 +4,8 @@ A ``FaultInjector`` holds a list of ``FaultSpec`` (parsed from ``NAME[:KEY=VALUE
 ``rac sim --fault`` syntax) and is given to ``SimNode(..., faults=injector)``. The node calls it
 at four points: ``update`` at the start of each tick (windows, plant-parameter faults),
 ``feedback`` on the sample about to be published (freeze, spike), ``publish`` at the start of
-each publication (delayed frames due, flood, unknown IDs, rogue commands) and ``send`` for
+each publication (delayed frames due, flood, unknown IDs, rogue and replayed commands) and
+``send`` for
 every frame (drop, corrupt, truncate, duplicate,
 delay, stop). Every fault has a window ``at`` .. ``at + duration`` of simulated time, counted in
 whole ticks. Random choices come from one ``random.Random`` per fault, seeded from the
@@ -17,6 +18,7 @@ injecting a fault, not packing signals.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import random
 from collections import deque
@@ -41,7 +43,8 @@ BUS_FAULTS = ("drop", "delay", "duplicate", "corrupt", "truncate", "unknown", "f
 SEND_FAULTS = ("drop", "corrupt", "truncate", "duplicate", "delay")  # order on the send path
 SENSOR_FAULTS = ("freeze", "spike")
 PARAM_FAULTS = {"beta": "beta", "supply": "supply_pressure"}
-_TIMED = frozenset({"flood", "unknown", "rogue"})  # frames of their own, per publication
+_TIMED = frozenset({"flood", "unknown", "rogue", "replay"})  # own frames, per publication
+_ON_ROGUE_BUS = frozenset({"rogue", "replay"})
 
 
 class FaultSpecError(ValueError):
@@ -62,10 +65,12 @@ _SCHEMA: dict[str, dict[str, Any]] = {
     "stop": {},
     "beta": {"fraction": 0.5},
     "supply": {"fraction": 0.2, "pressure": -1.0},
-    "rogue": {"u": 10.0, "every": 1, "counter": 8},
+    "rogue": {"u": 10.0, "every": 1, "counter": 8, "ahead": 0},
+    "replay": {"lag": 15, "every": 1},
 }
 FAULT_NAMES: tuple[str, ...] = tuple(_SCHEMA)
-_INT_KEYS = frozenset({"ticks", "jitter", "length", "id", "every", "n", "counter"})
+_INT_KEYS = frozenset({"ticks", "jitter", "length", "id", "every", "n", "counter", "ahead",
+                       "lag"})
 _STR_KEYS = frozenset({"frame", "sensor"})
 
 
@@ -128,6 +133,10 @@ def _check(spec: FaultSpec) -> None:
         _fail(spec, "fraction", "must be in (0, 1]")
     if spec.name == "rogue" and not 0 <= p["counter"] <= 15:
         _fail(spec, "counter", "must be an alive counter offset 0..15")
+    if spec.name == "rogue" and not 0 <= p["ahead"] <= 15:
+        _fail(spec, "ahead", "must be 0 (own stream) or 1..15 counts ahead of the last command")
+    if spec.name == "replay" and p["lag"] < 1:
+        _fail(spec, "lag", "must be >= 1 recorded commands back")
     if spec.name == "spike" and not math.isfinite(p["offset"]):
         _fail(spec, "offset", "must be finite (SI: m or Pa)")
 
@@ -243,6 +252,8 @@ class FaultInjector:
         self._timed_active: list[_Active] = []  # active flood, unknown, rogue
         self._delay_ids: frozenset[int] = frozenset()
         self._rogue_codec: Codec | None = None
+        self._recorded: deque[can.Message] = deque()  # replay: the controller's VALVE_CMDs
+        self._record_len = 0  # replay: how many to keep (0: no replay fault)
         self._delayed: deque[tuple[int, can.Message]] = deque()
         self._n = 0  # publications (== ticks in realtime; lockstep re-sends count too)
         self._last_release = 0
@@ -270,12 +281,16 @@ class FaultInjector:
                 settable = getattr(node.plant, "SETTABLE", None)
                 if settable is not None and param not in settable:
                     raise FaultSpecError(f"fault {spec.name}: the plant has no {param}")
+            if spec.name in _ON_ROGUE_BUS and self.rogue_bus is None:
+                raise FaultSpecError(f"fault {spec.name}: needs a second bus handle (rogue_bus)")
             if spec.name == "rogue":
-                if self.rogue_bus is None:
-                    raise FaultSpecError("fault rogue: needs a second bus handle (rogue_bus)")
-                self._rogue_codec = Codec.load()
-                for _ in range(p["counter"]):  # start its alive counter this far ahead
-                    self._rogue_codec.encode_valve_command(0.0)
+                # it has no key; with SecOC on it MACs with a key of its own (a forgery)
+                key = _rogue_key(self.seed) if codec.secured else None
+                self._rogue_codec = Codec.load(secoc_key=key, fv=0)
+                self._rogue_codec.set_next_counter("VALVE_CMD", p["counter"])  # this far ahead
+            if spec.name == "replay":
+                self._record_len = max(self._record_len, p["lag"] + 1)
+                self._recorded = deque(maxlen=self._record_len)
             fault = _Active(spec, i, self.seed, node.dt, ids)
             if spec.name in PARAM_FAULTS:
                 fault.state = initial
@@ -305,6 +320,8 @@ class FaultInjector:
         node = self.node
         assert node is not None
         self._n += 1
+        if self._record_len:
+            self._record(node)
         if self.crashed:
             return
         if self._delayed:
@@ -325,6 +342,8 @@ class FaultInjector:
                 f.count += 1
             elif name == "rogue" and (k - f.start) % f.p["every"] == 0:
                 self._rogue_send(f)
+            elif name == "replay" and (k - f.start) % f.p["every"] == 0:
+                self._replay_send(f)
 
     def _switch(self, f: _Active, on: bool) -> None:
         node = self.node
@@ -347,8 +366,37 @@ class FaultInjector:
         codec, bus, node = self._rogue_codec, self.rogue_bus, self.node
         assert codec is not None and bus is not None and node is not None
         fb = node.expected_fb if node.expected_fb >= 0 else 0  # it even copies fb_counter
+        ahead = f.p["ahead"]
+        if ahead and node._cmd_counter >= 0:  # aligned just ahead of the accepted stream
+            codec.set_next_counter("VALVE_CMD", (node._cmd_counter + ahead) % 16)
         try:
             bus.send(codec.encode_valve_command(f.p["u"], fb_counter=fb))
+        except can.CanError:
+            return
+        f.count += 1
+        self.rogue_sent += 1
+
+    def _record(self, node: SimNode) -> None:
+        """Replay: keep the newest VALVE_CMDs seen on the rogue bus handle (drained here)."""
+        bus = self.rogue_bus
+        assert bus is not None
+        valve_id = node._valve_id
+        while (msg := bus.recv(0.0)) is not None:
+            if msg.arbitration_id == valve_id:
+                self._recorded.append(msg)
+
+    def _replay_send(self, f: _Active) -> None:
+        """Re-send, byte for byte, the command recorded ``lag`` commands before the newest:
+        lag 15 carries the alive counter one ahead of the stream (two with lag 14)."""
+        rec = self._recorded
+        lag = f.p["lag"]
+        if len(rec) <= lag:
+            return
+        old = rec[-1 - lag]
+        assert self.rogue_bus is not None
+        try:
+            self.rogue_bus.send(can.Message(arbitration_id=old.arbitration_id,
+                                            is_extended_id=False, dlc=old.dlc, data=old.data))
         except can.CanError:
             return
         f.count += 1
@@ -448,6 +496,11 @@ def _frame_ids(spec: FaultSpec, codec: Codec) -> frozenset[int]:
     return frozenset(codec.frame(n).frame_id for n in names)
 
 
+def _rogue_key(seed: int) -> bytes:
+    """A key that is not the bench's: what a rogue without the key can do at best."""
+    return hashlib.blake2s(f"rac-bench rogue {seed}".encode()).digest()
+
+
 def _altered(msg: can.Message, f: _Active) -> can.Message:
     """A copy of a codec-built frame with its bytes altered: injecting a fault, not packing."""
     data = bytearray(msg.data)
@@ -463,7 +516,7 @@ def _altered(msg: can.Message, f: _Active) -> can.Message:
 
 def _flags(f: _Active) -> tuple[str, ...]:
     """The SIM_STATUS fault flags an active fault raises (plant faults: via set_param)."""
-    if f.name in BUS_FAULTS or f.name == "rogue":
+    if f.name in BUS_FAULTS or f.name in _ON_ROGUE_BUS:
         return ("fault_bus",)
     if f.name in SENSOR_FAULTS:
         idx = SENSORS[f.p["sensor"]]

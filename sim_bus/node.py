@@ -31,6 +31,14 @@ when the codec's Receiver sees it continue itself (status OK) after ``RESYNC_AFT
 rejections in a row. Limit: a second stream running 1..max-delta counts just ahead of the
 controller's, or one sending while the controller is silent, cannot be told apart by counters.
 
+SecOC (a codec with a key, ``[secoc]`` in the config; docs/can.md "Source authentication")
+closes that gap: the codec's Receiver passes a VALVE_CMD only when its MAC verifies with the
+freshness value rebuilt from the last authenticated one (else ``AUTH_ERROR``, counted in
+``rejected_*`` like every rejection; ``NO_FRESHNESS`` before any sync). A verified SECOC_SYNC
+is adopted as the sender's new session only at start (no session yet) or while idle (no valid
+command for ``valve_watchdog_s``: the valve is already at 0 V), and only above the last
+authenticated freshness value; periodic syncs of the running session change nothing.
+
 ``faults``: an optional ``sim_bus.faults.FaultInjector`` between the node and its bus.
 """
 
@@ -172,6 +180,7 @@ class SimNode:
         self._cmd_limits = valve.limits
         self._cmd_counter = -1  # alive counter of the last accepted VALVE_CMD (-1: none yet)
         self._cmd_rejected_in_row = 0
+        self.secured = self._rx.secured
 
         self.k = 0  # ticks stepped; the sample being published is k
         self.command = 0.0  # valve command applied over the last step [V]
@@ -180,6 +189,7 @@ class SimNode:
         self.expected_fb = -1  # lockstep: fb_counter the next command must carry
         self.controller_state: int | None = None  # from CTRL_STATUS
         self._last_command_at: float | None = None
+        self._now = 0.0  # clock time of the tick (or lockstep wait) handling frames
         self.watchdog_tripped = True  # no command yet: valve at 0 V (not counted as a trip)
         self._pos_tick = [-1] * 16  # tick at which the POS_FB with each alive counter went out
         self.command_age_ticks = -1  # ticks from that POS_FB to its command (realtime latency)
@@ -189,6 +199,9 @@ class SimNode:
         self.commands_rejected: dict[Status, int] = {}
         self.commands_stale = 0  # lockstep: valid, but fb_counter of an older POS_FB
         self.ctrl_status_rejected = 0
+        self.syncs_adopted = 0  # SecOC: verified SECOC_SYNC taken as a new session
+        self.syncs_refused = 0  # verified, idle, but not above the last freshness (a replay)
+        self.syncs_rejected = 0  # SECOC_SYNC failing CRC, counter or MAC
         self.frames_ignored = 0  # foreign frames not for us: telemetry, unknown or rogue IDs
         self.watchdog_trips = 0
         self.overruns = 0
@@ -235,6 +248,8 @@ class SimNode:
             "commands_rejected": self.commands_rejected_total,
             "commands_stale": self.commands_stale, "frames_ignored": self.frames_ignored,
             "ctrl_status_rejected": self.ctrl_status_rejected,
+            "syncs_adopted": self.syncs_adopted, "syncs_refused": self.syncs_refused,
+            "syncs_rejected": self.syncs_rejected,
             "watchdog_trips": self.watchdog_trips, "overruns": self.overruns,
             "max_lateness": self.max_lateness, "resends": self.resends,
             "tx_frames": self.tx_frames, "rx_frames": self.rx_frames, "tx_errors": self.tx_errors,
@@ -256,6 +271,8 @@ class SimNode:
             f"p2 {p2 * 1e-5:6.2f} bar  u {self.command:+7.3f} V  tx {tx:5.0f} Hz  "
             f"rx {rx:5.0f} Hz  rej {self.commands_rejected_total}  wd {self.watchdog_trips}  "
             f"ovr {self.overruns}  resend {self.resends}"
+            + (f"  auth {self.commands_rejected.get(Status.AUTH_ERROR, 0)}"
+               f"/{self.syncs_rejected}" if self.secured else "")
             + (f"  faults {','.join(self.faults.active()) or '-'}" if self.faults else "")
         )
 
@@ -321,13 +338,33 @@ class SimNode:
                 if self.command_age_ticks > self.max_command_age_ticks:
                     self.max_command_age_ticks = self.command_age_ticks
             return True
-        if r.name == "CTRL_STATUS" and r.status is Status.OK:
+        if r.name == "SECOC_SYNC":
+            self._sync(r)
+        elif r.name == "CTRL_STATUS" and r.status is Status.OK:
             self.controller_state = int(r.signals["state"])
         elif r.name == "CTRL_STATUS":
             self.ctrl_status_rejected += 1
         else:
             self.frames_ignored += 1  # an accepted ID that does not decode (e.g. 29-bit)
         return False
+
+    def _sync(self, r: Decoded) -> None:
+        """A SECOC_SYNC: adopt it as a new session at start or while idle (module docstring)."""
+        if not self.secured:
+            return
+        if r.status is not Status.OK:
+            self.syncs_rejected += 1
+            return
+        last = self._last_command_at
+        idle = last is None or self._now - last >= self.valve_watchdog_s - 1e-9
+        if self._rx.fv is not None and not idle:
+            return  # the running session's periodic sync, or another sender's: ignored
+        if self._rx.adopt(int(r.signals["fv_high"])):
+            self.syncs_adopted += 1
+            self._cmd_counter = -1  # the new session's first command starts the stream
+            self._cmd_rejected_in_row = 0
+        else:
+            self.syncs_refused += 1
 
     def _command_status(self, r: Decoded) -> Status:
         """The source rule on a decoded VALVE_CMD (module docstring); OK to use it."""
@@ -420,6 +457,7 @@ class SimNode:
     # -- one tick ---------------------------------------------------------------------------
     def realtime_tick(self, now: float) -> None:
         """One real-time tick at clock time ``now`` [s]: receive, watchdog, publish, step."""
+        self._now = now
         for msg in drain(self.bus, self._own):
             if self.handle_frame(msg):
                 self._last_command_at = now
@@ -456,7 +494,9 @@ class SimNode:
                 deadline = clock() + self.resend_s
                 continue
             msg = recv_foreign(self.bus, self._own, min(remaining, POLL_S))
+            self._now = clock()
             if msg is not None and self.handle_frame(msg):
+                self._last_command_at = self._now
                 break
         self._advance(self.held)
         return True

@@ -9,7 +9,7 @@ from bench.bus import open_bus
 from bench.cli.common import add_bus_args, add_config_arg, bus_settings
 from bench.config import load_config
 from bench.errors import BusError
-from bench.preflight import FAIL, Check, frame_rates, realtime_rights, socketcan_link
+from bench.preflight import FAIL, WARN, Check, frame_rates, realtime_rights, socketcan_link
 from dbc.codec import Codec
 
 
@@ -28,6 +28,11 @@ def run(args: argparse.Namespace) -> int:
     checks: list[Check] = []
     if settings["interface"] == "socketcan":
         checks += socketcan_link(settings["channel"] or "can0", settings["bitrate"])
+        if cfg.secoc.development_key:
+            checks.append(Check("SecOC key", WARN, "the public development key: set your own "
+                                "[secoc] key (docs/safety.md)"))
+        elif not cfg.secoc.enabled:
+            checks.append(Check("SecOC key", WARN, "SecOC off: VALVE_CMD is not authenticated"))
     try:
         bus = open_bus(settings)
     except BusError as exc:

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     channel = f"rac-demo-{os.getpid()}"
     bus_cfg = {"interface": "virtual", "channel": channel, "bitrate": cfg.bus.bitrate}
-    codec = Codec.load()
+    codec = Codec.load(secoc_key=cfg.secoc.key_bytes)
     sim_bus = open_bus(bus_cfg)
     ctl_bus = open_bus(bus_cfg)
     plant = make_plant(args.plant, cfg.plant, seed=args.seed)
@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
                        gain_set="control" if args.plant == "control" else "bench",
                        sync_to_feedback=False)  # one clock: nothing to lock to
     out = Path(args.out)
-    node = ControllerNode(ctl_bus, cfg, opts, out, codec=Codec.load(),
+    node = ControllerNode(ctl_bus, cfg, opts, out, codec=Codec.load(secoc_key=cfg.secoc.key_bytes),
                           status=lambda line: _status(line, sim), peer=sim.realtime_tick)
     print(f"demo: {args.controller} on the {args.plant} model, {args.duration:g} s in real time"
           f" on the virtual bus {channel!r}", file=sys.stderr)

@@ -128,7 +128,7 @@ def status_printer(node: SimNode, stream: TextIO) -> Iterator[None]:
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     plant = make_plant(args.plant, cfg.plant, seed=args.seed)
-    codec = Codec.load()
+    codec = Codec.load(secoc_key=cfg.secoc.key_bytes)
     stop = threading.Event()
     with stop_on_signals(stop):  # from before the banner until the bus is shut down
         mapping = bus_mapping(cfg.bus, args.interface, args.channel)
@@ -139,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
             faults = None
             specs = [*cfg.faults, *args.faults]  # the config's [[faults]], then --fault
             if specs:
-                if any(f.name == "rogue" for f in specs):
+                if any(f.name in ("rogue", "replay") for f in specs):
                     rogue_bus = open_bus(mapping)  # a second sender: its own handle
                 faults = FaultInjector(specs, seed=args.seed, rogue_bus=rogue_bus)
             try:
@@ -152,7 +152,8 @@ def run(args: argparse.Namespace) -> int:
                 print("rac sim: faults " + "; ".join(_describe(f) for f in faults.specs),
                       file=sys.stderr, flush=True)
             print(f"rac sim: {args.plant} plant, {args.mode}, {where.interface} {where.channel}, "
-                  f"dt {cfg.loop.dt * 1e3:g} ms; Ctrl-C to stop", file=sys.stderr, flush=True)
+                  f"dt {cfg.loop.dt * 1e3:g} ms, SecOC {'on' if codec.secured else 'off'}; "
+                  "Ctrl-C to stop", file=sys.stderr, flush=True)
             with status_printer(node, sys.stderr):
                 reason = node.run(duration_s=args.duration, stop_event=stop)
         finally:

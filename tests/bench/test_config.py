@@ -92,3 +92,29 @@ def test_faults_from_the_config(tmp_path: Path) -> None:
 def test_bad_faults_in_the_config_are_refused(tmp_path: Path, text: str, names: str) -> None:
     with pytest.raises(ConfigError, match=names):
         load_config(_write(tmp_path, text))
+
+
+def test_secoc_defaults_to_the_development_key() -> None:
+    cfg = load_config()
+    assert cfg.secoc.enabled and cfg.secoc.development_key
+    assert cfg.secoc.key_bytes == b"rac-bench development key public"
+
+
+@pytest.mark.parametrize(("key", "why"), [("zz" * 16, "hex digits"), ("00" * 8, "16..32 bytes"),
+                                          ("00" * 33, "16..32 bytes")])
+def test_a_bad_secoc_key_names_the_section(tmp_path: Path, key: str, why: str) -> None:
+    f = tmp_path / "bad.toml"
+    f.write_text(f'[secoc]\nkey = "{key}"\n')
+    with pytest.raises(ConfigError, match=r"\[secoc\].*" + why.replace(".", r"\.")):
+        load_config(f)
+
+
+def test_secoc_off_gives_no_key_and_an_own_key_is_not_the_development_one(tmp_path: Path
+                                                                         ) -> None:
+    off = tmp_path / "off.toml"
+    off.write_text("[secoc]\nenabled = false\n")
+    assert load_config(off).secoc.key_bytes is None
+    own = tmp_path / "own.toml"
+    own.write_text(f'[secoc]\nkey = "{"ab" * 32}"\n')
+    cfg = load_config(own)
+    assert cfg.secoc.key_bytes == bytes([0xAB] * 32) and not cfg.secoc.development_key

@@ -34,7 +34,7 @@ def sample_signals(spec: FrameSpec, rng: random.Random) -> dict[str, Any]:
     """Valid payload values: a VAL_ entry for enumerations, uniform in [min, max] otherwise."""
     values: dict[str, Any] = {}
     for s in spec.message.signals:
-        if s.name in ("crc", "counter"):
+        if s.name in ("crc", "counter", "mac"):  # set by the codec
             continue
         if s.choices:
             values[s.name] = rng.choice(sorted(int(k) for k in s.choices))
@@ -121,7 +121,7 @@ def test_valve_command_carries_the_feedback_counter(codec: Codec) -> None:
     rx = codec.receiver()
     spec = codec.frame("VALVE_CMD")
     fb = spec.message.get_signal_by_name("fb_counter")
-    assert (spec.length, fb.start, fb.length, fb.is_signed) == (5, 32, 4, False)  # byte 4 low
+    assert (spec.length, fb.start, fb.length, fb.is_signed) == (8, 32, 4, False)  # byte 4 low
     for n in (0, 7, 15):
         result = rx.decode(codec.encode_valve_command(1.0, fb_counter=n))
         assert result.ok and result.signals["fb_counter"] == n
@@ -164,7 +164,7 @@ def test_corrupted_bit_anywhere_gives_crc_error(codec: Codec) -> None:
 
 def test_frame_under_another_id_gives_crc_error(codec: Codec) -> None:
     """The data ID is in the CRC: a frame sent under the wrong ID does not pass."""
-    msg = codec.encode_position(0.01)  # same length as VALVE_CMD
+    msg = codec.encode_pressures(1e5, 1e5, 70e5)  # same length as VALVE_CMD
     assert msg.dlc == codec.frame("VALVE_CMD").length
     moved = can.Message(
         arbitration_id=codec.frame("VALVE_CMD").frame_id, is_extended_id=False, data=msg.data
@@ -362,6 +362,7 @@ def test_own_and_received_ids(codec: Codec) -> None:
         ids[n]
         for n in (
             "VALVE_CMD",
+            "SECOC_SYNC",
             "CTRL_STATUS",
             "CTRL_TELEM_TRACK",
             "CTRL_TELEM_THETA",

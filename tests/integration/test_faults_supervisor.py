@@ -22,7 +22,7 @@ from bench.config import BenchConfig, load_config
 from bench.logfile import read_csv
 from bench.loop import ControllerNode, LoopOptions
 from bench.rate import VirtualClock
-from dbc.codec import Codec, ControllerState, FaultCode
+from dbc.codec import Codec, ControllerState, FaultCode, Status
 from sim_bus.faults import FaultInjector
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
@@ -53,7 +53,7 @@ CASES = [
 
 def _run(tmp_path, monkeypatch, spec: str | None, cfg: BenchConfig | None = None,
          duration: float = DURATION, plant: str = "control", gain_set: str = "control",
-         controller: str = "rac", trace=None):
+         controller: str = "rac", trace=None, secoc: bool = False):
     channel = f"test-fs-{uuid.uuid4().hex[:8]}"
     cfg = cfg or load_config()
     sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
@@ -62,9 +62,11 @@ def _run(tmp_path, monkeypatch, spec: str | None, cfg: BenchConfig | None = None
     vc = VirtualClock()
     virtual_wall_clock(monkeypatch, vc)
     specs = [f"{spec}{',' if ':' in spec else ':'}at={AT}"] if spec else []
-    sim = SimNode(sim_bus, make_plant(plant, cfg.plant, seed=0), Codec.load(),
+    rogue = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+    sim_codec = Codec.load(secoc_key=cfg.secoc.key_bytes if secoc else None)
+    sim = SimNode(sim_bus, make_plant(plant, cfg.plant, seed=0), sim_codec,
                   mode="realtime", clock=vc, sleep=vc.sleep, spin_s=0.0,
-                  faults=FaultInjector(specs, seed=0))
+                  faults=FaultInjector(specs, seed=0, rogue_bus=rogue))
     opts = LoopOptions(duration_s=duration, controller=controller, gain_set=gain_set,
                        sync_to_feedback=False, spin_s=0.0)
     node = ControllerNode(ctl_bus, cfg, opts, tmp_path / "run", clock=vc, sleep=vc.sleep,
@@ -77,10 +79,11 @@ def _run(tmp_path, monkeypatch, spec: str | None, cfg: BenchConfig | None = None
             if m.arbitration_id == 0x010:
                 cmds.append(rx.decode(m))
     finally:
-        for b in (sim_bus, ctl_bus, mon):
+        for b in (sim_bus, ctl_bus, mon, rogue):
             b.shutdown()
     # the simulator ticked alone while the controller waited for its first feedback
     offset = sim.k - result.ticks
+    node.sim = sim  # type: ignore[attr-defined]  # for the SecOC tests' counters
     return node, result, cmds, read_csv(tmp_path / "run" / "log.csv"), offset
 
 
@@ -178,3 +181,27 @@ def test_a_healthy_bench_at_standstill_never_trips_the_freeze_check(
     c = node.sup.cfg
     assert longest >= c.freeze_ticks + c.freeze_lag_ticks  # the window was filled
     assert np.max(np.abs(log["u"])) < 0.5 * c.freeze_u_min
+
+
+@pytest.mark.parametrize("spec", ["rogue:u=-9.5,ahead=1", "rogue:u=9.5,ahead=2",
+                                  "replay:lag=15"])
+def test_with_secoc_a_rogue_just_ahead_does_not_move_the_valve(tmp_path, monkeypatch,
+                                                                spec) -> None:
+    """SecOC on both sides (the default config's key): a second VALVE_CMD stream aligned 1-2
+    counts ahead of the controller's, or its own frames replayed one count ahead, took the
+    valve over with counters alone; now every one of its frames fails the MAC, and the run is
+    the run without it, tick for tick."""
+    ref_node, _, _, ref, _ = _run(tmp_path / "ref", monkeypatch, None, secoc=True)
+    node, result, _cmds, log, _ = _run(tmp_path / "rogue", monkeypatch, spec, secoc=True)
+    sim = node.sim  # type: ignore[attr-defined]
+    assert node.sup.fault is F.NONE, node.sup.message
+    assert result.ticks == len(log) == round(DURATION / node.dt)
+    assert sim.faults.rogue_sent > 250
+    assert set(sim.commands_rejected) == {Status.AUTH_ERROR}  # the last one may be queued
+    assert sim.faults.rogue_sent - 1 <= sim.commands_rejected_total <= sim.faults.rogue_sent
+    assert sim.syncs_adopted == 1 and sim.watchdog_trips == 0
+    for col in ("y", "u", "p1", "p2"):
+        assert np.array_equal(log[col], ref[col]), col
+    e = log["y"] - log["y_d"]
+    assert np.max(np.abs(e[len(e) // 2:])) < 100e-6
+    assert ref_node.sup.fault is F.NONE
