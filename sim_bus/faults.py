@@ -366,6 +366,8 @@ class FaultInjector:
         codec, bus, node = self._rogue_codec, self.rogue_bus, self.node
         assert codec is not None and bus is not None and node is not None
         fb = node.expected_fb if node.expected_fb >= 0 else 0  # it even copies fb_counter
+        while bus.recv(0.0) is not None:  # its receive queue is never read otherwise
+            pass
         ahead = f.p["ahead"]
         if ahead and node._cmd_counter >= 0:  # aligned just ahead of the accepted stream
             codec.set_next_counter("VALVE_CMD", (node._cmd_counter + ahead) % 16)

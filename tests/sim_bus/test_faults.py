@@ -347,6 +347,16 @@ def test_rogue_valve_commands_are_rejected_and_the_controller_keeps_acting(offse
     assert all(r.signals["fault_bus"] == 1 for r in side.all("SIM_STATUS")[1:])
 
 
+def test_the_rogue_handle_does_not_pile_up_the_frames_it_hears() -> None:
+    node, side, inj = setup(["rogue:u=-9.5,every=5"], rogue=True)
+    for k in range(500):
+        side.bus.send(side.codec.encode_valve_command(1.0))
+        node.realtime_tick(k * DT)
+        side.collect()
+    assert inj is not None and inj.rogue_sent == 100
+    assert inj.rogue_bus.queue.qsize() < 5 * 4  # at most one "every" worth of frames
+
+
 def test_after_the_controller_goes_quiet_the_watchdog_still_wins_over_a_short_silence() -> None:
     """One missed controller frame does not hand the valve to the rogue."""
     node, side, _ = setup(["rogue:u=-9.5,counter=8"], rogue=True)
