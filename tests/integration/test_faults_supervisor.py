@@ -119,25 +119,21 @@ def test_faults_the_loop_rides_through(tmp_path, monkeypatch, spec) -> None:
     assert np.max(np.abs(e[len(e) // 2:])) < 100e-6
 
 
-def test_an_unmodelled_sensor_delay_degrades_tracking_without_a_fault(tmp_path,
-                                                                     monkeypatch) -> None:
-    """Feedback held 2 ticks: the frames carry no sample time, so the delay predictor cannot
-    see it, and the RAC, which cancels the hydraulic stiffness, tracks to about a millimetre.
-    Below the supervisor's 10 mm tracking limit: no fault, the loop runs on (a finding, noted
-    in docs/safety.md; a frame-age check would need a sample timestamp in the frames)."""
-    node, result, _cmds, log, _ = _run(tmp_path, monkeypatch, "delay:ticks=2")
-    assert node.sup.fault is F.NONE, node.sup.message
-    assert result.ticks == len(log) == round(DURATION / node.dt)
-    e = log["y"] - log["y_d"]
-    assert 100e-6 < np.max(np.abs(e[len(e) // 2:])) < node.sup.cfg.tracking_limit
-
-
-def test_a_frozen_pressure_sensor_is_not_detected(tmp_path, monkeypatch) -> None:
-    """Pressures held (a live counter, constant values): a steady flow gives steady pressures,
-    so nothing tells a frozen pressure sensor from a healthy one but its noise, which a sensor
-    need not have. The RAC, whose law uses the pressures, tracks worse but within the tracking
-    limit (a finding, in docs/safety.md)."""
-    node, result, _cmds, log, _ = _run(tmp_path, monkeypatch, "freeze:sensor=pressure")
+@pytest.mark.parametrize("spec", [
+    # Feedback held 2 ticks: the frames carry no sample time, so the delay predictor cannot
+    # see it, and the RAC, which cancels the hydraulic stiffness, tracks to about a millimetre
+    # (a frame-age check would need a sample timestamp in the frames).
+    "delay:ticks=2",
+    # Pressures held (a live counter, constant values): a steady flow gives steady pressures,
+    # so nothing tells a frozen pressure sensor from a healthy one but its noise, which a
+    # sensor need not have; the RAC, whose law uses the pressures, tracks worse.
+    "freeze:sensor=pressure",
+])
+def test_undetectable_faults_degrade_tracking_without_a_fault(tmp_path, monkeypatch,
+                                                              spec) -> None:
+    """Below the supervisor's 10 mm tracking limit: no fault, the loop runs on (findings,
+    noted in docs/safety.md)."""
+    node, result, _cmds, log, _ = _run(tmp_path, monkeypatch, spec)
     assert node.sup.fault is F.NONE, node.sup.message
     assert result.ticks == len(log) == round(DURATION / node.dt)
     e = log["y"] - log["y_d"]
