@@ -49,7 +49,6 @@ done < /modules/order
 opts=trans=virtio,version=9p2000.L,msize=512000
 mkdir -p /newroot
 mount -t 9p -o "$opts,ro,cache=loose" hostroot /newroot || die "mounting the host root failed"
-mount -t 9p -o "$opts,rw,cache=mmap" project "/newroot$project" || die "mounting $project failed"
 mount -t proc proc /newroot/proc
 mount -t sysfs sysfs /newroot/sys
 mount -t devtmpfs devtmpfs /newroot/dev
@@ -58,6 +57,9 @@ mount -t devpts devpts /newroot/dev/pts
 mount -t tmpfs tmpfs /newroot/dev/shm
 mount -t tmpfs tmpfs /newroot/tmp
 mount -t tmpfs tmpfs /newroot/run
+# the project last: a clone under /tmp or /run would be hidden by the tmpfs mounted there
+mkdir -p "/newroot$project" 2>/dev/null
+mount -t 9p -o "$opts,rw,cache=mmap" project "/newroot$project" || die "mounting $project failed"
 
 ip link set up dev lo
 ip link add dev vcan0 type vcan || die "ip link add vcan0 failed"
