@@ -310,8 +310,11 @@ class Supervisor:
             self.apply_pending(tick, t)
         if self._requests:
             self._apply_requests(tick, t)
-        if (not (new_pos and new_pres) and self._since_pos < c.stale_ticks
-                and self._since_pres < c.stale_ticks and self._miss.add(tick)):
+        # jitter counts only while the valve is driven: waiting in READY for an operator ARM,
+        # a neighbour's load (a `rac ctl` starting on a 2-core PC) must not latch a FAULT
+        if (not (new_pos and new_pres) and self.state in (S.ARMED, S.RUNNING)
+                and self._since_pos < c.stale_ticks and self._since_pres < c.stale_ticks
+                and self._miss.add(tick)):
             self.trip(tick, t, F.RX_JITTER, f"{c.rx_miss_burst} ticks without a new POS_FB and "
                       f"PRES_FB within {c.rx_miss_window_ticks} ticks")
         if overruns > self._overruns_seen:

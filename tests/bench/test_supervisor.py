@@ -369,6 +369,21 @@ def test_gaps_in_the_feedback_burst_to_rx_jitter() -> None:
     assert sup.state is S.FAULT and sup.fault is F.RX_JITTER
 
 
+def test_gaps_before_arming_are_not_jitter() -> None:
+    sup = Supervisor(SupervisorConfig(auto_arm=False))
+    for k in range(1000):  # READY, waiting for an operator ARM, every other tick a gap
+        sup.tick(k, k * 1e-3, k % 2 == 0, True, Y, P1, P2, PS)
+    assert sup.state is S.READY and sup.fault is F.NONE
+    sup.operator(R.ARM)
+    trip = None
+    for k in range(1000, 2000):  # the same gaps once it runs: RX_JITTER
+        ok = sup.tick(k, k * 1e-3, k % 2 == 0, True, Y + 1e-6 * k, P1, P2, PS)
+        if not ok and sup.state is S.FAULT:
+            trip = k
+            break
+    assert trip is not None and sup.fault is F.RX_JITTER
+
+
 def test_sparse_gaps_and_one_long_gap_are_not_jitter() -> None:
     sup = running()
     for k in range(1, 5000):  # one tick in five without a new sample: 20 % < 25 %
