@@ -462,16 +462,13 @@ class SimNode:
         self.k += 1
 
     # -- one tick ---------------------------------------------------------------------------
-    def realtime_tick(self, now: float, limit: int | None = None) -> None:
+    def realtime_tick(self, now: float) -> None:
         """One real-time tick at clock time ``now`` [s]: receive, watchdog, publish, step;
-        after a stall, first the missed ticks (the plant keeps time with the clock; never
-        past tick ``limit`` - 1, so a run of N ticks ends on its last one)."""
+        after a stall, first the missed ticks (the plant keeps time with the clock)."""
         t_last = self._t_tick
         self._t_tick = now
         if t_last is not None:
             missed = round((now - t_last) / self.dt) - 1
-            if limit is not None:
-                missed = min(missed, limit - 1 - self.k)
             for j in range(missed, 0, -1):  # no frames: the node was not there to send them
                 if self.faults is not None:
                     self.faults.update(self.k)  # plant faults switch on their own tick
@@ -560,7 +557,7 @@ class SimNode:
                 clock = self._clock
                 while (limit is None or self.k < limit) and not stopped():
                     rate.wait()
-                    self.realtime_tick(clock(), limit)
+                    self.realtime_tick(clock())
                     self.overruns = rate.overruns
                     self.max_lateness = rate.max_lateness
                     if self.crashed:

@@ -441,22 +441,6 @@ def test_realtime_run_counts_overruns_and_stops_on_request(channel: str) -> None
     assert node.stats()["overruns"] == 3 and node.stats()["ticks_caught_up"] == 3
 
 
-def test_a_stall_near_the_end_does_not_run_past_the_limit(channel: str) -> None:
-    vc = VirtualClock()
-    calls = 0
-
-    def sleep(s: float) -> None:
-        nonlocal calls
-        calls += 1
-        vc.sleep(s)
-        if calls == 8:
-            vc.advance(5.5e-3)  # five deadlines gone, near the end of the run
-
-    node = make_node(channel, clock=vc, sleep=sleep, spin_s=0.0)
-    assert node.run(max_ticks=10) == "done"
-    assert node.ticks == 10 and 1 <= node.ticks_caught_up < 5  # capped below the 5 missed
-
-
 def test_after_a_stall_the_plant_integrates_the_missed_ticks_with_the_held_command(
         channel: str) -> None:
     node = make_node(channel, kind="full", seed=3)
