@@ -74,9 +74,6 @@ class _Shifted:
         return self.ref(t - self.t0)
 
 
-MAX_STEP_TICKS = 10  # longest time step the estimator and the law take [ticks]
-
-
 class ControlStep:
     """Estimator + reference + controller for one run; call once per tick.
 
@@ -110,7 +107,6 @@ class ControlStep:
         self.realtime = realtime
         self.hold_after_late_s = 0.02
         self._hold_until = -1.0
-        self._t_last: float | None = None  # t of the previous call
         # the predictor runs on the data-sheet values: fed the adapting estimates, it and the
         # adaptation chase each other (seen: theta to its lower bounds within seconds)
         self._phys = (cfg.nominal.eta, cfg.nominal.beta, cfg.nominal.b)
@@ -133,15 +129,8 @@ class ControlStep:
         On the bus, t_sample is when the sample was taken and t_now when the command goes
         out, on one clock (receive timestamps): they say which commands are still in flight.
         """
-        # the time since the last call: one tick, or more after skipped (overrun) ticks, over
-        # which the plant moved on; the estimator and the law's integrals step over all of it
-        # (capped at the supervisor's default stale bound: beyond it the run is SAFE anyway)
-        t_last, self._t_last = self._t_last, t
         dt = self.dt
-        step = dt
-        if t_last is not None and t - t_last > 1.5 * dt:
-            step = dt * min(round((t - t_last) / dt), MAX_STEP_TICKS)
-        x = self.estimator.update(ym, p[0], p[1], step) if x_true is None else x_true
+        x = self.estimator.update(ym, p[0], p[1], dt) if x_true is None else x_true
         # Control the state the command will meet: it acts after the commands in flight (and
         # the valve's lag). Offline and in lockstep it acts at once, at the sample instant.
         if t_sample is None:
@@ -159,7 +148,7 @@ class ControlStep:
         xp, pp = self.predictor.predict(x, p, commands, *self._phys)
         lead = len(commands) * dt
         ref_at = self.reference(t + lead)
-        u = self.controller.update(ref_at, xp, pp, step)
+        u = self.controller.update(ref_at, xp, pp, dt)
         self.timeline.sent(t_now, u)
         sigma, th1, th2, th3 = self.controller.telemetry()
         if th2 > 0.0:  # baselines report nan thetas, and nan > 0 is False
