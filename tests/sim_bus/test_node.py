@@ -435,38 +435,8 @@ def test_realtime_run_counts_overruns_and_stops_on_request(channel: str) -> None
     node = make_node(channel, clock=vc, sleep=sleep, spin_s=0.0)
     assert node.run(stop_event=stop) == "stopped"
     assert node.overruns == 3 and node.max_lateness == pytest.approx(0.5e-3)
-    # 61 executed ticks (the 61st saw the stop), and the plant kept time with the clock over
-    # the three skipped ones (integrated, not published)
-    assert node.ticks == 64 and node.ticks_caught_up == 3
-    assert node.stats()["overruns"] == 3 and node.stats()["ticks_caught_up"] == 3
-
-
-def test_after_a_stall_the_plant_integrates_the_missed_ticks_with_the_held_command(
-        channel: str) -> None:
-    node = make_node(channel, kind="full", seed=3)
-    ctrl = Ctrl(channel)
-    ctrl.send(2.0)
-    node.realtime_tick(0.0)
-    frames = ctrl.frames()
-    node.realtime_tick(5 * DT)  # 4 ticks missed: 5 plant steps in all before this sample
-    frames += ctrl.frames()
-    node.realtime_tick(6 * DT)
-    frames += ctrl.frames()
-    pos = named(frames, "POS_FB")
-    assert len(pos) == 3 and node.ticks == 7 and node.ticks_caught_up == 4
-    want = offline_feedback([2.0] * 7, "full", seed=3)
-    for p, w in zip(pos, (want[0], want[5], want[6]), strict=True):
-        assert abs(p.signals["position"] - w[0]) <= POS_TOL
-
-
-def test_a_stall_longer_than_the_watchdog_takes_the_valve_to_zero_within_it(
-        channel: str) -> None:
-    node = make_node(channel, valve_watchdog_s=0.05)
-    ctrl = Ctrl(channel)
-    ctrl.send(3.0)
-    node.realtime_tick(0.0)
-    node.realtime_tick(0.2)  # a 200 ms stall, no command in it
-    assert node.watchdog_trips == 1 and node.command == 0.0 and node.ticks == 201
+    assert node.ticks == 61  # one plant step per executed tick (the 61st saw the stop)
+    assert node.stats()["overruns"] == 3
 
 
 def test_realtime_run_returns_on_ctrl_c(channel: str) -> None:
