@@ -5,9 +5,11 @@
 Emulates real time over the bus without a clock: the simulator publishes sample k at t_k and
 applies, over [t_k, t_k+1], the newest command that reached it by t_k; the controller answers
 0.3 ms after the sample, or 1.3 ms (a late tick: its command misses the next sample instant)
-with probability p_late. The controller gets t_sample and t_now as on the bus, so its delay
-predictor works from the same command timeline as in `rac run`. Second-half RMS error, 10 s,
-paper sine, estimated state.
+with probability p_late; or, after the first second, skips a tick altogether with probability
+p_skip (an overrun: no control step, no command, the valve holds the last one while the plant
+moves on). The controller gets t_sample and t_now as on the bus, so its delay predictor works
+from the same command timeline as in `rac run`. Second-half RMS error, 10 s, paper sine,
+estimated state.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from sim_bus.plant import make_plant
 
 
 def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None,
-        seconds: float = 10.0, seed: int = 1) -> float:
+        seconds: float = 10.0, seed: int = 1, p_skip: float = 0.0) -> float:
     cfg = cfg or load_config()
     rng = random.Random(seed)
     plant = make_plant(plant_kind, cfg.plant, seed=0)
@@ -41,6 +43,8 @@ def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None
         ym, p1, p2, ps, pt = plant.measure()
         y_true = plant.truth().y
         plant.step(applied, dt)
+        if k > 1000 and p_skip and rng.random() < p_skip:
+            continue  # a skipped tick (an overrun): no control step, the valve holds
         t_now = t + (1.3e-3 if rng.random() < p_late else 0.3e-3)
         u = step(t, ym, (p1, p2, ps, pt), t_sample=t, t_now=t_now)
         sent = [*sent[-15:], (t_now + lat, u)]
@@ -60,6 +64,15 @@ def main() -> None:
             for p in (0.0, 0.01, 0.05, 0.2):
                 print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | "
                       f"{run(plant, gains, ctrl, p, cfg):.1f} |", flush=True)
+    print()
+    print("| plant | gains | controller | skipped ticks | 2nd-half RMS [um] |")
+    print("|---|---|---|---|---|")
+    for plant, gains in (("control", "control"), ("full", "bench")):
+        for ctrl in ("rac", "pid"):
+            for p in (0.01, 0.02, 0.05):
+                print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | "
+                      f"{run(plant, gains, ctrl, 0.0, cfg, p_skip=p):.1f} |", flush=True)
+    print()
     # the offline full-model set under the bus's extra tick
     full = dataclasses.replace(cfg, rac={**cfg.rac, "bench": cfg.rac["full"]})
     rms = run("full", "bench", "rac", 0.0, full)
