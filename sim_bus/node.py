@@ -355,9 +355,7 @@ class SimNode:
         if r.status is not Status.OK:
             self.syncs_rejected += 1
             return
-        last = self._last_command_at
-        idle = last is None or self._now - last >= self.valve_watchdog_s - 1e-9
-        if self._rx.fv is not None and not idle:
+        if self._rx.fv is not None and not self._idle(self._now):
             return  # the running session's periodic sync, or another sender's: ignored
         if self._rx.adopt(int(r.signals["fv_high"])):
             self.syncs_adopted += 1
@@ -454,6 +452,11 @@ class SimNode:
         self.command = u
         self.k += 1
 
+    def _idle(self, now: float) -> bool:
+        """No valid command for ``valve_watchdog_s`` at ``now`` (or none yet): valve at 0 V."""
+        last = self._last_command_at
+        return last is None or now - last >= self.valve_watchdog_s - 1e-9
+
     # -- one tick ---------------------------------------------------------------------------
     def realtime_tick(self, now: float) -> None:
         """One real-time tick at clock time ``now`` [s]: receive, watchdog, publish, step."""
@@ -461,8 +464,7 @@ class SimNode:
         for msg in drain(self.bus, self._own):
             if self.handle_frame(msg):
                 self._last_command_at = now
-        last = self._last_command_at
-        if last is None or now - last >= self.valve_watchdog_s - 1e-9:
+        if self._idle(now):
             if not self.watchdog_tripped:
                 self.watchdog_trips += 1
                 self.watchdog_tripped = True
