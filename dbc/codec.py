@@ -628,10 +628,11 @@ class Receiver:
                 if self._macs[frame_id](fv, data[1:spec.mac_index]) != tag:
                     status = Status.AUTH_ERROR
         last = self._last.get(frame_id)
-        if status is not Status.OK or (spec.mac_index >= 0 and self._key is not None):
-            pass  # MAC failed, or freshness checked instead (secured frame; sync: by adopt)
-        elif last is not None:
-            delta = (counter - last) % e2e.COUNTER_MODULO  # e2e.counter_delta, inlined
+        # with a key, a frame with a MAC has its freshness checked instead (secured frame:
+        # above; sync: by adopt); after a failed MAC there is nothing to check
+        by_counter = status is Status.OK and not (spec.mac_index >= 0 and self._key is not None)
+        if by_counter and last is not None:
+            delta = e2e.counter_delta(counter, last)
             if delta == 0:
                 status = Status.COUNTER_REPEAT
             elif delta > spec.max_delta:
