@@ -22,6 +22,8 @@ import can
 
 from bench.errors import BusError, ConfigError
 
+#: what python-can raises when sending or receiving fails (bus-off, full queue, link down)
+BUS_ERRORS = (can.CanError, OSError)
 DEFAULT_BITRATE = 1_000_000
 DEFAULT_UDP_GROUP = "239.74.163.2"  # IPv4: the IPv6 default delivers nothing on loopback
 DEFAULT_UDP_PORT = 43113

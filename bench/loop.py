@@ -26,7 +26,7 @@ from pathlib import Path
 
 import can
 
-from bench.bus import drain, recv_foreign
+from bench.bus import BUS_ERRORS, drain, recv_foreign
 from bench.config import BenchConfig
 from bench.control_step import ControlStep
 from bench.errors import BenchError, BusError
@@ -40,7 +40,6 @@ TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state", "fault")
 #: An operator tool starts a new alive-counter stream per session (rac ctl): its first frame
 #: may repeat or jump the counter. Such a frame is not used, and not an E2E error.
 OPERATOR_RESYNC = frozenset({Status.COUNTER_REPEAT, Status.COUNTER_JUMP})
-BUS_ERRORS = (can.CanError, OSError)
 BUS_LOG_COLUMNS = (*LOG_COLUMNS[: LOG_COLUMNS.index("b_hat") + 1], *TIMING_COLUMNS)
 MODES = ("realtime", "lockstep")
 

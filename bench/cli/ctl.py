@@ -20,7 +20,7 @@ from collections.abc import Callable
 
 import can
 
-from bench.bus import open_bus, recv_foreign, resolve
+from bench.bus import BUS_ERRORS, open_bus, recv_foreign, resolve
 from bench.cli.common import add_bus_args, add_config_arg, bus_settings
 from bench.config import load_config
 from bench.errors import BusError
@@ -65,7 +65,7 @@ def send_request(bus: can.BusABC, codec: Codec, request: OperatorRequest, period
             sleep(period_s)
         try:
             bus.send(codec.encode("OPERATOR_CMD", {"request": int(req)}))
-        except (can.CanError, OSError) as exc:
+        except BUS_ERRORS as exc:
             raise BusError(f"OPERATOR_CMD not sent: {type(exc).__name__}: {exc}") from exc
     return len(frames)
 
@@ -82,7 +82,7 @@ def wait_state(bus: can.BusABC, codec: Codec, expected: frozenset[ControllerStat
     while (left := deadline - clock()) > 0.0:
         try:
             msg = recv_foreign(bus, own, left)
-        except (can.CanError, OSError) as exc:
+        except BUS_ERRORS as exc:
             raise BusError(f"CAN receive failed: {type(exc).__name__}: {exc}") from exc
         if msg is None:
             break
