@@ -57,7 +57,7 @@ def run(args: argparse.Namespace) -> int:
                        gain_set="control" if args.plant == "control" else "bench",
                        sync_to_feedback=False)  # one clock: nothing to lock to
     out = Path(args.out)
-    node = ControllerNode(ctl_bus, cfg, opts, out, codec=Codec.load(secoc_key=cfg.secoc.key_bytes),
+    node = ControllerNode(ctl_bus, cfg, opts, out,  # its own codec: its own counters, FV
                           status=lambda line: _status(line, sim), peer=sim.realtime_tick)
     print(f"demo: {args.controller} on the {args.plant} model, {args.duration:g} s in real time"
           f" on the virtual bus {channel!r}", file=sys.stderr)
