@@ -27,6 +27,12 @@ BUS = ["--interface", "udp_multicast"]
 TIMING_FAULTS = {"NONE", "OVERRUN", "RX_TIMEOUT", "RX_JITTER"}
 
 
+def _wait_for_log(log_dir) -> str:
+    """Shell line: wait (at most 10 s) until `rac run` has flushed ticks to log.bin (0.1 s)."""
+    return (f"n=0; while [ ! -s {shlex.quote(str(log_dir / 'log.bin'))} ] && [ $n -lt 200 ];"
+            " do sleep 0.05; n=$((n+1)); done\n")
+
+
 def test_sigterm_mid_run_stops_safely_with_a_complete_log(tmp_path) -> None:
     log_dir = tmp_path / "run"
     trace = tmp_path / "trace.log"
@@ -38,8 +44,7 @@ def test_sigterm_mid_run_stops_safely_with_a_complete_log(tmp_path) -> None:
         f"{sim} 2>{q(str(tmp_path / 'sim.err'))} & SIM=$!\n"
         f"{run} 2>{q(str(tmp_path / 'run.err'))} & RUN=$!\n"
         # wait until the run has logged ticks (log.bin is flushed every 0.1 s), then a bit more
-        f"n=0; while [ ! -s {q(str(log_dir / 'log.bin'))} ] && [ $n -lt 200 ]; do"
-        " sleep 0.05; n=$((n+1)); done\n"
+        f"{_wait_for_log(log_dir)}"
         "sleep 0.5\n"
         "kill -TERM $RUN; wait $RUN; echo run-exit $?\n"
         "kill -TERM $SIM; wait $SIM; echo sim-exit $?\n"
@@ -102,14 +107,12 @@ def test_a_fault_ends_the_run_with_exit_4_and_the_safe_command(tmp_path) -> None
 def test_the_simulator_dying_mid_run_gives_safe_and_exit_5(tmp_path) -> None:
     """Lockstep has no clock without the simulator: SAFE (RX_TIMEOUT) after 2 s of silence."""
     log_dir, trace = tmp_path / "run", tmp_path / "trace.log"
-    q = shlex.quote
     sim = rac("sim", *BUS, "--mode", "lockstep", "--plant", "control")
     run = rac("run", *BUS, "--mode", "lockstep", "--gains", "control", "--duration", "60",
               "--log", str(log_dir), "--trace", str(trace), "--no-report")
     script = (
         f"{sim} 2>/dev/null & SIM=$!\n{run} & RUN=$!\n"
-        f"n=0; while [ ! -s {q(str(log_dir / 'log.bin'))} ] && [ $n -lt 200 ]; do"
-        " sleep 0.05; n=$((n+1)); done\n"
+        f"{_wait_for_log(log_dir)}"
         "sleep 0.3; kill -KILL $SIM\n"
         "wait $RUN; echo run-exit $?\n"
     )
@@ -135,8 +138,7 @@ def test_sigkill_mid_run_leaves_the_log_and_the_valve_watchdog_takes_over(tmp_pa
     script = (
         f"{sim} 2>{q(str(tmp_path / 'sim.err'))} & SIM=$!\n"
         f"{run} 2>/dev/null & RUN=$!\n"
-        f"n=0; while [ ! -s {q(str(log_dir / 'log.bin'))} ] && [ $n -lt 200 ]; do"
-        " sleep 0.05; n=$((n+1)); done\n"
+        f"{_wait_for_log(log_dir)}"
         "sleep 1.0\n"
         "kill -KILL $RUN; wait $RUN; echo run-exit $?\n"
         "sleep 0.5\n"  # the simulator runs on alone
