@@ -495,11 +495,13 @@ class Codec:
         mac_index = spec.mac_index
         if mac_index >= 0:
             values[MAC_SIGNAL] = 0
-        try:
-            if spec.layout is None:
-                raise LayoutError("no layout")
-            data = spec.layout.encode(values, check=strict)
-        except LayoutError:  # cantools decides (choice names) and words the error
+        data = None
+        if spec.layout is not None:
+            try:
+                data = spec.layout.encode(values, check=strict)
+            except LayoutError:
+                data = None  # cantools decides below, and words the error
+        if data is None:  # no layout for this frame, or a value it does not take (a choice name)
             try:
                 data = spec.message.encode(values, scaling=True, padding=False, strict=strict)
             except (_CantoolsError, KeyError, TypeError, ValueError, AttributeError) as exc:
