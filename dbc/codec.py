@@ -32,7 +32,7 @@ from __future__ import annotations
 
 import enum
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -42,7 +42,6 @@ import cantools
 from cantools.database.can import Database, Message
 from cantools.database.errors import DecodeError as _CantoolsDecodeError
 from cantools.database.errors import Error as _CantoolsError
-from cantools.database.utils import create_encode_decode_formats, encode_data
 
 from dbc import e2e, secoc
 from dbc.layout import Layout, LayoutError
@@ -51,6 +50,7 @@ DEFAULT_DBC = Path(__file__).with_name("rac_bench.dbc")
 CRC_SIGNAL = "crc"
 COUNTER_SIGNAL = "counter"
 E2E_SIGNALS = frozenset({CRC_SIGNAL, COUNTER_SIGNAL})
+E2E_ORDER = (CRC_SIGNAL, COUNTER_SIGNAL)
 MAC_SIGNAL = "mac"
 CODEC_SIGNALS = E2E_SIGNALS | {MAC_SIGNAL}  # set by the codec, never by a caller
 SECURED_FRAME = "VALVE_CMD"  # the frame whose MAC runs over the sender's freshness value
@@ -189,10 +189,13 @@ class FrameSpec:
     max_delta: int
     message: Message
     layout: Layout | None  # the precompiled fast path; None: cantools' generic codec
+    pack: Callable[..., int] | None  # payload -> the frame's integer (Layout.compile_pack)
+    unpack: Callable[..., tuple[Any, ...]] | None  # bytes -> (signals, raw E2E, in range)
+    counter_shift: int  # the counter's bit in the frame's integer (frames with a layout)
+    crc: Callable[[Any], int]  # e2e.frame_crc of this frame, generated (frame_crc_function)
     payload: tuple[str, ...]  # the signals a caller supplies (all but crc and counter)
     crc_start: int  # CRC register after the data ID bytes
     crc_index: int  # byte holding the CRC
-    crc_bits: tuple[int, ...]  # cantools' packing of each CRC value, as a big-endian int
     mac_index: int  # first byte of the SecOC MAC (the frame's last bytes); -1: no MAC
     mac_bytes: int
     limits: tuple[tuple[str, float, float], ...]  # (signal, min, max) with cantools' tolerance
@@ -279,11 +282,6 @@ def _frame_spec(message: Message) -> FrameSpec:
     if not 1 <= max_delta < e2e.COUNTER_MODULO:
         raise DatabaseError(f"{name}: {MAX_DELTA_ATTRIBUTE} must be 1..15, not {max_delta}")
 
-    crc_signal = message.get_signal_by_name(CRC_SIGNAL)
-    formats = create_encode_decode_formats([crc_signal], message.length)
-    crc_bits = tuple(
-        encode_data({CRC_SIGNAL: value}, [crc_signal], formats, False) for value in range(256)
-    )
     mac_index, mac_bytes = _mac_field(message)
     signals = [s for s in message.signals if s.name not in CODEC_SIGNALS]
     limits, clamps = [], []
@@ -294,6 +292,16 @@ def _frame_spec(message: Message) -> FrameSpec:
         limits.append((s.name, s.minimum - tolerance, s.maximum + tolerance))
         if not s.choices:
             clamps.append((s.name, s.minimum, s.maximum))
+    payload = tuple(s.name for s in signals)
+    layout = Layout.of(message)
+    pack = unpack = None
+    counter_shift = -1
+    if layout is not None:
+        apart = (CRC_SIGNAL, COUNTER_SIGNAL, MAC_SIGNAL) if mac_index >= 0 else E2E_ORDER
+        pack = layout.compile_pack(payload, {n: (lo, hi) for n, lo, hi in clamps})
+        unpack = layout.compile_unpack(payload, apart, limits)
+        counter_shift = layout.field(COUNTER_SIGNAL)[1].shift
+    crc_start = e2e.data_id_start(data_id)
     return FrameSpec(
         name=name,
         frame_id=message.frame_id,
@@ -304,11 +312,14 @@ def _frame_spec(message: Message) -> FrameSpec:
         data_id=data_id,
         max_delta=max_delta,
         message=message,
-        layout=Layout.of(message),
-        payload=tuple(s.name for s in signals),
-        crc_start=e2e.data_id_start(data_id),
+        layout=layout,
+        pack=pack,
+        unpack=unpack,
+        counter_shift=counter_shift,
+        crc=e2e.frame_crc_function(crc_start, message.length, crc_index),
+        payload=payload,
+        crc_start=crc_start,
         crc_index=crc_index,
-        crc_bits=crc_bits,
         mac_index=mac_index,
         mac_bytes=mac_bytes,
         limits=tuple(limits),
@@ -438,6 +449,13 @@ class Codec:
         spec = self.frames.get(name)
         if spec is None:
             raise EncodeError(f"no frame {name!r}; known: {sorted(self.frames)}")
+        if spec.pack is not None:
+            try:
+                word = spec.pack(signals, True, saturate)
+            except (KeyError, TypeError, ValueError, OverflowError):
+                pass  # the checks below word the error (or cantools encodes a choice name)
+            else:
+                return self._word_frame(spec, word)
         if CODEC_SIGNALS & signals.keys():
             raise EncodeError(f"{name}: crc, counter and mac are set by the codec")
         values = dict(signals)
@@ -466,8 +484,13 @@ class Codec:
         if not 0 <= fb_counter < e2e.COUNTER_MODULO or mode not in _VALVE_MODES:
             raise EncodeError(f"VALVE_CMD: fb_counter {fb_counter} or mode {mode} out of range")
         values = {"enable": bool(enable), "mode": mode, "command": u, "fb_counter": fb_counter}
-        # every value is checked above: skip cantools' strict pass (a third of the cost)
-        return self._pack(self.frame("VALVE_CMD"), values, strict=False)
+        spec = self.frame("VALVE_CMD")
+        if spec.pack is not None:  # every value is checked above: no range check
+            try:
+                return self._word_frame(spec, spec.pack(values, False, False))
+            except (KeyError, TypeError, ValueError, OverflowError):
+                pass  # the slow path words it
+        return self._pack(spec, values, strict=False)
 
     def encode_secoc_sync(self) -> can.Message:
         """``SECOC_SYNC`` with where ``VALVE_CMD``'s freshness value stands (needs a key);
@@ -489,11 +512,11 @@ class Codec:
         return self.encode("PRES_FB", {"status": status, "p1": p1, "p2": p2, "ps": ps})
 
     def _pack(self, spec: FrameSpec, values: dict[str, Any], strict: bool = True) -> can.Message:
+        """The slow path: every signal through the layout's checked encode, or cantools."""
         counter = self._tx_counter[spec.frame_id]
         values[COUNTER_SIGNAL] = counter
         values[CRC_SIGNAL] = 0
-        mac_index = spec.mac_index
-        if mac_index >= 0:
+        if spec.mac_index >= 0:
             values[MAC_SIGNAL] = 0
         data = None
         if spec.layout is not None:
@@ -504,19 +527,31 @@ class Codec:
         if data is None:  # no layout for this frame, or a value it does not take (a choice name)
             try:
                 data = spec.message.encode(values, scaling=True, padding=False, strict=strict)
-            except (_CantoolsError, KeyError, TypeError, ValueError, AttributeError) as exc:
+            except (_CantoolsError, KeyError, TypeError, ValueError, AttributeError,
+                    OverflowError) as exc:  # OverflowError: a huge value in round()
                 raise EncodeError(f"{spec.name}: {exc}") from exc
+        return self._frame(spec, bytearray(data), counter)
+
+    def _word_frame(self, spec: FrameSpec, word: int) -> can.Message:
+        """The fast path's end: the payload's integer (``spec.pack``) with the counter in."""
+        counter = self._tx_counter[spec.frame_id]
+        data = bytearray((word | counter << spec.counter_shift).to_bytes(spec.length, "little"))
+        return self._frame(spec, data, counter)
+
+    def _frame(self, spec: FrameSpec, data: bytearray, counter: int) -> can.Message:
+        """``data`` (counter in, crc and mac 0) with its MAC and CRC, as the next frame."""
+        mac_index = spec.mac_index
         key = self._key
         if mac_index >= 0 and key is not None:
             if spec.frame_id == self._secured_id:
                 fv = self._fv
                 self._fv = fv + 1
-            else:  # the sync: over the freshness value it announces
-                fv = values["fv_high"] << secoc.COUNTER_BITS
+            else:  # the sync: over the freshness value it announces, as encoded (saturated)
+                announced = spec.message.decode(bytes(data), decode_choices=False)["fv_high"]
+                fv = int(announced) << secoc.COUNTER_BITS
             tag = self._macs[spec.frame_id](fv, data[1:mac_index])
-            data = data[:mac_index] + tag.to_bytes(spec.mac_bytes, "little")
-        crc = e2e.frame_crc(spec.crc_start, data, spec.crc_index)
-        data = (int.from_bytes(data, "big") | spec.crc_bits[crc]).to_bytes(spec.length, "big")
+            data[mac_index:] = tag.to_bytes(spec.mac_bytes, "little")
+        data[spec.crc_index] = spec.crc(data)
         self._tx_counter[spec.frame_id] = (counter + 1) % e2e.COUNTER_MODULO
         return can.Message(
             arbitration_id=spec.frame_id, is_extended_id=False, dlc=spec.length, data=data
@@ -605,9 +640,13 @@ class Receiver:
         data = msg.data
         if data is None or len(data) != spec.length or msg.dlc != spec.length:
             return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
-        layout = spec.layout
-        if layout is not None:
-            signals = layout.decode_si(data)
+        unpack = spec.unpack
+        if unpack is not None:  # the fused path: signals, raw E2E signals, range in one call
+            signals, raw, in_range = unpack(data)
+            if raw[0] != spec.crc(data):
+                return Decoded(name, Status.CRC_ERROR, -1, {}, frame_id)
+            counter = raw[1]
+            tag = raw[2] if spec.mac_index >= 0 else 0
         else:
             data = bytes(data)
             try:
@@ -616,13 +655,16 @@ class Receiver:
                 )
             except (_CantoolsDecodeError, ValueError):  # only on a length let by above
                 return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
-        if signals.pop(CRC_SIGNAL) != e2e.frame_crc(spec.crc_start, data, spec.crc_index):
-            return Decoded(name, Status.CRC_ERROR, -1, {}, frame_id)
-        counter = int(signals.pop(COUNTER_SIGNAL))
+            if signals.pop(CRC_SIGNAL) != spec.crc(data):
+                return Decoded(name, Status.CRC_ERROR, -1, {}, frame_id)
+            counter = int(signals.pop(COUNTER_SIGNAL))
+            tag = signals.pop(MAC_SIGNAL) if spec.mac_index >= 0 else 0
+            for key in spec.to_float:
+                signals[key] = float(signals[key])  # type: ignore[arg-type]
+            in_range = all(lo <= signals[key] <= hi for key, lo, hi in spec.limits)
 
         status = Status.OK
         if spec.mac_index >= 0:
-            tag = signals.pop(MAC_SIGNAL)
             if frame_id == self._secured_id:
                 status = self._fresh(spec, data, counter, tag)  # type: ignore[arg-type]
             elif self._key is not None and frame_id == self._sync_id:
@@ -641,20 +683,13 @@ class Receiver:
                 status = Status.COUNTER_JUMP  # resynchronise on it, as E2E Profile 1 does
         if status is not Status.AUTH_ERROR:
             self._last[frame_id] = counter
-
-        if layout is None:
-            for key in spec.to_float:
-                signals[key] = float(signals[key])  # type: ignore[arg-type]
         if status is Status.OK:
             for key in spec.ieee:
                 if not math.isfinite(signals[key]):  # type: ignore[arg-type]
                     status = Status.NOT_FINITE
                     break
-        if status is Status.OK:
-            for key, lo, hi in spec.limits:
-                if not lo <= signals[key] <= hi:  # type: ignore[operator]
-                    status = Status.OUT_OF_RANGE
-                    break
+        if status is Status.OK and not in_range:
+            status = Status.OUT_OF_RANGE
         return Decoded(name, status, counter, signals, frame_id)  # type: ignore[arg-type]
 
 

@@ -8,6 +8,9 @@ driven; no frame layout here (the DBC says where CRC and counter sit, ``codec.py
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from typing import Any
+
 POLY = 0x1D
 INIT = 0xFF
 XOROUT = 0xFF
@@ -50,6 +53,16 @@ def frame_crc(start: int, data: bytes | bytearray, crc_index: int) -> int:
     """E2E CRC of a frame: from ``start`` over ``data`` without the byte at ``crc_index``."""
     crc = crc8_update(start, data[:crc_index])
     return crc8_update(crc, data[crc_index + 1 :]) ^ XOROUT
+
+
+def frame_crc_function(start: int, length: int, crc_index: int) -> Callable[[Any], int]:
+    """``frame_crc(start, data, crc_index)`` for frames of ``length`` bytes, as one generated
+    expression (table lookups nested byte by byte, no slices, no loop): the codec's hot path."""
+    expr = str(start)
+    for i in range(length):
+        if i != crc_index:
+            expr = f"T[{expr} ^ d[{i}]]"
+    return eval(f"lambda d: {expr} ^ {XOROUT}", {"T": TABLE})  # our own text, not input
 
 
 def counter_delta(counter: int, last: int) -> int:

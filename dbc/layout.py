@@ -14,6 +14,7 @@ float signals, multiplexing), which the codec then hands to cantools.
 
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, NamedTuple
 
 from cantools.database.can import Message
@@ -115,7 +116,8 @@ class Layout:
     # -- code generation -------------------------------------------------------------------
 
     def _namespace(self) -> dict[str, Any]:
-        ns: dict[str, Any] = {"_NUMBER": _NUMBER, "_names": self.names, "_fail": self._fail}
+        ns: dict[str, Any] = {"_NUMBER": _NUMBER, "_INF": float("inf"), "_names": self.names,
+                              "_fail": self._fail}
         for i, f in enumerate(self.fields):
             ns.update({f"lo{i}": f.lo, f"hi{i}": f.hi, f"ch{i}": f.choices, f"sc{i}": f.scale,
                        f"of{i}": f.offset})
@@ -146,44 +148,119 @@ class Layout:
                  "    if check and values.keys() != _names:",
                  "        _fail(values, check)",
                  "    try:"]
-        word = []
         for i, f in enumerate(self.fields):
             lines.append(f"        v{i} = values[{f.name!r}]")
             lines.append(f"        if not isinstance(v{i}, _NUMBER): raise TypeError")
-            if f.identity:
-                lines.append(f"        r{i} = round(v{i})")
-            elif f.integer:  # as cantools: exact when the scale divides (value - offset)
-                lines.append(f"        q{i}, m{i} = divmod(v{i} - of{i}, sc{i})")
-                lines.append(f"        r{i} = round(q{i} if m{i} == 0 else (v{i} - of{i}) / sc{i})")
-            else:
-                lines.append(f"        r{i} = round((v{i} - of{i}) / sc{i})")
-            lines.append(f"        if check and not (lo{i} <= v{i} <= hi{i}) and r{i} not in ch{i}:"
-                         " raise ValueError")
-            lines.append(f"        if not {f.raw_lo} <= r{i} <= {f.raw_hi}: raise ValueError")
-            word.append(f"((r{i} & {f.mask}) << {f.shift})")
+            lines += _raw_lines(i, f, "        ")
         lines += ["    except (KeyError, TypeError, ValueError, OverflowError):",
                   "        _fail(values, check)",
-                  f"    return ({' | '.join(word)}).to_bytes({self.length}, 'little')"]
+                  f"    return ({_word(enumerate(self.fields))}).to_bytes({self.length}, 'little')"]
         return self._exec(lines, "encode")
 
     def _compile_decode(self, si: bool = False) -> Any:
         lines = ["def decode(data):", "    w = int.from_bytes(data, 'little')"]
         items = []
         for i, f in enumerate(self.fields):
-            lines.append(f"    r{i} = (w >> {f.shift}) & {f.mask}")
-            if f.sign_bit:
-                lines.append(f"    if r{i} & {f.sign_bit}: r{i} -= {f.mask + 1}")
-            value = f"r{i}" if f.identity else f"r{i} * sc{i} + of{i}"
-            if si and not (f.scale == 1 and f.offset == 0):  # as the codec's to_float
-                value = f"float({value})"
-            items.append(f"{f.name!r}: {value}")
+            lines += _unpack_lines(i, f)
+            items.append(f"{f.name!r}: {_value(i, f, si)}")
         lines.append("    return {" + ", ".join(items) + "}")
         return self._exec(lines, "decode")
+
+    # -- the codec's fused paths: payload only, its E2E signals apart --------------------------
+
+    def compile_pack(self, payload: Sequence[str],
+                     clamps: Mapping[str, tuple[float, float]]) -> Any:
+        """``pack(values, check, saturate) -> int``: the frame's integer with only the
+        ``payload`` signals set (the others 0), from ``values`` holding exactly those.
+
+        ``encode``'s rules, plus: a non-finite value is refused, and ``saturate`` first clamps
+        the signals in ``clamps`` to their (lo, hi). Anything irregular raises (KeyError,
+        TypeError, ValueError or OverflowError, without a message): the codec then takes its
+        slow path, which words the error.
+        """
+        fields = [self.field(name) for name in payload]
+        lines = ["def pack(values, check, saturate):",
+                 f"    if len(values) != {len(fields)}: raise KeyError"]
+        for i, f in fields:
+            lines.append(f"    v{i} = values[{f.name!r}]")
+            lines.append(f"    if not isinstance(v{i}, _NUMBER) or not -_INF < v{i} < _INF:"
+                         " raise ValueError")
+            if f.name in clamps:
+                lo, hi = clamps[f.name]
+                lines.append(f"    if saturate: v{i} = {lo!r} if v{i} < {lo!r} else "
+                             f"{hi!r} if v{i} > {hi!r} else v{i}")
+            lines += _raw_lines(i, f, "    ")
+        lines.append(f"    return {_word(fields) or '0'}")
+        return self._exec(lines, "pack")
+
+    def compile_unpack(self, payload: Sequence[str], apart: Sequence[str],
+                       limits: Sequence[tuple[str, float, float]]) -> Any:
+        """``unpack(data) -> (signals, raw, in_range)``: the ``payload`` signals as
+        ``decode_si`` gives them, the raw integers of the ``apart`` signals (the codec's crc,
+        counter, mac) as a tuple, and whether every signal in ``limits`` lies in its range."""
+        fields = [self.field(name) for name in payload]
+        index = {f.name: i for i, f in fields}
+        lines = ["def unpack(data):", "    w = int.from_bytes(data, 'little')"]
+        for i, f in fields:
+            lines += _unpack_lines(i, f)
+            lines.append(f"    v{i} = {_value(i, f, True)}")
+        raws = []
+        for name in apart:
+            i, f = self.field(name)
+            raws.append(f"(w >> {f.shift}) & {f.mask}")
+        checks = [f"{lo!r} <= v{index[name]} <= {hi!r}" for name, lo, hi in limits]
+        items = ", ".join(f"{f.name!r}: v{i}" for i, f in fields)
+        lines.append(f"    return {{{items}}}, ({', '.join(raws)},), "
+                     f"{' and '.join(checks) or 'True'}")
+        return self._exec(lines, "unpack")
+
+    def field(self, name: str) -> tuple[int, Field]:
+        """(index, field) of signal ``name``."""
+        for i, f in enumerate(self.fields):
+            if f.name == name:
+                return i, f
+        raise KeyError(f"{self.name}: no signal {name!r}")
 
     def _exec(self, lines: list[str], name: str) -> Any:
         ns = self._namespace()
         exec(compile("\n".join(lines), f"<dbc layout {self.name}.{name}>", "exec"), ns)
         return ns[name]
+
+
+def _raw_lines(i: int, f: Field, indent: str) -> list[str]:
+    """Generated code: raw ``r{i}`` of value ``v{i}`` by ``_raw``'s rules, range-checked."""
+    if f.identity:
+        lines = [f"r{i} = round(v{i})"]
+    elif f.integer:  # as cantools: exact when the scale divides (value - offset)
+        lines = [f"q{i}, m{i} = divmod(v{i} - of{i}, sc{i})",
+                 f"r{i} = round(q{i} if m{i} == 0 else (v{i} - of{i}) / sc{i})"]
+    else:
+        lines = [f"r{i} = round((v{i} - of{i}) / sc{i})"]
+    lines += [f"if check and not (lo{i} <= v{i} <= hi{i}) and r{i} not in ch{i}: raise ValueError",
+              f"if not {f.raw_lo} <= r{i} <= {f.raw_hi}: raise ValueError"]
+    return [indent + line for line in lines]
+
+
+def _word(fields: Iterable[tuple[int, Field]]) -> str:
+    """Generated code: the frame's integer from the raw ``r{i}`` of (index, field) pairs."""
+    return " | ".join(f"((r{i} & {f.mask}) << {f.shift})" for i, f in fields)
+
+
+def _unpack_lines(i: int, f: Field) -> list[str]:
+    """Generated code: raw ``r{i}`` of field ``f`` out of the frame's integer ``w``."""
+    lines = [f"    r{i} = (w >> {f.shift}) & {f.mask}"]
+    if f.sign_bit:
+        lines.append(f"    if r{i} & {f.sign_bit}: r{i} -= {f.mask + 1}")
+    return lines
+
+
+def _value(i: int, f: Field, si: bool) -> str:
+    """Generated code: the value of raw ``r{i}`` (``si``: scaled signals as float, as the
+    codec's ``to_float``)."""
+    value = f"r{i}" if f.identity else f"r{i} * sc{i} + of{i}"
+    if si and not (f.scale == 1 and f.offset == 0):
+        value = f"float({value})"
+    return value
 
 
 def _raw(f: Field, value: float | int) -> int:

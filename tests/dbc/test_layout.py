@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+import dataclasses
+
+import can
 import cantools
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc.codec import DEFAULT_DBC, Codec
+from dbc import e2e
+from dbc.codec import DEFAULT_DBC, Codec, EncodeError
 from dbc.layout import Layout, LayoutError
 
 DB = cantools.database.load_file(str(DEFAULT_DBC), database_format="dbc", strict=True)
@@ -131,3 +135,82 @@ def test_non_finite_values_raise_layout_error(bad: float, check: bool) -> None:
     pos = Layout.of(DB.get_message_by_name("POS_FB"))
     with pytest.raises(LayoutError):
         pos.encode({"crc": 0, "counter": 0, "status": 0, "position": bad}, check=check)
+
+
+# -- the codec's fused paths (payload only, E2E signals apart) against the checked ones ------
+
+KEY = bytes(range(16))
+FUSED = settings(derandomize=True, max_examples=120, deadline=None)
+
+
+def _slow(fv: int) -> Codec:
+    """A codec with every frame on the slow path (no fused pack and unpack)."""
+    slow = Codec.load(secoc_key=KEY, fv=fv)
+    for name, spec in slow.frames.items():
+        plain = dataclasses.replace(spec, pack=None, unpack=None)
+        slow.frames[name] = slow.by_id[spec.frame_id] = plain
+    return slow
+
+
+# one pair for all examples (a DBC load each is slow): they fail and count together
+FAST, SLOW = Codec.load(secoc_key=KEY, fv=1234), _slow(1234)
+
+
+@st.composite
+def wide_values(draw: st.DrawFn, spec) -> dict:
+    """Payload values in, near and beyond the DBC range, non-finite ones now and then."""
+    out = {}
+    for name in spec.payload:
+        s = spec.message.get_signal_by_name(name)
+        span = (s.maximum - s.minimum) or 1.0
+        if s.conversion.scale == 1 and s.conversion.offset == 0:
+            out[name] = draw(st.integers(int(s.minimum - span), int(s.maximum + span)))
+        else:
+            out[name] = draw(st.one_of(
+                st.floats(s.minimum - 0.1 * span, s.maximum + 0.1 * span),
+                st.floats(allow_nan=True, allow_infinity=True)))
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(FAST.frames))
+@FUSED
+@given(data=st.data(), saturate=st.booleans())
+def test_fused_encode_is_the_checked_encode(name: str, data, saturate: bool) -> None:
+    fast, slow = FAST, SLOW
+    values = data.draw(wide_values(fast.frames[name]))
+    try:
+        expected = slow.encode(name, values, saturate=saturate)
+    except EncodeError:
+        with pytest.raises(EncodeError):
+            fast.encode(name, values, saturate=saturate)
+        return
+    got = fast.encode(name, values, saturate=saturate)
+    assert got.data == expected.data and got.arbitration_id == expected.arbitration_id
+    assert fast.next_counter(name) == slow.next_counter(name)
+
+
+@pytest.mark.parametrize("name", sorted(FAST.frames))
+@FUSED
+@given(data=st.data())
+def test_fused_decode_is_the_checked_decode(name: str, data) -> None:
+    spec = FAST.frames[name]
+    raw = data.draw(st.binary(min_size=spec.length, max_size=spec.length))
+    if data.draw(st.booleans()):  # a valid CRC half of the time
+        raw = bytearray(raw)
+        raw[spec.crc_index] = e2e.frame_crc(spec.crc_start, raw, spec.crc_index)
+    msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=raw)
+    got, expected = FAST.receiver().decode(msg), SLOW.receiver().decode(msg)
+    assert got == expected
+    assert [type(v) for v in got.signals.values()] == [
+        type(expected.signals[k]) for k in got.signals]
+
+
+def test_valve_command_and_sync_take_the_fused_path_to_the_same_bytes() -> None:
+    fast, slow = Codec.load(secoc_key=KEY, fv=99), _slow(99)
+    for u in (-11.0, -3.25, 0.0, 0.0004, 7.5, 12.0):
+        for codec_ in (fast, slow):
+            codec_.encode_secoc_sync()
+        assert fast.encode_secoc_sync().data == slow.encode_secoc_sync().data
+        got = fast.encode_valve_command(u, enable=u > 0, fb_counter=5)
+        assert got.data == slow.encode_valve_command(u, enable=u > 0, fb_counter=5).data
+    assert fast.frames["VALVE_CMD"].pack is not None
