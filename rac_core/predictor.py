@@ -11,8 +11,10 @@ with the commands already sent, so the law sees the state at the instant its com
 
 Which commands act over the prediction follows from when they were sent and when the sample
 was taken (:class:`CommandTimeline`), so a late sample or a late command still predicts to
-the right instant. Plain floats; RK4, ``substeps`` per tick (2: 0.0004 bar and 0.01 um off
-the exact control model over a tick; forward Euler needed 64 sub-steps for 0.01 bar).
+the right instant. Plain floats; RK4, ``substeps`` per tick. Over a 3-tick horizon at
+|u| <= 9.5 V, 1 sub-step is within 0.07 um and 0.008 bar of the control model (2: 0.004 um,
+0.0004 bar), below the sensors' 1 um and 0.01 bar resolution; forward Euler needed 64
+sub-steps for 0.01 bar.
 """
 
 from __future__ import annotations
@@ -60,7 +62,7 @@ class CommandTimeline:
 class StatePredictor:
     """Predict (y, v, a) and (p1, p2) over given commands through the design model."""
 
-    def __init__(self, model: CylinderModel, dt: float, substeps: int = 2) -> None:
+    def __init__(self, model: CylinderModel, dt: float, substeps: int = 1) -> None:
         self.model = model
         self.dt = dt
         self.substeps = substeps

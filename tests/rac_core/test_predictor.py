@@ -2,6 +2,8 @@
 
 import math
 
+import pytest
+
 from rac_core.model import CylinderModel
 from rac_core.predictor import CommandTimeline, StatePredictor
 from sim_bus.plant import make_plant
@@ -37,20 +39,36 @@ def test_no_commands_is_the_identity() -> None:
     assert pred.predict(x, p, [], 2.545e-7, 1.7e9, 400.0) == (x, p)
 
 
-def test_prediction_follows_the_control_model_over_a_tick() -> None:
+@pytest.mark.parametrize(
+    ("substeps", "dy", "dv_rel", "dp"),
+    [
+        (2, 1e-8, 1e-3, 100.0),  # 0.01 um, 0.1 %, 0.001 bar
+        # the default: a tenth of the sensors' 1 um; 0.5 % of v in this transient 20 ms after
+        # a step from rest (seen: 0.2 %), which in closed loop tracks as 2 sub-steps do
+        # (benchmarks/delay_study.py: 1.39 vs 1.40 um, 31.4 vs 32.3 um)
+        (1, 1e-7, 5e-3, 100.0),
+    ],
+)
+def test_prediction_follows_the_control_model_over_a_tick(
+    substeps: int, dy: float, dv_rel: float, dp: float
+) -> None:
     plant = make_plant("control", seed=0)
     plant.reset(0.0)
     for _ in range(20):
         plant.step(2.0, DT)
     tr = plant.truth()
-    pred = StatePredictor(CylinderModel(), DT)
+    pred = StatePredictor(CylinderModel(), DT, substeps)
     pp = plant.params
     x, p = pred.predict((tr.y, tr.v, tr.a), (tr.p1, tr.p2, tr.ps, tr.pt), [2.0],
                         pp.eta, pp.beta, pp.b)
     plant.step(2.0, DT)
     after = plant.truth()
-    # the same model: only the integration differs (RK4, 2 steps here, 4 in the plant)
-    assert abs(x[0] - after.y) <= 1e-8
-    assert abs(x[1] - after.v) <= 1e-3 * abs(after.v)
-    assert abs(p[0] - after.p1) <= 100.0 and abs(p[1] - after.p2) <= 100.0
+    # the same model: only the integration differs (RK4, 1 or 2 steps here, 4 in the plant)
+    assert abs(x[0] - after.y) <= dy
+    assert abs(x[1] - after.v) <= dv_rel * abs(after.v)
+    assert abs(p[0] - after.p1) <= dp and abs(p[1] - after.p2) <= dp
     assert math.isfinite(x[2])
+
+
+def test_the_default_is_one_substep() -> None:
+    assert StatePredictor(CylinderModel(), DT).substeps == 1
