@@ -500,19 +500,31 @@ class ControllerNode:
         rate.shift(max(-o.sync_max_step_s, min(o.sync_max_step_s, step)))
 
     def _run_lockstep(self) -> None:
-        """One step per new SIM_STATUS sim_time, once that tick's POS_FB and PRES_FB are in."""
+        """One step per simulator tick, once its POS_FB and PRES_FB are in.
+
+        The tick is the one after the last, unless a SIM_STATUS came before the pair: then it
+        is its sim_time (on the status cycle, and on every re-send). A re-send of the tick
+        already stepped is answered with the same command, without stepping.
+        """
         self._wait_first_feedback()
         t_first: float | None = None
         last_time: float | None = None
-        pending = self.sim_time
+        pending = self.sim_time  # the time a SIM_STATUS gave the pair that follows it
         got_pos = got_pres = pending is not None
         k = 0
         self._next_status = self.clock()
         timeout = self.opts.lockstep_timeout_s
+        dt = self.dt
         while k < self.n_ticks:
-            if pending is not None and got_pos and got_pres:
-                if pending == last_time:  # the simulator re-sent a tick: answer, don't step
-                    self.sup.apply_pending(self._k, self._k * self.dt)  # faults in the burst
+            if got_pos and got_pres:
+                got_pos = got_pres = False
+                if pending is None and last_time is not None:
+                    pending = last_time + dt
+                if pending is None:  # the first pair without its SIM_STATUS: wait for a re-send
+                    continue
+                if last_time is not None and abs(pending - last_time) < 0.5 * dt:
+                    # the simulator re-sent a tick: answer, don't step
+                    self.sup.apply_pending(self._k, self._k * dt)  # faults in the burst
                     if self.sup.state is not ControllerState.RUNNING:
                         self.u = self.sup.safe_command
                     self._send_command(self.u)
@@ -521,7 +533,7 @@ class ControllerNode:
                         t_first = pending
                     # virtual time: the feedback is as fresh as the simulator's tick
                     self.t_pos = self.t_pres = self.clock()
-                    self._tick(round((pending - t_first) / self.dt), 0.0)
+                    self._tick(round((pending - t_first) / dt), 0.0)
                     last_time = pending
                     k += 1
                 pending = None
@@ -529,7 +541,7 @@ class ControllerNode:
                 continue
             msg = self._recv(timeout)
             if msg is None:  # a bus error (FAULT), or the simulator is gone (SAFE): no clock
-                t = self._k * self.dt
+                t = self._k * dt
                 self.sup.apply_pending(self._k, t)
                 self.sup.trip(self._k, t, FaultCode.RX_TIMEOUT,
                               f"lockstep: no frame from the simulator for {timeout:g} s",

@@ -9,11 +9,16 @@ bus"):
   ``PRES_FB`` every tick, ``PRES_TANK_FB`` and ``SIM_STATUS`` at their DBC cycle times); step the
   plant one tick with the command held (ZOH). No valid command for ``valve_watchdog_s`` drives
   the valve to 0 V, as a real valve amplifier does.
-- ``lockstep``: per tick k send ``SIM_STATUS`` (``sim_time = k*dt``), the tank frame on its
-  decimation, ``POS_FB`` and ``PRES_FB``; wait for a valid ``VALVE_CMD`` whose ``fb_counter`` is
-  the alive counter of the ``POS_FB`` just sent (others are stale: ignored and counted);
-  re-send tick k (same ``sim_time`` and values, new alive counters, so a new expected
-  ``fb_counter``) every ``resend_s`` without an answer; then apply, step, k += 1.
+- ``lockstep``: per tick k send ``SIM_STATUS`` (``sim_time = k*dt``) on its DBC cycle, the
+  tank frame on its decimation, then ``POS_FB`` and ``PRES_FB``; wait for a valid ``VALVE_CMD``
+  whose ``fb_counter`` is the alive counter of the ``POS_FB`` just sent (others are stale:
+  ignored and counted); re-send tick k (same values, new alive counters, so a new expected
+  ``fb_counter``), always with its ``SIM_STATUS`` first, every ``resend_s`` without an answer;
+  then apply, step, k += 1. A feedback pair without a ``SIM_STATUS`` before it is the tick
+  after the last one; with one it is the tick of its ``sim_time``, so the controller answers a
+  re-send of a tick it has already stepped without stepping again. (``SIM_STATUS`` went from
+  every tick to its cycle plus re-sends: over udp_multicast each frame is a datagram that
+  every node receives, and one fewer per tick was a fifth of the receive work.)
 
 Per tick the feedback is ``measure()`` of the sample k, taken before the step (as the offline
 loop does), delayed by ``round(sensor_delay_s/dt)`` ticks through a ring buffer (the first
@@ -152,7 +157,7 @@ class SimNode:
             )
         self._own = codec.ids_sent_by(NODE)
         self._accepted = (codec.ids_sent_by(CONTROLLER) & codec.ids_received_by(NODE)) - self._own
-        self._status_every = 1 if self.lockstep else max(1, round(status.cycle_time / dt))
+        self._status_every = max(1, round(status.cycle_time / dt))
         self._tank_every = max(1, round(codec.frame("PRES_TANK_FB").cycle_time / dt))
         self._pos_range = codec.frame("POS_FB").clamps
         self._pres_range = codec.frame("PRES_FB").clamps
@@ -409,14 +414,16 @@ class SimNode:
                 return self.codec.encode(name, signals, saturate=True)
         return self.codec.encode(name, signals)
 
-    def _send_tick(self, fb: tuple[float, float, float, float, float]) -> None:
-        """Tick k's frames: SIM_STATUS and the tank on their decimation, POS_FB, PRES_FB."""
+    def _send_tick(self, fb: tuple[float, float, float, float, float],
+                   resend: bool = False) -> None:
+        """Tick k's frames: SIM_STATUS (also on a re-send) and the tank on their decimation,
+        POS_FB, PRES_FB."""
         k = self.k
         y, p1, p2, ps, pt = fb
         faults = self.faults
         if faults is not None:
             faults.publish(k)
-        if k % self._status_every == 0:
+        if resend or k % self._status_every == 0:
             if faults is not None:
                 for flag, _ in FAULT_FLAGS:
                     self._status[flag] = int(flag in self._param_flags or flag in faults.flags)
@@ -492,7 +499,7 @@ class SimNode:
             remaining = deadline - clock()
             if remaining <= 0.0:
                 self.resends += 1
-                self._send_tick(fb)  # same sim_time and values, new counters
+                self._send_tick(fb, resend=True)  # same values, new counters
                 deadline = clock() + self.resend_s
                 continue
             msg = recv_foreign(self.bus, self._own, min(remaining, POLL_S))

@@ -107,12 +107,14 @@ def test_lockstep_closed_loop_over_the_bus_matches_the_offline_plant(channel: st
     runner = threading.Thread(target=node.run, kwargs={"max_ticks": n_ticks}, daemon=True)
     runner.start()
 
-    ticks: dict[float, dict[str, Any]] = {}  # sim_time -> first copy of that tick's values
-    copies: dict[float, list[tuple[int, tuple[float, ...]]]] = {}  # every (POS counter, values)
+    # the controller's side of the protocol: a feedback pair is the tick after the last one,
+    # unless a SIM_STATUS came before it (its cycle, or a re-send): then its sim_time's tick
+    ticks: dict[int, dict[str, Any]] = {}  # tick -> first copy of that tick's values
+    copies: dict[int, list[tuple[int, tuple[float, ...]]]] = {}  # every (POS counter, values)
     applied: list[float] = []  # the command each tick was answered with (decoded)
     wrong = 0
     cur: dict[str, Any] = {}
-    last_time: float | None = None
+    last_tick = -1
     last_u = 0.0
     skipped = False
     give_up = time.monotonic() + 60.0  # a hang guard, not a timing assertion
@@ -124,17 +126,17 @@ def test_lockstep_closed_loop_over_the_bus_matches_the_offline_plant(channel: st
         assert r.ok, r
         s = r.signals
         if r.name == "SIM_STATUS":
-            cur = {"t": s["sim_time"]}
+            cur["tick"] = round(s["sim_time"] / DT)
         elif r.name == "PRES_TANK_FB":
             cur["pt"] = s["pt"]
         elif r.name == "POS_FB":
             cur["y"], cur["counter"] = s["position"], r.counter
         elif r.name == "PRES_FB":
-            t = cur["t"]
+            kt = cur.pop("tick", last_tick + 1)
             values = (cur["y"], s["p1"], s["p2"], s["ps"], cur.get("pt", math.nan))
-            copies.setdefault(t, []).append((cur["counter"], values))
-            ticks.setdefault(t, {"values": values})
-            if t == last_time:  # a re-sent tick: answer again, with the new counter, no step
+            copies.setdefault(kt, []).append((cur["counter"], values))
+            ticks.setdefault(kt, {"values": values})
+            if kt == last_tick:  # a re-sent tick: answer again, with the new counter, no step
                 ctrl.send(last_u, cur["counter"])
                 continue
             k = len(applied)
@@ -147,7 +149,7 @@ def test_lockstep_closed_loop_over_the_bus_matches_the_offline_plant(channel: st
             u = max(-10.0, min(10.0, 400.0 * (2e-3 * math.sin(0.2 * k) - cur["y"])))
             sent = ctrl.send(u, cur["counter"])
             applied.append(ctrl.codec.receiver().decode(sent).signals["command"])
-            last_time, last_u = t, u
+            last_tick, last_u = kt, u
     runner.join(5.0)
     assert not runner.is_alive()
 
@@ -156,7 +158,7 @@ def test_lockstep_closed_loop_over_the_bus_matches_the_offline_plant(channel: st
     assert node.commands_rejected == {}
     assert node.resends >= 1
     times = sorted(ticks)
-    assert times == pytest.approx([k * DT for k in range(n_ticks)], abs=1e-9)
+    assert times == list(range(n_ticks))
     want = offline_feedback(applied)
     for k, t in enumerate(times):
         got = ticks[t]["values"]
@@ -194,11 +196,11 @@ def test_lockstep_steps_only_on_the_fb_counter_of_the_last_pos_fb(channel: str) 
     assert [r.counter for r in pos] == [c0, (c0 + 1) % 16]
     assert pos[0].signals == pos[1].signals and pres[0].signals == pres[1].signals
 
-    # tick 1: a stop request while waiting returns without stepping
+    # tick 1: no SIM_STATUS (not on its cycle, not a re-send); a stop request while waiting
+    # returns without stepping
     assert not node.lockstep_tick(lambda: True)
     assert node.ticks == 1 and node.plant.t == pytest.approx(DT)
-    status = named(ctrl.frames(), "SIM_STATUS")
-    assert status[0].signals["sim_time"] == pytest.approx(DT)
+    assert [r.name for r in ctrl.frames()] == ["POS_FB", "PRES_FB"]
 
 
 def drive(node: SimNode, ctrl: Ctrl, commands: list[float], **kw: Any) -> list[Decoded]:
