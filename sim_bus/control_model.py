@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import math
 
-from rac_core.model import psi1, psi2
 from sim_bus.params import PlantParams
 from sim_bus.plant import CROSSING_GAIN, Derivative, PlantBase, State, end_stop_force
 
@@ -60,13 +59,19 @@ def make_derivative(p: PlantParams) -> Derivative:
     inv_vt = 1.0 / vt
     g_load = p.gravity
     tanh = math.tanh
+    sqrt = math.sqrt
 
     def f(y: float, v: float, z1: float, z2: float, zs: float, zt: float, u: float,
           mode: int = 0) -> tuple[float, ...]:
         p1 = z1 if z1 > pcav else pcav
         p2 = z2 if z2 > pcav else pcav
-        s1 = psi1(p1, pp, ptk, u, alpha)  # eq. (4)
-        s2 = psi2(p2, pp, ptk, u, alpha)
+        # psi1, psi2 of eq. (4) (rac_core.model) inlined: the two calls were a third of f
+        if u >= 0.0:
+            d1, d2 = pp - p1, p2 - ptk
+        else:
+            d1, d2 = p1 - ptk, pp - p2
+        s1 = alpha * (sqrt(d1) if d1 >= 0.0 else -sqrt(-d1))
+        s2 = alpha * (sqrt(d2) if d2 >= 0.0 else -sqrt(-d2))
         q1 = eta * s1 * u  # eq. (3)
         q2 = -eta * s2 * u
         vol1 = v0 + area * y  # eq. (2): V1 = V0 + S*y, V2 = V0 - S*y
