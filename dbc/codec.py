@@ -559,6 +559,7 @@ class Codec:
 
 
 _VALVE_MODES = frozenset(int(m) for m in ValveMode)
+_new_tuple = tuple.__new__
 
 
 class Receiver:
@@ -690,7 +691,8 @@ class Receiver:
                     break
         if status is Status.OK and not in_range:
             status = Status.OUT_OF_RANGE
-        return Decoded(name, status, counter, signals, frame_id)  # type: ignore[arg-type]
+        # tuple.__new__ as namedtuple's own _make does, without its Python-level __new__
+        return _new_tuple(Decoded, (name, status, counter, signals, frame_id))  # type: ignore
 
 
 # -- bus load and the tables of docs/can.md -------------------------------------------------
