@@ -6,12 +6,14 @@ cantools builds at load) is looked up once, and the per-frame E2E constants are 
 
 Sending (``Codec``, one per sending node: it owns the per-frame alive counters):
 
-1. ``signals + counter + crc=0`` packed and range-checked by the frame's precompiled
-   ``dbc.layout.Layout`` (cantools' own rules, without its generic machinery: a few us instead
-   of 10-15); ``message.encode(..., strict=True)`` for frames a layout does not cover;
-2. CRC-8 SAE J1850 over the frame's data ID and the encoded bytes except the CRC byte;
-3. the CRC value is OR-ed in as the DBC's ``crc`` signal, packed by cantools: the 256 possible
-   packings are computed with cantools at load (one table per frame), so no second encode.
+1. the payload packed by the frame's precompiled ``dbc.layout.Layout`` (cantools' own rules,
+   without its generic machinery): the fused ``pack`` (payload only, with the finiteness,
+   saturation and range checks), the counter OR-ed in; anything it does not take goes the
+   checked way, ``signals + counter + crc=0`` through the layout's ``encode`` or, for frames a
+   layout does not cover and choice names, ``message.encode(..., strict=True)``, which words
+   the error;
+2. CRC-8 SAE J1850 over the frame's data ID and the encoded bytes except the CRC byte (one
+   generated expression per frame, ``e2e.frame_crc_function``), written into the CRC byte.
 
 SecOC (``dbc/secoc.py``, docs/can.md "Source authentication"): a codec loaded with a key puts
 a truncated MAC into every frame with a ``mac`` signal, before the CRC. ``VALVE_CMD``'s MAC runs
