@@ -3,7 +3,8 @@
     .venv/bin/python benchmarks/bench_loop.py tick               # full tick cost, virtual bus
     .venv/bin/python benchmarks/bench_loop.py roundtrip          # CAN round trip, virtual
     .venv/bin/python benchmarks/bench_loop.py lateness [--seconds 60]   # rac run + rac sim
-    .venv/bin/python benchmarks/bench_loop.py lockstep [--seconds 10]   # over udp_multicast
+    .venv/bin/python benchmarks/bench_loop.py lockstep [--seconds 10]   # over udp_multicast,
+                                                  # and the transport's floor (python-can alone)
 
 `lateness` and `lockstep` run `rac sim` and `rac run` as separate processes over
 udp_multicast inside a private network namespace (``unshare -rn``), and `lateness` also
@@ -174,13 +175,75 @@ def bench_lockstep(seconds: float) -> None:
         print(f"lockstep over udp_multicast: {seconds:g} s simulated, loop {loop_s:.2f}"
               f" s wall ({seconds / loop_s:.1f}x real time); with process start-up "
               f"{wall:.2f} s ({seconds / wall:.1f}x)")
+    bench_transport_floor()
+
+
+PING_ID, PONG_ID = 0x021, 0x010  # a feedback frame's ID and the valve command's
+
+
+def _ping_pong(role: str, ticks: int, frames_out: int) -> None:
+    """One side of the transport floor: python-can alone, no codec, no plant, no law."""
+    from bench.bus import open_bus
+
+    bus = open_bus({"interface": "udp_multicast"})
+    out = [can.Message(arbitration_id=PING_ID + i, is_extended_id=False, data=bytes(8))
+           for i in range(frames_out)]
+    answer = can.Message(arbitration_id=PONG_ID, is_extended_id=False, data=bytes(8))
+    try:
+        if role == "sim":  # start when the controller is up, then: frames out, wait, repeat
+            while (m := bus.recv(10.0)) is not None and m.arbitration_id != PONG_ID:
+                pass
+            for _ in range(ticks + 1):
+                for m in out:
+                    bus.send(m)
+                while (m := bus.recv(2.0)) is not None and m.arbitration_id != PONG_ID:
+                    pass
+                if m is None:
+                    return
+        else:
+            time.sleep(0.5)  # the simulator's socket is up
+            bus.send(answer)
+            t0 = 0.0
+            for k in range(ticks):
+                got = 0
+                while got < frames_out:
+                    m = bus.recv(5.0)
+                    if m is None:
+                        raise SystemExit("ping-pong: the other side went silent")
+                    got += m.arbitration_id != PONG_ID  # its own echo is not a frame in
+                if k == 100:
+                    t0 = time.perf_counter()
+                bus.send(answer)
+            tick = (time.perf_counter() - t0) / (ticks - 100)
+            print(f"transport floor, udp_multicast, python-can alone ({frames_out} frames out, "
+                  f"1 back, every frame echoed): {1e6 * tick:.1f} us per tick "
+                  f"({1e-3 / tick:.1f}x real time)")
+    finally:
+        bus.shutdown()
+
+
+def bench_transport_floor(ticks: int = 5000, frames_out: int = 2) -> None:
+    """What the lockstep exchange costs with nothing else: the bound on lockstep speed."""
+    me = shlex.quote(str(Path(__file__).resolve()))
+    py = shlex.quote(sys.executable)
+    side = f"{py} {me} _pingpong --ticks {ticks} --frames {frames_out}"
+    script = f"{side} --role sim & S=$!\n{side} --role ctl\nwait $S\n"
+    subprocess.run(["unshare", "-rn", "sh", "-c", NETNS, "sh", "sh", "-c", script],
+                   cwd=REPO, check=True, timeout=120)
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("tick", "roundtrip", "lateness", "lockstep", "all"))
+    ap.add_argument("what", choices=("tick", "roundtrip", "lateness", "lockstep", "all",
+                                     "_pingpong"))
     ap.add_argument("--seconds", type=float, default=None)
+    ap.add_argument("--role", choices=("sim", "ctl"), help=argparse.SUPPRESS)
+    ap.add_argument("--ticks", type=int, default=5000, help=argparse.SUPPRESS)
+    ap.add_argument("--frames", type=int, default=2, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.what == "_pingpong":  # one side of bench_transport_floor, in its namespace
+        _ping_pong(args.role, args.ticks, args.frames)
+        return
     print(machine())
     if args.what in ("tick", "all"):
         report_tick()
