@@ -16,6 +16,12 @@ Phi), so the gain does not depend on b_hat and ``set_damping`` is free. The gain
 (covariance propagated each step, 3x3 written out by hand in plain floats), so a changing dt
 (real-time jitter) is handled exactly and the filter converges quickly after ``reset``.
 
+Time between samples: ``update`` steps over the dt it is given, the time since the previous
+sample (n + 1 ticks after n missed ones: stepped 1 ms instead, a ramp sampled one tick in five
+reads five times as fast). When no new sample came, ``predict(dt)`` is the time update alone
+(no measurement update); a sample repeated as if new would pull v_hat toward zero, and the
+next one would jump it back.
+
 Output (y, v, a): the posterior y and v, and a = a_p + d_hat with a_p from the current
 pressures and the posterior v. a therefore carries the pressure noise unfiltered
 (sqrt(2)*S*sigma_p/M = 0.42 m/s^2 std with the defaults). It is not low-passed here because
@@ -80,7 +86,8 @@ class EstimatorParams:
 class StateEstimator:
     """Kalman filter on [y, v, d] with the pressure-derived acceleration as input.
 
-    ``update(y_meas, p1, p2, dt) -> (y, v, a)`` at every tick, dt [s] since the previous one.
+    ``update(y_meas, p1, p2, dt) -> (y, v, a)`` on every new sample, dt [s] since the previous
+    call; ``predict(dt)`` when no new sample came (time update only).
     ``set_damping(b)`` [N*s/m] (e.g. theta3_hat*M from the RAC) changes the damping in a_p.
     ``dt`` at construction only pre-computes the process noise for that step.
     """
@@ -158,35 +165,28 @@ class StateEstimator:
 
     # -- per-sample path (plain floats) ------------------------------------------------------
 
+    def predict(self, dt: float) -> tuple[float, float, float]:
+        """Time update only, over dt [s]: no new sample came (the prior becomes the estimate).
+
+        The held input a_p and d carry on over dt; the covariance grows. A later ``update``
+        then steps only over the time since this call. Returns (y, v, a) as ``update``.
+        """
+        if self._ap != self._ap:
+            raise RuntimeError("predict before the first update: no input a_p to hold yet")
+        self._time_update(dt, self._ap)
+        return self._y, self._v, self._ap + self._d
+
     def update(self, y_meas: float, p1: float, p2: float, dt: float) -> tuple[float, float, float]:
-        """One predict/correct step; returns (y, v, a) [m, m/s, m/s^2] (see module docstring)."""
-        if dt != self._dt:
-            self._set_dt(dt)
+        """One predict/correct step over dt [s], the time since the previous new sample (or
+        since ``predict``); returns (y, v, a) [m, m/s, m/s^2] (see module docstring)."""
         s_m, b_m = self._s_over_m, self._b_over_m
-        y, v, d = self._y, self._v, self._d
         ap = self._ap
         if ap != ap:  # first step after reset: no held input yet, use the current pressures
-            ap = s_m * (p1 - p2) - b_m * v
-        h = dt
-        hh = 0.5 * h * h
-        # predict: x = Phi x + G a_p
-        acc = ap + d
-        y += h * v + hh * acc
-        v += h * acc
-        # P = Phi P Phi' + Q
+            ap = s_m * (p1 - p2) - b_m * self._v
+        self._time_update(dt, ap)
+        y, v, d = self._y, self._v, self._d
         p00, p01, p02 = self._p00, self._p01, self._p02
         p11, p12, p22 = self._p11, self._p12, self._p22
-        a00 = p00 + h * p01 + hh * p02
-        a01 = p01 + h * p11 + hh * p12
-        a02 = p02 + h * p12 + hh * p22
-        a11 = p11 + h * p12
-        a12 = p12 + h * p22
-        p00 = a00 + h * a01 + hh * a02 + self._q00
-        p01 = a01 + h * a02 + self._q01
-        p02 = a02 + self._q02
-        p11 = a11 + h * a12 + self._q11
-        p12 = a12 + self._q12
-        p22 = p22 + self._q22
         # correct with y_meas (H = [1, 0, 0]); P -= P[:, 0] P[0, :] / s
         s = p00 + self._r
         k0, k1, k2 = p00 / s, p01 / s, p02 / s
@@ -203,3 +203,25 @@ class StateEstimator:
         ap = s_m * (p1 - p2) - b_m * v
         self._y, self._v, self._d, self._ap = y, v, d, ap
         return y, v, ap + d
+
+    def _time_update(self, h: float, ap: float) -> None:
+        """x = Phi x + G a_p and P = Phi P Phi' + Q over h [s] (module docstring)."""
+        if h != self._dt:
+            self._set_dt(h)
+        hh = 0.5 * h * h
+        acc = ap + self._d
+        self._y += h * self._v + hh * acc
+        self._v += h * acc
+        p00, p01, p02 = self._p00, self._p01, self._p02
+        p11, p12, p22 = self._p11, self._p12, self._p22
+        a00 = p00 + h * p01 + hh * p02
+        a01 = p01 + h * p11 + hh * p12
+        a02 = p02 + h * p12 + hh * p22
+        a11 = p11 + h * p12
+        a12 = p12 + h * p22
+        self._p00 = a00 + h * a01 + hh * a02 + self._q00
+        self._p01 = a01 + h * a02 + self._q01
+        self._p02 = a02 + self._q02
+        self._p11 = a11 + h * a12 + self._q11
+        self._p12 = a12 + self._q12
+        self._p22 = p22 + self._q22

@@ -144,3 +144,53 @@ def test_per_sample_update_uses_plain_floats():
     assert all(type(getattr(est, n)) is float for n in
                ("_y", "_v", "_d", "_ap", "_p00", "_p01", "_p11", "_p22", "_q00"))
     assert math.isfinite(sum(est.std))
+
+
+def _ramp(est, ticks, v=0.02, dp=B * 0.02 / M.area):
+    """Feed y = v*t at the given ticks (pressures holding v against the damping: a_p = 0),
+    each update over the time since the previous sample; the last (y, v, a)."""
+    est.reset(0.0)
+    last = ticks[0]
+    out = None
+    for k in ticks:
+        out = est.update(v * k * DT, 35e5 + dp / 2, 35e5 - dp / 2, max(1, k - last) * DT)
+        last = k
+    return out
+
+
+def test_a_skipped_sample_is_one_longer_step_not_a_velocity_spike():
+    every = list(range(300))
+    gaps = [k for k in every if k < 200 or k % 5 == 0]  # 4 of 5 samples missing at the end
+    assert _ramp(StateEstimator(model=M, b_hat=B), every)[1] == pytest.approx(0.02, rel=0.01)
+    assert _ramp(StateEstimator(model=M, b_hat=B), gaps)[1] == pytest.approx(0.02, rel=0.01)
+    # the finding this replaces: stepped 1 ms per sample, the gaps read as a 5x faster ramp
+    one_ms = StateEstimator(model=M, b_hat=B)
+    one_ms.reset(0.0)
+    for k in gaps:
+        v1 = one_ms.update(0.02 * k * DT, 35e5 + 4e3, 35e5 - 4e3, DT)[1]
+    assert v1 == pytest.approx(0.1, rel=0.05)
+
+
+def test_a_repeated_sample_is_predicted_over_not_measured_again():
+    dp = B * 0.02 / M.area
+    pa, pb = 35e5 + dp / 2, 35e5 - dp / 2
+    est = StateEstimator(model=M, b_hat=B)
+    _ramp(est, list(range(200)))
+    std_before = est.std
+    y, v, _ = est.predict(DT)  # tick 200: no new sample
+    assert v == pytest.approx(0.02, rel=0.01) and y == pytest.approx(0.02 * 200 * DT, abs=2e-8)
+    assert est.std[0] > std_before[0]  # no measurement: the position is less certain
+    y, v, _ = est.update(0.02 * 201 * DT, pa, pb, DT)  # tick 201: the next sample, no jump
+    assert v == pytest.approx(0.02, rel=0.01)
+    # what it replaces: the old sample taken as a fresh one pulls the velocity toward zero
+    # and the next sample then jumps it up
+    old = StateEstimator(model=M, b_hat=B)
+    _ramp(old, list(range(200)))
+    assert old.update(0.02 * 199 * DT, pa, pb, DT)[1] < 0.6 * 0.02
+    assert old.update(0.02 * 201 * DT, pa, pb, DT)[1] > 1.3 * 0.02
+
+
+def test_predict_needs_a_first_sample():
+    est = StateEstimator(model=M, b_hat=B)
+    with pytest.raises(RuntimeError):
+        est.predict(DT)
