@@ -74,6 +74,11 @@ class _Shifted:
         return self.ref(t - self.t0)
 
 
+#: Longest step the estimator and the law take [ticks]: the supervisor's default stale_ticks
+#: (no new sample for that long and the run is SAFE anyway).
+MAX_STEP_TICKS = 10
+
+
 class ControlStep:
     """Estimator + reference + controller for one run; call once per tick.
 
@@ -81,6 +86,10 @@ class ControlStep:
     columns of ``LOG_COLUMNS`` up to ``b_hat``) in ``row``: reference, estimate (or truth) and
     pressures at the sample time; the law itself works on the predicted state (predictor).
     ``t0``: when the run starts (the reference's time origin; the loop's time goes on).
+
+    Time is the tick's t, not a count of calls: after n skipped ticks (an overrun: no call)
+    the estimator and the law step over the n + 1 ticks that passed (at most MAX_STEP_TICKS),
+    and on a repeated sample (``repeat``) the estimator only predicts.
     """
 
     def __init__(
@@ -112,6 +121,8 @@ class ControlStep:
         self._phys = (cfg.nominal.eta, cfg.nominal.beta, cfg.nominal.b)
         self.row: tuple[float, ...] = ()
         self._nan = float("nan")
+        self._t_call: float | None = None  # t of the previous call
+        self._t_sample = -math.inf  # t of the call that brought the newest sample
 
     def __call__(
         self,
@@ -122,33 +133,45 @@ class ControlStep:
         t_sample: float | None = None,
         t_now: float | None = None,
         hold_adaptation: bool = False,
+        repeat: bool = False,
     ) -> float:
         """Command for time t from the measured position ym and pressures p = (p1, p2, ps, pt).
 
         With x_true (full-state mode, the paper's assumption) the estimator is bypassed.
         On the bus, t_sample is when the sample was taken and t_now when the command goes
         out, on one clock (receive timestamps): they say which commands are still in flight.
+        ``repeat``: ym and p are the sample an earlier call used (no new one came in: the
+        simulator or the bench stalled); it is not measured again, and not adapted on.
         """
         dt = self.dt
-        x = self.estimator.update(ym, p[0], p[1], dt) if x_true is None else x_true
+        step = self._elapsed(t)  # since the previous call: dt, or more after skipped ticks
+        if x_true is not None:
+            x, age = x_true, 0.0
+        else:
+            x, age = self._estimate(t, ym, p, step, repeat)
         # Control the state the command will meet: it acts after the commands in flight (and
         # the valve's lag). Offline and in lockstep it acts at once, at the sample instant.
         if t_sample is None:
             t_sample, t_now = t, t - self.timeline.latency_s
         elif not math.isfinite(t_sample):  # no receive timestamp: assume half a tick old
             t_sample = t_now - 0.5 * dt
+        else:  # a repeated sample's estimate is predicted over its age: it is for t_sample + age
+            t_sample += age
         commands = self.timeline.horizon(t_sample, t_now, self.lag_ticks)
         if hasattr(self.controller, "hold_adaptation"):
-            # no adapting on an old sample, nor on a late tick: its command may never act
-            # (nor for a settling time after: a command that did not act shows in sigma for
-            # ~3/K, and adapting on that drives theta1_hat to its bound; seen at 5% late ticks)
-            if len(commands) > self.lag_ticks + (1 if self.realtime else 0):
+            # no adapting (eq. 17) on an old sample, after skipped ticks, nor on a late tick:
+            # a command that never went out, or may never act (nor for a settling time after:
+            # it shows in sigma for ~3/K, and adapting on that drives theta1_hat to its bound;
+            # seen at 5% late ticks, and at 5% skipped ones)
+            late = len(commands) > self.lag_ticks + (1 if self.realtime else 0)
+            if late or repeat or step > dt:
                 self._hold_until = t + self.hold_after_late_s
             self.controller.hold_adaptation = hold_adaptation or t < self._hold_until
         xp, pp = self.predictor.predict(x, p, commands, *self._phys)
         lead = len(commands) * dt
         ref_at = self.reference(t + lead)
-        u = self.controller.update(ref_at, xp, pp, dt)
+        # eqs. (11) int(e_y) and (17) theta_hat integrate over time: Euler over the real step
+        u = self.controller.update(ref_at, xp, pp, step)
         self.timeline.sent(t_now, u)
         sigma, th1, th2, th3 = self.controller.telemetry()
         if th2 > 0.0:  # baselines report nan thetas, and nan > 0 is False
@@ -164,3 +187,20 @@ class ControlStep:
             sigma, th1, th2, th3, eta_h, beta_h, b_h,
         )
         return u
+
+    def _elapsed(self, t: float) -> float:
+        """Time since the previous call [s]: whole ticks, at least one, at most MAX_STEP_TICKS."""
+        t_last, self._t_call = self._t_call, t
+        dt = self.dt
+        if t_last is None or t - t_last < 1.5 * dt:
+            return dt
+        return dt * min(round((t - t_last) / dt), MAX_STEP_TICKS)
+
+    def _estimate(self, t: float, ym: float, p: tuple[float, float, float, float], step: float,
+                  repeat: bool) -> tuple[tuple[float, float, float], float]:
+        """The estimate at t and the age of the sample in it [s]: a Kalman step over ``step``
+        with ym, or (a repeated sample) the time update alone."""
+        if repeat and self._t_sample > -math.inf:
+            return self.estimator.predict(step), t - self._t_sample
+        self._t_sample = t
+        return self.estimator.update(ym, p[0], p[1], step), 0.0

@@ -310,7 +310,7 @@ class ControllerNode:
             if bounds is not None:
                 sup.theta_bounds = (bounds.lower, bounds.upper)
         if control and self.step is not None:
-            # an old sample (position or pressures) is not adapted on
+            # an old sample (position or pressures) is not measured again, nor adapted on
             repeat = self.pos_counter == self._used_counter or self.t_pres < self._t_pres_used
             self._used_counter = self.pos_counter
             self._t_pres_used = self.t_pres
@@ -318,9 +318,9 @@ class ControllerNode:
             if self.opts.mode == "realtime":  # which commands are in flight: timestamps
                 lat = self.cfg.loop.bus_latency_s
                 u = self.step(t, self.y, p, t_sample=self.pos_stamp - lat, t_now=time.time(),
-                              hold_adaptation=repeat)
+                              repeat=repeat)
             else:
-                u = self.step(t, self.y, p, hold_adaptation=repeat)
+                u = self.step(t, self.y, p, repeat=repeat)
             row = self.step.row
             u_ok = sup.command(k, t, u, row[2] - row[1], row[13], row[14], row[15])
             if u_ok != u:  # tripped on this tick's output: log what was sent

@@ -1,0 +1,79 @@
+"""ControlStep keeps time: skipped ticks and repeated samples (docs/tuning.md, "Skipped ticks")."""
+
+from __future__ import annotations
+
+import pytest
+
+from bench.config import load_config
+from bench.control_step import MAX_STEP_TICKS, ControlStep
+
+CFG = load_config()
+DT = CFG.loop.dt
+V = 0.02  # a steady 20 mm/s ramp [m/s]
+DP = 400.0 * V / CFG.cylinder.area  # p1 - p2 that holds V against the damping b = 400 N*s/m
+P = (35e5 + DP / 2, 35e5 - DP / 2, 70e5, 1e5)
+
+
+def _follow(ticks: list[int], controller: str = "pid", repeats: frozenset[int] = frozenset()
+            ) -> ControlStep:
+    """A control step that followed y = V*t at ``ticks`` (no call in between: skipped);
+    at the ticks in ``repeats`` it is given the previous sample again."""
+    step = ControlStep(CFG, controller, "control", 0.0)
+    ym = 0.0
+    for k in ticks:
+        if k not in repeats:
+            ym = V * k * DT
+        step(k * DT, ym, P, repeat=k in repeats)
+    return step
+
+
+def test_skipped_ticks_are_one_longer_step_for_the_estimator() -> None:
+    every = list(range(300))
+    with_gaps = [k for k in every if k < 200 or k % 5 == 0]  # 4 of 5 ticks skipped at the end
+    assert _follow(every).row[4] == pytest.approx(V, rel=0.02)
+    # stepped by one tick per call, the estimator saw this ramp five times faster (0.1 m/s)
+    assert _follow(with_gaps).row[4] == pytest.approx(V, rel=0.02)
+
+
+def test_the_step_is_capped() -> None:
+    step = ControlStep(CFG, "pid", "control", 0.0)
+    seen = []
+    for k in (0, 1, 4, 104):
+        step(k * DT, 0.0, P)
+        seen.append(step.estimator._dt)  # the step its last update was made with
+    assert seen == pytest.approx([DT, DT, 3 * DT, MAX_STEP_TICKS * DT])
+
+
+def test_a_repeated_sample_is_predicted_over_and_keeps_the_velocity() -> None:
+    ticks = list(range(300))
+    fresh = _follow(ticks)
+    stalled = _follow(ticks, repeats=frozenset({150, 299}))
+    assert stalled.row[4] == pytest.approx(V, rel=0.02)  # measured again, v_hat fell to ~0.01
+    assert stalled.row[2] == pytest.approx(fresh.row[2], abs=0.1e-6)  # y_hat predicted to t
+
+
+def test_integral_steps_over_the_skipped_time() -> None:
+    """The law's int(e_y) (eq. 11) integrates over the time that passed, not per call."""
+    ticks = [0, 1, 2, 6]
+    step = ControlStep(CFG, "rac", "control", 0.0)
+    before = 0.0
+    for k in ticks:
+        before = step.controller.int_e
+        step(k * DT, 1e-5, P)
+    e_y = step.row[2] - step.row[1]
+    assert step.controller.int_e - before == pytest.approx(e_y * 4 * DT, rel=1e-9)
+
+
+@pytest.mark.parametrize("event", ["skip", "repeat"])
+def test_adaptation_holds_after_a_command_that_never_went_out(event: str) -> None:
+    step = ControlStep(CFG, "rac", "control", 0.0)
+    hold_s = step.hold_after_late_s
+    held = []
+    k_event = 100
+    ticks = [k for k in range(160) if event != "skip" or k != k_event - 1]
+    for k in ticks:
+        step(k * DT, 0.0, P, repeat=event == "repeat" and k == k_event)
+        held.append((k, step.controller.hold_adaptation))
+    holding = {k for k, h in held if h}
+    n = round(hold_s / DT)  # 20 ticks; the 21st too where t rounds below the hold's end
+    assert set(range(k_event, k_event + n)) <= holding <= set(range(k_event, k_event + n + 1))
