@@ -7,9 +7,12 @@ applies, over [t_k, t_k+1], the newest command that reached it by t_k; the contr
 0.3 ms after the sample, or 1.3 ms (a late tick: its command misses the next sample instant)
 with probability p_late; or, after the first second, skips a tick altogether with probability
 p_skip (an overrun: no control step, no command, the valve holds the last one while the plant
-moves on). The controller gets t_sample and t_now as on the bus, so its delay predictor works
-from the same command timeline as in `rac run`. Second-half RMS error, 10 s, paper sine,
-estimated state.
+moves on); or, after the first second, the simulator stalls for a tick with probability
+p_stall (it neither reads the bus nor publishes: the controller gets the previous sample
+again, a repeated sample, and the valve holds its command; the plant moves on, as a real one
+does and as `rac sim` does by catching up). The controller gets t_sample and t_now as on the
+bus, so its delay predictor works from the same command timeline as in `rac run`.
+Second-half RMS error, 10 s, paper sine, estimated state.
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ from sim_bus.plant import make_plant
 
 
 def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None,
-        seconds: float = 10.0, seed: int = 1, p_skip: float = 0.0) -> float:
+        seconds: float = 10.0, seed: int = 1, p_skip: float = 0.0,
+        p_stall: float = 0.0) -> float:
     cfg = cfg or load_config()
     rng = random.Random(seed)
     plant = make_plant(plant_kind, cfg.plant, seed=0)
@@ -34,19 +38,26 @@ def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None
     dt, lat = cfg.loop.dt, cfg.loop.bus_latency_s
     sent: list[tuple[float, float]] = []
     err = []
+    applied = 0.0
+    sample = (0.0, 0.0, (0.0,) * 4)
     for k in range(round(seconds / dt)):
         t = k * dt
-        applied = 0.0
-        for arrival, u in sent:
-            if arrival <= t:
-                applied = u
+        stall = bool(k > 1000 and p_stall and rng.random() < p_stall)
+        if not stall:  # a stalled simulator reads no command: the valve holds
+            applied = 0.0
+            for arrival, u in sent:
+                if arrival <= t:
+                    applied = u
         ym, p1, p2, ps, pt = plant.measure()
         y_true = plant.truth().y
         plant.step(applied, dt)
+        if not stall:
+            sample = (t, ym, (p1, p2, ps, pt))
         if k > 1000 and p_skip and rng.random() < p_skip:
             continue  # a skipped tick (an overrun): no control step, the valve holds
         t_now = t + (1.3e-3 if rng.random() < p_late else 0.3e-3)
-        u = step(t, ym, (p1, p2, ps, pt), t_sample=t, t_now=t_now)
+        t_s, ym_s, p_s = sample
+        u = step(t, ym_s, p_s, t_sample=t_s, t_now=t_now, repeat=stall)
         sent = [*sent[-15:], (t_now + lat, u)]
         err.append(y_true - step.row[1])
     e = np.array(err[len(err) // 2:])
@@ -72,6 +83,14 @@ def main() -> None:
             for p in (0.01, 0.02, 0.05):
                 print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | "
                       f"{run(plant, gains, ctrl, 0.0, cfg, p_skip=p):.1f} |", flush=True)
+    print()
+    print("| plant | gains | controller | simulator stalls | 2nd-half RMS [um] |")
+    print("|---|---|---|---|---|")
+    for plant, gains in (("control", "control"), ("full", "bench")):
+        for ctrl in ("rac", "pid"):
+            for p in (0.01, 0.02, 0.05):
+                print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | "
+                      f"{run(plant, gains, ctrl, 0.0, cfg, p_stall=p):.1f} |", flush=True)
     print()
     # the offline full-model set under the bus's extra tick
     full = dataclasses.replace(cfg, rac={**cfg.rac, "bench": cfg.rac["full"]})
