@@ -8,7 +8,11 @@ bus"):
   keep the newest valid ``VALVE_CMD``; publish the feedback of the current sample (``POS_FB``,
   ``PRES_FB`` every tick, ``PRES_TANK_FB`` and ``SIM_STATUS`` at their DBC cycle times); step the
   plant one tick with the command held (ZOH). No valid command for ``valve_watchdog_s`` drives
-  the valve to 0 V, as a real valve amplifier does.
+  the valve to 0 V, as a real valve amplifier does. Physics does not wait for a late process:
+  when a tick comes n > 1 periods after the last (the node, or ``rac demo``'s shared loop,
+  stalled), the plant first integrates the n - 1 missed ticks with the command that was
+  acting (the watchdog applied at each), and those ticks' frames are not sent, as from a
+  sensor node that stalled; never past the run's last tick.
 - ``lockstep``: per tick k send ``SIM_STATUS`` (``sim_time = k*dt``), the tank frame on its
   decimation, ``POS_FB`` and ``PRES_FB``; wait for a valid ``VALVE_CMD`` whose ``fb_counter`` is
   the alive counter of the ``POS_FB`` just sent (others are stale: ignored and counted);
@@ -190,6 +194,8 @@ class SimNode:
         self.controller_state: int | None = None  # from CTRL_STATUS
         self._last_command_at: float | None = None
         self._now = 0.0  # clock time of the tick (or lockstep wait) handling frames
+        self._grid: tuple[float, int] | None = None  # real time: (clock time, k) of tick k
+        self.ticks_caught_up = 0  # real time: plant ticks integrated after a stall, unsent
         self.watchdog_tripped = True  # no command yet: valve at 0 V (not counted as a trip)
         self._pos_tick = [-1] * 16  # tick at which the POS_FB with each alive counter went out
         self.command_age_ticks = -1  # ticks from that POS_FB to its command (realtime latency)
@@ -251,6 +257,7 @@ class SimNode:
             "syncs_adopted": self.syncs_adopted, "syncs_refused": self.syncs_refused,
             "syncs_rejected": self.syncs_rejected,
             "watchdog_trips": self.watchdog_trips, "overruns": self.overruns,
+            "ticks_caught_up": self.ticks_caught_up,
             "max_lateness": self.max_lateness, "resends": self.resends,
             "tx_frames": self.tx_frames, "rx_frames": self.rx_frames, "tx_errors": self.tx_errors,
             "tx_rate_hz": tx, "rx_rate_hz": rx, "command_age_ticks": self.command_age_ticks,
@@ -458,22 +465,48 @@ class SimNode:
         return last is None or now - last >= self.valve_watchdog_s - 1e-9
 
     # -- one tick ---------------------------------------------------------------------------
-    def realtime_tick(self, now: float) -> None:
-        """One real-time tick at clock time ``now`` [s]: receive, watchdog, publish, step."""
+    def realtime_tick(self, now: float, limit: int | None = None) -> None:
+        """One real-time tick at clock time ``now`` [s]: receive, watchdog, publish, step;
+        after a stall, first the missed ticks (never past tick ``limit`` - 1)."""
+        self._catch_up(now, limit)
         self._now = now
         for msg in drain(self.bus, self._own):
             if self.handle_frame(msg):
                 self._last_command_at = now
+        u = self._valve_command(now)
+        self._send_tick(self._sample())
+        self._advance(u)
+
+    def _catch_up(self, now: float, limit: int | None) -> None:
+        """Integrate the ticks missed since the last one (the plant keeps time with the
+        clock) with the command acting at each; unsent: the node was not there to send.
+
+        Missed ticks are counted on a fixed grid of tick instants (from the first tick, as
+        ``FixedRate`` counts them), not by rounding each gap: a tick that wakes late after a
+        skipped one would otherwise count twice. A tick before its grid instant re-anchors it.
+        """
+        grid = self._grid
+        if grid is None or now < grid[0] + (self.k - grid[1]) * self.dt:
+            self._grid = (now, self.k)
+            return
+        missed = grid[1] + int((now - grid[0]) / self.dt + 1e-6) - self.k
+        if limit is not None:
+            missed = min(missed, limit - 1 - self.k)
+        for j in range(missed, 0, -1):
+            if self.faults is not None:
+                self.faults.update(self.k)  # plant faults switch on their own tick
+            self._advance(self._valve_command(now - j * self.dt))
+            self.ticks_caught_up += 1
+
+    def _valve_command(self, now: float) -> float:
+        """The command acting at ``now``: the held one, 0 V once the watchdog has run out."""
         if self._idle(now):
             if not self.watchdog_tripped:
                 self.watchdog_trips += 1
                 self.watchdog_tripped = True
-            u = 0.0
-        else:
-            self.watchdog_tripped = False
-            u = self.held
-        self._send_tick(self._sample())
-        self._advance(u)
+            return 0.0
+        self.watchdog_tripped = False
+        return self.held
 
     def lockstep_tick(self, stop: Callable[[], bool] | None = None) -> bool:
         """One lockstep tick: publish, wait for the matching command (re-sending), step.
@@ -540,7 +573,7 @@ class SimNode:
                 clock = self._clock
                 while (limit is None or self.k < limit) and not stopped():
                     rate.wait()
-                    self.realtime_tick(clock())
+                    self.realtime_tick(clock(), limit)
                     self.overruns = rate.overruns
                     self.max_lateness = rate.max_lateness
                     if self.crashed:

@@ -435,8 +435,72 @@ def test_realtime_run_counts_overruns_and_stops_on_request(channel: str) -> None
     node = make_node(channel, clock=vc, sleep=sleep, spin_s=0.0)
     assert node.run(stop_event=stop) == "stopped"
     assert node.overruns == 3 and node.max_lateness == pytest.approx(0.5e-3)
-    assert node.ticks == 61  # one plant step per executed tick (the 61st saw the stop)
-    assert node.stats()["overruns"] == 3
+    # 61 executed ticks (the 61st saw the stop), and the plant kept time with the clock over
+    # the three skipped ones (integrated, not published)
+    assert node.ticks == 64 and node.ticks_caught_up == 3
+    assert node.stats()["overruns"] == 3 and node.stats()["ticks_caught_up"] == 3
+
+
+def test_a_stall_near_the_end_does_not_run_past_the_limit(channel: str) -> None:
+    vc = VirtualClock()
+    calls = 0
+
+    def sleep(s: float) -> None:
+        nonlocal calls
+        calls += 1
+        vc.sleep(s)
+        if calls == 8:
+            vc.advance(5.5e-3)  # five deadlines gone, near the end of the run
+
+    node = make_node(channel, clock=vc, sleep=sleep, spin_s=0.0)
+    assert node.run(max_ticks=10) == "done"
+    assert node.ticks == 10 and 1 <= node.ticks_caught_up < 5  # capped below the 5 missed
+
+
+def test_after_a_stall_the_plant_integrates_the_missed_ticks_with_the_held_command(
+        channel: str) -> None:
+    node = make_node(channel, kind="full", seed=3)
+    ctrl = Ctrl(channel)
+    ctrl.send(2.0)
+    node.realtime_tick(0.0)
+    frames = ctrl.frames()
+    node.realtime_tick(5 * DT)  # 4 ticks missed: 5 plant steps in all before this sample
+    frames += ctrl.frames()
+    node.realtime_tick(6 * DT)
+    frames += ctrl.frames()
+    pos = named(frames, "POS_FB")
+    assert len(pos) == 3 and node.ticks == 7 and node.ticks_caught_up == 4
+    want = offline_feedback([2.0] * 7, "full", seed=3)
+    for p, w in zip(pos, (want[0], want[5], want[6]), strict=True):
+        assert abs(p.signals["position"] - w[0]) <= POS_TOL
+    frozen = offline_feedback([2.0] * 2, "full", seed=3)[1][0]  # no catch-up: one step only
+    assert abs(pos[1].signals["position"] - frozen) > 100 * POS_TOL
+
+
+def test_missed_ticks_are_counted_on_the_tick_grid_not_per_gap(channel: str) -> None:
+    node = make_node(channel)
+    for now in (0.0, DT, 3.6 * DT, 4.05 * DT):  # tick 2 missed; tick 3 woke 0.6 ticks late
+        node.realtime_tick(now)
+    # rounding the 2.6-tick gap would have integrated two missed ticks, and the plant would
+    # run a tick ahead of the clock from then on
+    assert node.ticks_caught_up == 1 and node.ticks == 5
+    node.realtime_tick(4.9 * DT)  # early for tick 5 (its grid instant): it re-anchors
+    node.realtime_tick(6.9 * DT)
+    assert node.ticks_caught_up == 2 and node.ticks == 8
+
+
+def test_a_stall_longer_than_the_watchdog_takes_the_valve_to_zero_within_it(
+        channel: str) -> None:
+    node = make_node(channel, kind="full", seed=3, valve_watchdog_s=0.05)
+    ctrl = Ctrl(channel)
+    ctrl.send(3.0)
+    node.realtime_tick(0.0)
+    node.realtime_tick(0.2)  # a 200 ms stall, no command in it
+    assert node.watchdog_trips == 1 and node.command == 0.0 and node.ticks == 201
+    # 3 V acted for the first 50 ms of the stall only, then 0 V
+    want = offline_feedback([3.0] * 50 + [0.0] * 151, "full", seed=3)[200][0]
+    held = offline_feedback([3.0] * 201, "full", seed=3)[200][0]
+    assert abs(node.feedback[0] - want) <= POS_TOL < abs(node.feedback[0] - held)
 
 
 def test_realtime_run_returns_on_ctrl_c(channel: str) -> None:
