@@ -75,22 +75,16 @@ def main() -> None:
             for p in (0.0, 0.01, 0.05, 0.2):
                 print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | "
                       f"{run(plant, gains, ctrl, p, cfg):.1f} |", flush=True)
-    print()
-    print("| plant | gains | controller | skipped ticks | 2nd-half RMS [um] |")
-    print("|---|---|---|---|---|")
-    for plant, gains in (("control", "control"), ("full", "bench")):
-        for ctrl in ("rac", "pid"):
-            for p in (0.01, 0.02, 0.05):
-                print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | "
-                      f"{run(plant, gains, ctrl, 0.0, cfg, p_skip=p):.1f} |", flush=True)
-    print()
-    print("| plant | gains | controller | simulator stalls | 2nd-half RMS [um] |")
-    print("|---|---|---|---|---|")
-    for plant, gains in (("control", "control"), ("full", "bench")):
-        for ctrl in ("rac", "pid"):
-            for p in (0.01, 0.02, 0.05):
-                print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | "
-                      f"{run(plant, gains, ctrl, 0.0, cfg, p_stall=p):.1f} |", flush=True)
+    for label, event in (("skipped ticks", "p_skip"), ("simulator stalls", "p_stall")):
+        print()
+        print(f"| plant | gains | controller | {label} | 2nd-half RMS [um] |")
+        print("|---|---|---|---|---|")
+        for plant, gains in (("control", "control"), ("full", "bench")):
+            for ctrl in ("rac", "pid"):
+                for p in (0.01, 0.02, 0.05):
+                    rms = run(plant, gains, ctrl, 0.0, cfg, **{event: p})
+                    print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | {rms:.1f} |",
+                          flush=True)
     print()
     # the offline full-model set under the bus's extra tick
     full = dataclasses.replace(cfg, rac={**cfg.rac, "bench": cfg.rac["full"]})

@@ -17,6 +17,7 @@ import sys
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -420,20 +421,28 @@ def test_realtime_run_in_virtual_time_sends_at_the_dbc_cycle_times(channel: str)
     assert node.run(duration_s=0.05) == "done" and node.ticks == 200  # limit already reached
 
 
-def test_realtime_run_counts_overruns_and_stops_on_request(channel: str) -> None:
-    vc = VirtualClock()
-    stop = threading.Event()
+def stalling_sleep(vc: VirtualClock, at_call: int, late_s: float,
+                   then: Callable[[int], None] = lambda calls: None) -> Callable[[float], None]:
+    """The node's sleep on ``vc``: call ``at_call`` wakes ``late_s`` late; ``then(calls)``
+    after every call."""
     calls = 0
 
     def sleep(s: float) -> None:
         nonlocal calls
         calls += 1
         vc.sleep(s)
-        if calls == 20:
-            vc.advance(3.5e-3)  # woke 3.5 ms late: three deadlines are gone
-        if calls == 60:
-            stop.set()
+        if calls == at_call:
+            vc.advance(late_s)
+        then(calls)
 
+    return sleep
+
+
+def test_realtime_run_counts_overruns_and_stops_on_request(channel: str) -> None:
+    vc = VirtualClock()
+    stop = threading.Event()
+    # woke 3.5 ms late at the 20th sleep: three deadlines are gone; a stop at the 60th
+    sleep = stalling_sleep(vc, 20, 3.5e-3, lambda calls: stop.set() if calls == 60 else None)
     node = make_node(channel, clock=vc, sleep=sleep, spin_s=0.0)
     assert node.run(stop_event=stop) == "stopped"
     assert node.overruns == 3 and node.max_lateness == pytest.approx(0.5e-3)
@@ -445,15 +454,7 @@ def test_realtime_run_counts_overruns_and_stops_on_request(channel: str) -> None
 
 def test_a_stall_near_the_end_does_not_run_past_the_limit(channel: str) -> None:
     vc = VirtualClock()
-    calls = 0
-
-    def sleep(s: float) -> None:
-        nonlocal calls
-        calls += 1
-        vc.sleep(s)
-        if calls == 8:
-            vc.advance(5.5e-3)  # five deadlines gone, near the end of the run
-
+    sleep = stalling_sleep(vc, 8, 5.5e-3)  # five deadlines gone, near the end of the run
     node = make_node(channel, clock=vc, sleep=sleep, spin_s=0.0)
     assert node.run(max_ticks=10) == "done"
     assert node.ticks == 10 and 1 <= node.ticks_caught_up < 5  # capped below the 5 missed
