@@ -234,8 +234,8 @@ def bench_transport_floor(ticks: int = 5000, frames_out: int = 2) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("what", choices=("tick", "roundtrip", "lateness", "lockstep", "all",
-                                     "_pingpong"))
+    ap.add_argument("what", nargs="?", default="tick",  # `make bench` runs it bare: tick
+                    choices=("tick", "roundtrip", "lateness", "lockstep", "all", "_pingpong"))
     ap.add_argument("--seconds", type=float, default=None)
     ap.add_argument("--role", choices=("sim", "ctl"), help=argparse.SUPPRESS)
     ap.add_argument("--ticks", type=int, default=5000, help=argparse.SUPPRESS)
