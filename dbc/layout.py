@@ -87,8 +87,6 @@ class Layout:
         self.names = frozenset(f.name for f in self.fields)
         self.encode = self._compile_encode()  # type: ignore[method-assign]
         self.decode = self._compile_decode()  # type: ignore[method-assign]
-        #: as ``decode``, but every scaled signal a float (the codec's SI values)
-        self.decode_si = self._compile_decode(si=True)
 
     @classmethod
     def of(cls, message: Message) -> Layout | None:
@@ -157,12 +155,12 @@ class Layout:
                   f"    return ({_word(enumerate(self.fields))}).to_bytes({self.length}, 'little')"]
         return self._exec(lines, "encode")
 
-    def _compile_decode(self, si: bool = False) -> Any:
+    def _compile_decode(self) -> Any:
         lines = ["def decode(data):", "    w = int.from_bytes(data, 'little')"]
         items = []
         for i, f in enumerate(self.fields):
             lines += _unpack_lines(i, f)
-            items.append(f"{f.name!r}: {_value(i, f, si)}")
+            items.append(f"{f.name!r}: {_value(i, f, si=False)}")
         lines.append("    return {" + ", ".join(items) + "}")
         return self._exec(lines, "decode")
 
@@ -195,15 +193,16 @@ class Layout:
 
     def compile_unpack(self, payload: Sequence[str], apart: Sequence[str],
                        limits: Sequence[tuple[str, float, float]]) -> Any:
-        """``unpack(data) -> (signals, raw, in_range)``: the ``payload`` signals as
-        ``decode_si`` gives them, the raw integers of the ``apart`` signals (the codec's crc,
-        counter, mac) as a tuple, and whether every signal in ``limits`` lies in its range."""
+        """``unpack(data) -> (signals, raw, in_range)``: the ``payload`` signals as ``decode``
+        gives them but every scaled one a float (the codec's SI values), the raw integers of
+        the ``apart`` signals (the codec's crc, counter, mac) as a tuple, and whether every
+        signal in ``limits`` lies in its range."""
         fields = [self.field(name) for name in payload]
         index = {f.name: i for i, f in fields}
         lines = ["def unpack(data):", "    w = int.from_bytes(data, 'little')"]
         for i, f in fields:
             lines += _unpack_lines(i, f)
-            lines.append(f"    v{i} = {_value(i, f, True)}")
+            lines.append(f"    v{i} = {_value(i, f, si=True)}")
         raws = []
         for name in apart:
             i, f = self.field(name)

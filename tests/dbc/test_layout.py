@@ -116,19 +116,6 @@ SIG_VALTYPE_ 101 value : 1;
     assert Layout.of(db.get_message_by_name("F32")) is None
 
 
-@pytest.mark.parametrize("message", MESSAGES, ids=[m.name for m in MESSAGES])
-@PROPS
-@given(data=st.data())
-def test_decode_si_is_decode_with_scaled_signals_as_float(message, data) -> None:
-    raw = data.draw(st.binary(min_size=message.length, max_size=message.length))
-    layout = Layout.of(message)
-    exact, si = layout.decode(raw), layout.decode_si(raw)
-    assert si == exact
-    for s in message.signals:
-        identity = s.conversion.scale == 1 and s.conversion.offset == 0
-        assert type(si[s.name]) is (int if identity else float), s.name
-
-
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 @pytest.mark.parametrize("check", [True, False])
 def test_non_finite_values_raise_layout_error(bad: float, check: bool) -> None:
@@ -170,6 +157,23 @@ def wide_values(draw: st.DrawFn, spec) -> dict:
                 st.floats(s.minimum - 0.1 * span, s.maximum + 0.1 * span),
                 st.floats(allow_nan=True, allow_infinity=True)))
     return out
+
+
+@pytest.mark.parametrize("message", MESSAGES, ids=[m.name for m in MESSAGES])
+@PROPS
+@given(data=st.data())
+def test_unpack_is_decode_with_scaled_signals_as_float(message, data) -> None:
+    raw = data.draw(st.binary(min_size=message.length, max_size=message.length))
+    layout = Layout.of(message)
+    spec = FAST.frames[message.name]
+    exact = layout.decode(raw)
+    si, apart, _ = spec.unpack(raw)
+    assert si == {k: exact[k] for k in spec.payload}
+    assert apart[:2] == (exact["crc"], exact["counter"])
+    for name in spec.payload:
+        s = message.get_signal_by_name(name)
+        identity = s.conversion.scale == 1 and s.conversion.offset == 0
+        assert type(si[name]) is (int if identity else float), name
 
 
 @pytest.mark.parametrize("name", sorted(FAST.frames))
