@@ -52,7 +52,6 @@ DEFAULT_DBC = Path(__file__).with_name("rac_bench.dbc")
 CRC_SIGNAL = "crc"
 COUNTER_SIGNAL = "counter"
 E2E_SIGNALS = frozenset({CRC_SIGNAL, COUNTER_SIGNAL})
-E2E_ORDER = (CRC_SIGNAL, COUNTER_SIGNAL)
 MAC_SIGNAL = "mac"
 CODEC_SIGNALS = E2E_SIGNALS | {MAC_SIGNAL}  # set by the codec, never by a caller
 SECURED_FRAME = "VALVE_CMD"  # the frame whose MAC runs over the sender's freshness value
@@ -299,7 +298,7 @@ def _frame_spec(message: Message) -> FrameSpec:
     pack = unpack = None
     counter_shift = -1
     if layout is not None:
-        apart = (CRC_SIGNAL, COUNTER_SIGNAL, MAC_SIGNAL) if mac_index >= 0 else E2E_ORDER
+        apart = (CRC_SIGNAL, COUNTER_SIGNAL) + ((MAC_SIGNAL,) if mac_index >= 0 else ())
         pack = layout.compile_pack(payload, {n: (lo, hi) for n, lo, hi in clamps})
         unpack = layout.compile_unpack(payload, apart, limits)
         counter_shift = layout.field(COUNTER_SIGNAL)[1].shift
@@ -451,13 +450,10 @@ class Codec:
         spec = self.frames.get(name)
         if spec is None:
             raise EncodeError(f"no frame {name!r}; known: {sorted(self.frames)}")
-        if spec.pack is not None:
-            try:
-                word = spec.pack(signals, True, saturate)
-            except (KeyError, TypeError, ValueError, OverflowError):
-                pass  # the checks below word the error (or cantools encodes a choice name)
-            else:
-                return self._word_frame(spec, word)
+        msg = self._fused(spec, signals, True, saturate)
+        if msg is not None:
+            return msg
+        # the checks below word the error (or cantools encodes a choice name)
         if CODEC_SIGNALS & signals.keys():
             raise EncodeError(f"{name}: crc, counter and mac are set by the codec")
         values = dict(signals)
@@ -487,12 +483,8 @@ class Codec:
             raise EncodeError(f"VALVE_CMD: fb_counter {fb_counter} or mode {mode} out of range")
         values = {"enable": bool(enable), "mode": mode, "command": u, "fb_counter": fb_counter}
         spec = self.frame("VALVE_CMD")
-        if spec.pack is not None:  # every value is checked above: no range check
-            try:
-                return self._word_frame(spec, spec.pack(values, False, False))
-            except (KeyError, TypeError, ValueError, OverflowError):
-                pass  # the slow path words it
-        return self._pack(spec, values, strict=False)
+        msg = self._fused(spec, values, False, False)  # every value is checked above
+        return msg if msg is not None else self._pack(spec, values, strict=False)
 
     def encode_secoc_sync(self) -> can.Message:
         """``SECOC_SYNC`` with where ``VALVE_CMD``'s freshness value stands (needs a key);
@@ -534,8 +526,16 @@ class Codec:
                 raise EncodeError(f"{spec.name}: {exc}") from exc
         return self._frame(spec, bytearray(data), counter)
 
-    def _word_frame(self, spec: FrameSpec, word: int) -> can.Message:
-        """The fast path's end: the payload's integer (``spec.pack``) with the counter in."""
+    def _fused(self, spec: FrameSpec, values: Mapping[str, Any], check: bool,
+               saturate: bool) -> can.Message | None:
+        """The fast path (``spec.pack``, the counter OR-ed in); None when the frame has no
+        layout or ``pack`` refuses the values: then the slow path decides and words why."""
+        if spec.pack is None:
+            return None
+        try:
+            word = spec.pack(values, check, saturate)
+        except (KeyError, TypeError, ValueError, OverflowError):
+            return None
         counter = self._tx_counter[spec.frame_id]
         data = bytearray((word | counter << spec.counter_shift).to_bytes(spec.length, "little"))
         return self._frame(spec, data, counter)
