@@ -132,7 +132,6 @@ class ControlStep:
         x_true: tuple[float, float, float] | None = None,
         t_sample: float | None = None,
         t_now: float | None = None,
-        hold_adaptation: bool = False,
         repeat: bool = False,
     ) -> float:
         """Command for time t from the measured position ym and pressures p = (p1, p2, ps, pt).
@@ -166,7 +165,7 @@ class ControlStep:
             late = len(commands) > self.lag_ticks + (1 if self.realtime else 0)
             if late or repeat or step > dt:
                 self._hold_until = t + self.hold_after_late_s
-            self.controller.hold_adaptation = hold_adaptation or t < self._hold_until
+            self.controller.hold_adaptation = t < self._hold_until
         xp, pp = self.predictor.predict(x, p, commands, *self._phys)
         lead = len(commands) * dt
         ref_at = self.reference(t + lead)
