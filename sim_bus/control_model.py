@@ -15,8 +15,8 @@ from __future__ import annotations
 
 import math
 
+from sim_bus.integrator import CROSSING_GAIN, Derivative, PlantBase, State, end_stop_force
 from sim_bus.params import PlantParams
-from sim_bus.plant import CROSSING_GAIN, Derivative, PlantBase, State, end_stop_force
 
 # The ideal orifice's dQ/dp is infinite at dp = 0 (eq. (4)), which happens where (5) fails (a
 # chamber at pp or pT, e.g. on an end stop with the valve open). The guard evaluates it at

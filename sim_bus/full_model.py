@@ -28,8 +28,8 @@ from __future__ import annotations
 
 import math
 
+from sim_bus.integrator import CROSSING_GAIN, Derivative, PlantBase, State, end_stop_force
 from sim_bus.params import PlantParams
-from sim_bus.plant import CROSSING_GAIN, Derivative, PlantBase, State, end_stop_force
 
 
 def series_orifice_flow(g: float, dp: float, rl: float, rt: float) -> float:
