@@ -150,7 +150,7 @@ class ControlStep:
             x, age = self._estimate(t, ym, p, step, repeat)
         # Control the state the command will meet: it acts after the commands in flight (and
         # the valve's lag). Offline and in lockstep it acts at once, at the sample instant.
-        if t_sample is None:
+        if t_sample is None or t_now is None:
             t_sample, t_now = t, t - self.timeline.latency_s
         elif not math.isfinite(t_sample):  # no receive timestamp: assume half a tick old
             t_sample = t_now - 0.5 * dt

@@ -45,10 +45,12 @@ from cantools.database.can import Database, Message
 from cantools.database.errors import DecodeError as _CantoolsDecodeError
 from cantools.database.errors import Error as _CantoolsError
 
+import dbc
 from dbc import e2e, secoc
 from dbc.layout import Layout, LayoutError
 
-DEFAULT_DBC = Path(__file__).with_name("rac_bench.dbc")
+# beside the package's __init__, not this file: compiled (rac_native), this module is elsewhere
+DEFAULT_DBC = Path(dbc.__file__).with_name("rac_bench.dbc")
 CRC_SIGNAL = "crc"
 COUNTER_SIGNAL = "counter"
 E2E_SIGNALS = frozenset({CRC_SIGNAL, COUNTER_SIGNAL})
@@ -362,7 +364,9 @@ class Codec:
         self._valve_range = (-math.inf, math.inf)
         if "VALVE_CMD" in self.frames:  # a test database may have no valve
             command = self.frames["VALVE_CMD"].message.get_signal_by_name("command")
-            self._valve_range = (float(command.minimum), float(command.maximum))
+            lo, hi = command.minimum, command.maximum
+            self._valve_range = (-math.inf if lo is None else float(lo),
+                                 math.inf if hi is None else float(hi))
         self._key = None if secoc_key is None else secoc.check_key(secoc_key)
         self._macs = _macs(self._key, specs)
         secured = self.frames.get(SECURED_FRAME)
@@ -454,7 +458,7 @@ class Codec:
         if msg is not None:
             return msg
         # the checks below word the error (or cantools encodes a choice name)
-        if CODEC_SIGNALS & signals.keys():
+        if not CODEC_SIGNALS.isdisjoint(signals):
             raise EncodeError(f"{name}: crc, counter and mac are set by the codec")
         values = dict(signals)
         for key, value in values.items():
@@ -549,7 +553,7 @@ class Codec:
                 fv = self._fv
                 self._fv = fv + 1
             else:  # the sync: over the freshness value it announces, as encoded (saturated)
-                announced = spec.message.decode(bytes(data), decode_choices=False)["fv_high"]
+                announced = _cantools_decode(spec.message, bytes(data))["fv_high"]
                 fv = int(announced) << secoc.COUNTER_BITS
             tag = self._macs[spec.frame_id](fv, data[1:mac_index])
             data[mac_index:] = tag.to_bytes(spec.mac_bytes, "little")
@@ -561,6 +565,13 @@ class Codec:
 
 
 _VALVE_MODES = frozenset(int(m) for m in ValveMode)
+
+
+def _cantools_decode(message: Message, data: bytes) -> dict[str, Any]:
+    """cantools' checked decode of a frame without choices: signal name to raw or SI value."""
+    out = message.decode(data, decode_choices=False, scaling=True, allow_excess=False)
+    assert isinstance(out, dict)  # a plain frame (not a container) decodes to a dict
+    return out
 _new_tuple = tuple.__new__
 
 
@@ -640,7 +651,7 @@ class Receiver:
         if spec is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
             return Decoded("", Status.UNKNOWN_ID, -1, {}, frame_id)
         name = spec.name
-        data = msg.data
+        data: bytes | bytearray = msg.data
         if data is None or len(data) != spec.length or msg.dlc != spec.length:
             return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
         unpack = spec.unpack
@@ -653,9 +664,7 @@ class Receiver:
         else:
             data = bytes(data)
             try:
-                signals = spec.message.decode(
-                    data, decode_choices=False, scaling=True, allow_excess=False
-                )
+                signals = _cantools_decode(spec.message, data)
             except (_CantoolsDecodeError, ValueError):  # only on a length let by above
                 return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
             if signals.pop(CRC_SIGNAL) != spec.crc(data):
@@ -663,7 +672,7 @@ class Receiver:
             counter = int(signals.pop(COUNTER_SIGNAL))
             tag = signals.pop(MAC_SIGNAL) if spec.mac_index >= 0 else 0
             for key in spec.to_float:
-                signals[key] = float(signals[key])  # type: ignore[arg-type]
+                signals[key] = float(signals[key])
             in_range = all(lo <= signals[key] <= hi for key, lo, hi in spec.limits)
 
         status = Status.OK

@@ -46,7 +46,7 @@ def crc8_sae_j1850(data: bytes | bytearray, init: int = INIT, xorout: int = XORO
 
 def data_id_start(data_id: int) -> int:
     """CRC register after the data ID's two bytes (low, high): the per-frame start value."""
-    return crc8_update(INIT, (data_id & 0xFF, (data_id >> 8) & 0xFF))
+    return crc8_update(INIT, bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)))
 
 
 def frame_crc(start: int, data: bytes | bytearray, crc_index: int) -> int:

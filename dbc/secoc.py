@@ -27,7 +27,7 @@ class SecocError(ValueError):
     """A key or freshness value that cannot be used."""
 
 
-def check_key(key: bytes) -> bytes:
+def check_key(key: object) -> bytes:
     """``key`` if it is a usable MAC key (16..32 bytes), else SecocError."""
     if not isinstance(key, bytes | bytearray) or not KEY_MIN_BYTES <= len(key) <= KEY_MAX_BYTES:
         n = len(key) if isinstance(key, bytes | bytearray) else type(key).__name__
