@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean
+.PHONY: demo test lint bench clean native test-native
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -12,12 +12,27 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install -q -e '.[dev]'
 	touch $(STAMP)
 
+NATIVE_STAMP := $(VENV)/.installed-native
+
+$(NATIVE_STAMP): $(STAMP)
+	$(BIN)/pip install -q -e '.[dev,native]'
+	touch $(NATIVE_STAMP)
+
+# The 1 kHz path's modules compiled with mypyc into build/native (rac_native; needs a C
+# compiler): used from then on while the sources stay as built, pure Python otherwise.
+native: $(NATIVE_STAMP)
+	$(BIN)/python -m rac_native.build
+
+# The whole suite again on the native build (RAC_NATIVE=1: fails if it is not in use).
+test-native: native
+	RAC_NATIVE=1 $(BIN)/python -m pytest -q
+
 demo: $(STAMP)
 	$(BIN)/rac demo
 
 test: $(STAMP)
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	RAC_NATIVE=0 $(BIN)/python -m pytest -q
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -11,6 +11,7 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+import rac_native
 from bench.config import BenchConfig
 from bench.control_step import CONTROLLERS, ControlStep
 from bench.errors import ConfigError
@@ -112,6 +113,7 @@ def run_offline(
         "config": cfg.source,
         "wall_time_s": wall,
         "real_time_factor": spec.duration / wall if wall > 0 else float("inf"),
+        "build": rac_native.describe(),
     }
     return RunResult(log, truth, extra)
 

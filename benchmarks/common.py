@@ -6,6 +6,8 @@ import os
 import platform
 import statistics
 
+import rac_native
+
 
 def percentiles(samples_us: list[float]) -> dict[str, float]:
     """median, p99, p99.9 and max of a list of microsecond samples."""
@@ -25,4 +27,5 @@ def fmt(p: dict[str, float]) -> str:
 def machine() -> str:
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     return (f"{platform.python_implementation()} {platform.python_version()}, "
-            f"{os.cpu_count()} CPUs, {platform.machine()}, load average {load:.2f}")
+            f"{os.cpu_count()} CPUs, {platform.machine()}, load average {load:.2f}; "
+            f"{rac_native.describe()}")

@@ -17,6 +17,7 @@ import os
 import sys
 from pathlib import Path
 
+import rac_native
 from bench.bus import open_bus
 from bench.cli.common import add_config_arg
 from bench.config import PLANT_KINDS, load_config
@@ -60,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     node = ControllerNode(ctl_bus, cfg, opts, out,  # its own codec: its own counters, FV
                           status=lambda line: _status(line, sim), peer=sim.realtime_tick)
     print(f"demo: {args.controller} on the {args.plant} model, {args.duration:g} s in real time"
-          f" on the virtual bus {channel!r}", file=sys.stderr)
+          f" on the virtual bus {channel!r}; {rac_native.describe()}", file=sys.stderr)
     try:
         with NoGc():
             result = node.run()

@@ -20,6 +20,7 @@ import signal
 import sys
 from pathlib import Path
 
+import rac_native
 from bench.bus import open_bus
 from bench.cli.common import add_bus_args, add_config_arg, bus_settings
 from bench.config import GAIN_SETS, BenchConfig, load_config
@@ -169,6 +170,7 @@ def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=No
             "fault": node.sup.fault.name, "fault_message": node.sup.message,
             "transitions": node.transitions(),
             "real_time_factor": (r.ticks * cfg.loop.dt / r.wall_s) if r.wall_s > 0 else None,
+            "build": rac_native.describe(),
         },
     }
     out.mkdir(parents=True, exist_ok=True)

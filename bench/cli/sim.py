@@ -11,6 +11,7 @@ import threading
 from collections.abc import Iterator
 from typing import Any, TextIO
 
+import rac_native
 from bench.bus import open_bus, resolve
 from bench.cli.common import add_config_arg, bus_mapping
 from bench.config import PLANT_KINDS, load_config
@@ -152,7 +153,8 @@ def run(args: argparse.Namespace) -> int:
                 print("rac sim: faults " + "; ".join(_describe(f) for f in faults.specs),
                       file=sys.stderr, flush=True)
             print(f"rac sim: {args.plant} plant, {args.mode}, {where.interface} {where.channel}, "
-                  f"dt {cfg.loop.dt * 1e3:g} ms, SecOC {'on' if codec.secured else 'off'}; "
+                  f"dt {cfg.loop.dt * 1e3:g} ms, SecOC {'on' if codec.secured else 'off'}, "
+                  f"{rac_native.describe()}; "
                   "Ctrl-C to stop", file=sys.stderr, flush=True)
             with status_printer(node, sys.stderr):
                 reason = node.run(duration_s=args.duration, stop_event=stop)

@@ -616,16 +616,25 @@ def test_an_exception_in_the_control_step_is_an_internal_fault(tmp_path, monkeyp
     from bench import loop
 
     calls = 0
-    real = loop.ControlStep.__call__
+    real = loop.ControlStep
 
-    def flaky(self, *a: Any, **kw: Any) -> float:
-        nonlocal calls
-        calls += 1
-        if calls == 40:
-            raise ZeroDivisionError("boom")
-        return real(self, *a, **kw)
+    class Flaky:
+        """The real step, raising on its 40th call (a wrapper: a compiled class takes no patch)."""
 
-    monkeypatch.setattr(loop.ControlStep, "__call__", flaky)
+        def __init__(self, *a: Any, **kw: Any) -> None:
+            self._step = real(*a, **kw)
+
+        def __getattr__(self, name: str) -> Any:
+            return getattr(self._step, name)
+
+        def __call__(self, *a: Any, **kw: Any) -> float:
+            nonlocal calls
+            calls += 1
+            if calls == 40:
+                raise ZeroDivisionError("boom")
+            return self._step(*a, **kw)
+
+    monkeypatch.setattr(loop, "ControlStep", Flaky)
     out = run_node(tmp_path, {"stop_after": 10**6})
     node = out["node"]
     assert node.sup.state is S.FAULT and node.sup.fault is F.INTERNAL and "boom" in node.sup.message
