@@ -13,6 +13,9 @@ predictor's horizon is the real-time one: 3 commands with the `bench` gains):
   predict, control, encode, send, status and telemetry, log row);
 - the simulator's lockstep tick (``SimNode``: sample, encode and send the feedback, decode
   and verify the command, step the control-model plant), without the command's encode.
+
+On the native build (``rac_native``) the compiled modules run no bytecodes: the count is
+then what is still interpreted.
 """
 
 from __future__ import annotations
@@ -132,6 +135,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--top", type=int, default=25, help="functions listed per tick")
     args = ap.parse_args()
+    import rac_native
+
+    # compiled modules run no bytecodes: on the native build this counts what is left
+    print(f"build: {rac_native.describe()}")
     controller(args.top)
     print()
     simulator(args.top)
