@@ -169,10 +169,33 @@ def open_bus(
 
 
 def recv_foreign(
-    bus: can.BusABC, own_ids: Collection[int], timeout: float | None
+    bus: can.BusABC, own_ids: Collection[int], timeout: float | None, spin_s: float = 0.0
 ) -> can.Message | None:
-    """Next frame not sent by this node, or None after ``timeout`` [s] (0: only if queued)."""
-    deadline = None if timeout is None else time.monotonic() + timeout
+    """Next frame not sent by this node, or None after ``timeout`` [s] (0: only if queued).
+
+    ``spin_s`` > 0 busy-polls ``bus.recv(0.0)`` for up to that long (never past ``timeout``)
+    before the blocking receive takes the rest of the time. A blocking receive sleeps in the
+    kernel (``select``) and the wake-up when the frame comes costs 20-40 us on the VMs this
+    was measured on; polling sees the frame as soon as it is queued, at the cost of a CPU
+    kept busy while waiting. It pays off in lockstep, where the peer answers within one
+    tick's work (a few hundred us): each tick hands over twice. Not for a fixed-rate loop,
+    whose waits are timed by its clock, nor for two nodes as threads of one process (the
+    poll holds the GIL that the peer needs to answer).
+    """
+    start = time.monotonic()
+    deadline = None if timeout is None else start + timeout
+    if spin_s > 0.0:
+        spin_end = start + spin_s if deadline is None else min(start + spin_s, deadline)
+        recv = bus.recv
+        while True:
+            msg = recv(0.0)
+            if msg is None:
+                if time.monotonic() >= spin_end:
+                    break
+            elif msg.arbitration_id not in own_ids:
+                return msg
+        if deadline is not None and spin_end >= deadline:
+            return None  # the spin took the whole timeout
     while True:
         remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
         msg = bus.recv(remaining)
