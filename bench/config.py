@@ -101,12 +101,16 @@ class LoopConfig:
     rate_hz: float = 1000.0
     safe_command: float = 0.0
     bus_latency_s: float = 50e-6  # frame transit, sender to receiver (predictor timeline)
+    # lockstep: busy-poll the bus this long before a blocking receive (bench.bus.recv_foreign)
+    lockstep_spin_s: float = 0.002
 
     def __post_init__(self) -> None:
         if not 10.0 <= self.rate_hz <= 10000.0:
             raise ValueError("rate_hz must be within 10..10000")
         if not 0.0 <= self.bus_latency_s < self.dt:
             raise ValueError("bus_latency_s must be within 0..dt")
+        if not 0.0 <= self.lockstep_spin_s <= 0.1:
+            raise ValueError("lockstep_spin_s must be within 0..0.1 s")
 
     @property
     def dt(self) -> float:

@@ -194,10 +194,12 @@ class ControllerNode:
         elif name == "SIM_STATUS":
             self.sim_time = s["sim_time"]
 
-    def _recv(self, timeout: float) -> can.Message | None:
-        """recv_foreign; a python-can error is the supervisor's (FAULT), never a crash."""
+    def _recv(self, timeout: float, spin_s: float = 0.0) -> can.Message | None:
+        """recv_foreign (busy-polling up to ``spin_s`` first: lockstep only; a real-time wait
+        is timed by the fixed-rate clock); a python-can error is the supervisor's (FAULT),
+        never a crash."""
         try:
-            return recv_foreign(self.bus, self.own_ids, timeout)
+            return recv_foreign(self.bus, self.own_ids, timeout, spin_s)
         except BUS_ERRORS as exc:
             self.sup.bus_error("receive", exc)
             return None
@@ -514,6 +516,7 @@ class ControllerNode:
         k = 0
         self._next_status = self.clock()
         timeout = self.opts.lockstep_timeout_s
+        spin = self.cfg.loop.lockstep_spin_s  # the simulator answers within its tick's work
         dt = self.dt
         while k < self.n_ticks:
             if got_pos and got_pres:
@@ -539,7 +542,7 @@ class ControllerNode:
                 pending = None
                 self._maybe_status()
                 continue
-            msg = self._recv(timeout)
+            msg = self._recv(timeout, spin)
             if msg is None:  # a bus error (FAULT), or the simulator is gone (SAFE): no clock
                 t = self._k * dt
                 self.sup.apply_pending(self._k, t)

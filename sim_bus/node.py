@@ -108,7 +108,10 @@ class SimNode:
     clock() -> s and sleep(s) drive the real-time ticker, the watchdog, the lockstep re-send
     deadline and the frame rates; spin_s is the ticker's final busy-wait (``bench.rate``). For
     realtime tests inject ``bench.rate.VirtualClock`` with ``spin_s=0`` (a virtual clock does
-    not move while spinning). The lockstep wait itself blocks in ``bus.recv``.
+    not move while spinning). The lockstep wait for the command busy-polls the bus for up to
+    ``lockstep_spin_s`` (``bench.bus.recv_foreign``; 0, the default, never: a controller
+    thread in the same process needs the GIL to answer), then blocks in ``bus.recv``, at most
+    ``POLL_S`` at a time.
     Counters are plain attributes; ``stats()`` returns them all.
     """
 
@@ -126,6 +129,7 @@ class SimNode:
         clock: Callable[[], float] = time.perf_counter,
         sleep: Callable[[float], None] = time.sleep,
         spin_s: float = 200e-6,
+        lockstep_spin_s: float = 0.0,
         plant_model: PlantModel | None = None,
         faults: FaultInjector | None = None,
     ) -> None:
@@ -139,6 +143,8 @@ class SimNode:
             raise ValueError(f"valve_watchdog_s must be > 0, not {valve_watchdog_s}")
         if not resend_s > 0.0:
             raise ValueError(f"resend_s must be > 0, not {resend_s}")
+        if not lockstep_spin_s >= 0.0:
+            raise ValueError(f"lockstep_spin_s must be >= 0, not {lockstep_spin_s}")
         self.bus = bus
         self.plant = plant
         self.codec = codec
@@ -151,6 +157,7 @@ class SimNode:
         self._clock = clock
         self._sleep = sleep
         self._spin_s = spin_s
+        self._lockstep_spin_s = lockstep_spin_s
 
         status = codec.frame("SIM_STATUS")
         sim_time_step = status.message.get_signal_by_name("sim_time").conversion.scale
@@ -525,6 +532,7 @@ class SimNode:
         if self.crashed:
             return False
         clock = self._clock
+        spin = self._lockstep_spin_s
         deadline = clock() + self.resend_s
         while True:
             if (stop is not None and stop()) or self.crashed:
@@ -535,7 +543,7 @@ class SimNode:
                 self._send_tick(fb, resend=True)  # same values, new counters
                 deadline = clock() + self.resend_s
                 continue
-            msg = recv_foreign(self.bus, self._own, min(remaining, POLL_S))
+            msg = recv_foreign(self.bus, self._own, min(remaining, POLL_S), spin)
             self._now = clock()
             if msg is not None and self.handle_frame(msg):
                 self._last_command_at = self._now

@@ -145,7 +145,7 @@ def run(args: argparse.Namespace) -> int:
             try:
                 node = SimNode(bus, plant, codec, mode=args.mode, dt=cfg.loop.dt,
                                sensor_delay_s=args.sensor_delay, valve_watchdog_s=args.watchdog,
-                               faults=faults)
+                               lockstep_spin_s=cfg.loop.lockstep_spin_s, faults=faults)
             except ValueError as exc:  # FaultSpecError too (e.g. an id the DBC defines)
                 raise ConfigError(str(exc)) from exc
             if faults is not None:

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.config import default_toml, load_config
+from bench.config import LoopConfig, default_toml, load_config
 from bench.errors import ConfigError
 from rac_core.model import CylinderModel
 from sim_bus.params import PlantParams
@@ -53,6 +53,9 @@ def test_user_file_merges_over_defaults(tmp_path: Path) -> None:
         ("[controller]\nk = 1.0\n", "controller"),
         ("[plant]\nsupply_pressure = 1.0e4\n", "supply_pressure"),
         ("[loop]\nrate_hz = true\n", "loop.rate_hz"),
+        ("[loop]\nlockstep_spin_s = -0.001\n", "lockstep_spin_s"),
+        ("[loop]\nlockstep_spin_s = 0.2\n", "lockstep_spin_s"),
+        ("[loop]\nlockstep_spin_s = 'on'\n", "loop.lockstep_spin_s"),
         ("[bounds]\nlower_factor = 2.0\n", "bounds"),
         ("[initial]\neta = 0.0\n", "initial"),
         ("[bus]\nbitrate = 1.5\n", "bus.bitrate"),
@@ -61,6 +64,13 @@ def test_user_file_merges_over_defaults(tmp_path: Path) -> None:
 def test_bad_values_name_the_key(tmp_path: Path, text: str, names: str) -> None:
     with pytest.raises(ConfigError, match=names.replace(".", r"\.")):
         load_config(_write(tmp_path, text))
+
+
+def test_lockstep_spin_defaults_and_bounds(tmp_path: Path) -> None:
+    assert load_config().loop.lockstep_spin_s == LoopConfig().lockstep_spin_s == 0.002
+    for value in (0, 0.1):  # both ends are allowed; 0 turns the spin off
+        cfg = load_config(_write(tmp_path, f"[loop]\nlockstep_spin_s = {value}\n"))
+        assert cfg.loop.lockstep_spin_s == value
 
 
 def test_unparsable_and_missing_files(tmp_path: Path) -> None:

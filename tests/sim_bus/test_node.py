@@ -204,6 +204,26 @@ def test_lockstep_steps_only_on_the_fb_counter_of_the_last_pos_fb(channel: str) 
     assert [r.name for r in ctrl.frames()] == ["POS_FB", "PRES_FB"]
 
 
+def test_lockstep_spin_takes_the_answer_and_still_sees_a_stop(channel: str) -> None:
+    """lockstep_spin_s > 0: the wait polls first; the protocol is the same."""
+    node = make_node(channel, "lockstep", resend_s=0.5, lockstep_spin_s=0.002, echo=True)
+    ctrl = Ctrl(channel)
+    c0 = node.codec.next_counter("POS_FB")
+    ctrl.send(3.0, c0)  # queued before the wait: the first polls find it
+    assert node.lockstep_tick()
+    assert (node.ticks, node.commands_ok, node.command) == (1, 1, 3.0)
+    waits = []
+
+    def stop_after_one_wait() -> bool:  # no answer: the wait spins, blocks, then sees this
+        waits.append(None)
+        return len(waits) > 1
+
+    assert not node.lockstep_tick(stop_after_one_wait)
+    assert node.ticks == 1 and node.resends == 0
+    with pytest.raises(ValueError, match="lockstep_spin_s"):
+        make_node(channel, "lockstep", lockstep_spin_s=-1e-3)
+
+
 def drive(node: SimNode, ctrl: Ctrl, commands: list[float], **kw: Any) -> list[Decoded]:
     """Step ``node`` once per command (lockstep: answered in advance); the frames it sent."""
     frames: list[Decoded] = []
