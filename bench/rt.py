@@ -9,6 +9,7 @@ import ctypes
 import ctypes.util
 import gc
 import os
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
@@ -25,6 +26,28 @@ class RtStep:
 def _libc() -> ctypes.CDLL | None:
     name = ctypes.util.find_library("c")
     return ctypes.CDLL(name, use_errno=True) if name else None
+
+
+def set_affinity(cpus: Iterable[int]) -> RtStep:
+    """Pin this process (and the threads it starts from now on) to ``cpus``.
+
+    The kernel keeps those of ``cpus`` that exist and are allowed; none of them is a refusal
+    naming the CPUs this process may use.
+    """
+    want = sorted(set(cpus))
+    try:
+        os.sched_setaffinity(0, want)
+        got = sorted(os.sched_getaffinity(0))
+    except (OSError, ValueError, OverflowError, AttributeError) as exc:
+        why = getattr(exc, "strerror", None) or str(exc)
+        try:
+            allowed = f"; it stays on CPUs {sorted(os.sched_getaffinity(0))}"
+        except (OSError, AttributeError):
+            allowed = ""
+        return RtStep("affinity", False, f"CPUs {want} refused: {why}{allowed}")
+    if got != want:
+        return RtStep("affinity", True, f"CPUs {got}; of {want} asked, the rest are not available")
+    return RtStep("affinity", True, f"CPUs {got}")
 
 
 def setup_realtime(
@@ -45,11 +68,7 @@ def setup_realtime(
             err = ctypes.get_errno() if libc is not None else 0
             steps.append(RtStep("mlockall", False, f"{os.strerror(err)} (raise memlock limit)"))
     if cpus:
-        try:
-            os.sched_setaffinity(0, set(cpus))
-            steps.append(RtStep("affinity", True, f"CPUs {sorted(cpus)}"))
-        except OSError as exc:
-            steps.append(RtStep("affinity", False, str(exc)))
+        steps.append(set_affinity(cpus))
     if libc is not None and libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0) == 0:
         steps.append(RtStep("timer slack", True, "1 ns"))
     else:

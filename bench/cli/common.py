@@ -54,6 +54,23 @@ def load_run_config(args: argparse.Namespace):
     return with_waypoints(cfg, args.waypoints) if args.waypoints else cfg
 
 
+def add_cpu_arg(p: argparse.ArgumentParser, what: str = "") -> None:
+    """--cpu N, repeatable: the CPUs to pin the process to (``bench.rt.set_affinity``)."""
+    p.add_argument("--cpu", type=cpu_number, action="append", default=[], metavar="N",
+                   help="pin the process to CPU N (repeat for several)" + what)
+
+
+def cpu_number(text: str) -> int:
+    """argparse type of --cpu: a CPU number (whether this machine has it is checked later)."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if not 0 <= n < 1 << 20:
+        raise argparse.ArgumentTypeError(f"expected a CPU number (0, 1, ...), not {text!r}")
+    return n
+
+
 def add_bus_args(p: argparse.ArgumentParser) -> None:
     """--interface and --channel override the config's [bus] section."""
     p.add_argument("--interface", help="python-can interface: socketcan, virtual, udp_multicast")

@@ -21,13 +21,13 @@ import sys
 from pathlib import Path
 
 from bench.bus import open_bus
-from bench.cli.common import add_bus_args, add_config_arg, bus_settings
+from bench.cli.common import add_bus_args, add_config_arg, add_cpu_arg, bus_settings
 from bench.config import GAIN_SETS, BenchConfig, load_config
 from bench.control_step import CONTROLLERS
 from bench.errors import BenchError
 from bench.loop import MODES, ControllerNode, LoopOptions, print_status
 from bench.report import report
-from bench.rt import NoGc, describe, setup_realtime
+from bench.rt import NoGc, describe, set_affinity, setup_realtime
 from bench.trace import CanTrace
 from dbc.codec import ControllerState, FaultCode
 from rac_core.trajectory import TRAJECTORIES
@@ -49,9 +49,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    "`rac ctl arm` (default: [supervisor] auto_arm of the config)")
     p.add_argument("--log", metavar="DIR", default="runs/run", help="log directory")
     p.add_argument("--trace", metavar="FILE", help="raw CAN trace (.log candump, .asc, .blf)")
-    p.add_argument("--no-rt", action="store_true", help="skip SCHED_FIFO/mlockall set-up")
+    p.add_argument("--no-rt", action="store_true",
+                   help="skip SCHED_FIFO/mlockall set-up (--cpu still pins)")
     p.add_argument("--rt-priority", type=int, default=80)
-    p.add_argument("--cpu", type=int, action="append", default=[], help="pin to CPU (repeat)")
+    add_cpu_arg(p, "; in lockstep and with --no-rt too, affinity only")
     p.add_argument("--no-report", action="store_true", help="skip figures and summary")
     p.set_defaults(func=run)
 
@@ -104,6 +105,10 @@ def run(args: argparse.Namespace) -> int:
                        gain_set=gains, trajectory=args.trajectory)
     if args.mode == "realtime" and not args.no_rt:
         print("real-time set-up: " + describe(setup_realtime(args.rt_priority, tuple(args.cpu))),
+              file=sys.stderr)
+    elif args.cpu:  # lockstep (or --no-rt): the CPUs only, no SCHED_FIFO, no mlockall
+        why = "lockstep" if args.mode == "lockstep" else "--no-rt"
+        print(f"real-time set-up ({why}: CPU affinity only): " + describe([set_affinity(args.cpu)]),
               file=sys.stderr)
     bus = open_bus(bus_settings(cfg, args))
     trace = CanTrace(args.trace) if args.trace else None

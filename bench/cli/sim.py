@@ -12,9 +12,10 @@ from collections.abc import Iterator
 from typing import Any, TextIO
 
 from bench.bus import open_bus, resolve
-from bench.cli.common import add_config_arg, bus_mapping
+from bench.cli.common import add_config_arg, add_cpu_arg, bus_mapping
 from bench.config import PLANT_KINDS, load_config
 from bench.errors import ConfigError
+from bench.rt import describe, set_affinity
 from dbc.codec import Codec
 from sim_bus.faults import FAULT_NAMES, FaultInjector, FaultSpec, FaultSpecError, parse_fault
 from sim_bus.node import MODES, SimNode
@@ -62,6 +63,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help=f"inject a fault (repeatable; docs/faults.md): {', '.join(FAULT_NAMES)}; "
                    "every fault takes at=S and duration=S, e.g. drop:p=0.05 or "
                    "freeze:sensor=position,at=2.0")
+    add_cpu_arg(p)
     p.set_defaults(func=run)
 
 
@@ -127,6 +129,8 @@ def status_printer(node: SimNode, stream: TextIO) -> Iterator[None]:
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
+    if args.cpu:
+        print("rac sim: " + describe([set_affinity(args.cpu)]), file=sys.stderr, flush=True)
     plant = make_plant(args.plant, cfg.plant, seed=args.seed)
     codec = Codec.load(secoc_key=cfg.secoc.key_bytes)
     stop = threading.Event()
