@@ -5,10 +5,13 @@
     .venv/bin/python benchmarks/bench_loop.py lateness [--seconds 60]   # rac run + rac sim
     .venv/bin/python benchmarks/bench_loop.py lockstep [--seconds 10]   # over udp_multicast,
                                                   # and the transport's floor (python-can alone)
+        [--no-pin] [--spin S]   # lockstep: unpinned; [loop] lockstep_spin_s (default: config)
 
 `lateness` and `lockstep` run `rac sim` and `rac run` as separate processes over
 udp_multicast inside a private network namespace (``unshare -rn``), and `lateness` also
 in one process over `virtual` (what `rac demo` does). Percentiles come from the run's log.
+`lockstep` pins the simulator to CPU 1 and the controller to CPU 0 (`--cpu`) when this
+process may use both, and times the floor twice: blocking receives, and spinning ones.
 """
 
 from __future__ import annotations
@@ -16,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shlex
 import subprocess
 import sys
@@ -130,17 +134,45 @@ def _rac(*args: str) -> str:
     return " ".join(shlex.quote(x) for x in (sys.executable, "-m", "bench.cli.main", *args))
 
 
-def _pair(mode: str, seconds: float, out: Path, controller: str = "rac") -> float:
-    """rac sim + rac run over udp_multicast in a namespace; returns wall seconds of rac run."""
+SIM_CPU, CTL_CPU = 1, 0  # pinned runs: the simulator, the controller
+
+
+def can_pin() -> bool:
+    """This process may run on both CPUs the pinned runs use."""
+    try:
+        return {SIM_CPU, CTL_CPU} <= os.sched_getaffinity(0)
+    except AttributeError:  # not Linux
+        return False
+
+
+def _pair(mode: str, seconds: float, out: Path, controller: str = "rac", pin: bool = False,
+          config: Path | None = None) -> float:
+    """rac sim + rac run over udp_multicast in a namespace; returns wall seconds of rac run.
+
+    ``pin``: `rac sim --cpu SIM_CPU`, `rac run --cpu CTL_CPU`; a pin that did not take is an
+    error (their stderr lines say). ``config``: a TOML file both read (``--config``).
+    """
     bus = ["--interface", "udp_multicast"]
-    sim = _rac("sim", *bus, "--mode", mode, "--plant", "control")
+    if config is not None:
+        bus += ["--config", str(config)]
+    sim_pin, run_pin = (["--cpu", str(SIM_CPU)], ["--cpu", str(CTL_CPU)]) if pin else ([], [])
+    sim = _rac("sim", *bus, "--mode", mode, "--plant", "control", *sim_pin)
     run = _rac("run", *bus, "--mode", mode, "--gains", "control", "--controller", controller,
-               "--duration", str(seconds), "--log", str(out), "--no-report")
-    script = f"{sim} 2>/dev/null & S=$!\n{run} >/dev/null 2>&1\nkill -TERM $S; wait $S\n"
+               "--duration", str(seconds), "--log", str(out), "--no-report", *run_pin)
+    out.mkdir(parents=True, exist_ok=True)
+    sim_err, run_err = out / "sim.err", out / "run.err"
+    script = (f"{sim} 2>{shlex.quote(str(sim_err))} & S=$!\n"
+              f"{run} >/dev/null 2>{shlex.quote(str(run_err))}\nkill -TERM $S; wait $S\n")
     t0 = time.perf_counter()
     subprocess.run(["unshare", "-rn", "sh", "-c", NETNS, "sh", "sh", "-c", script],
                    cwd=REPO, check=True, timeout=seconds * 10 + 60)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    if pin:
+        for name, err, cpu in (("rac sim", sim_err, SIM_CPU), ("rac run", run_err, CTL_CPU)):
+            lines = [x for x in err.read_text().splitlines() if "affinity:" in x]
+            if not any(f"affinity: ok (CPUs [{cpu}])" in x for x in lines):
+                raise SystemExit(f"{name} was not pinned to CPU {cpu}: {lines}")
+    return wall
 
 
 def _late_report(label: str, out: Path) -> None:
@@ -167,66 +199,91 @@ def bench_lateness(seconds: float) -> None:
         _late_report(f"virtual, 1 process (rac demo), {seconds:g} s", demo)
 
 
-def bench_lockstep(seconds: float) -> None:
+def bench_lockstep(seconds: float, pin: bool = True, spin_s: float | None = None) -> None:
+    """The lockstep closed loop, pinned when ``pin`` and the machine allows; ``spin_s``
+    overrides ``[loop] lockstep_spin_s``. Then the transport floor, blocking and spinning."""
+    from bench.config import load_config
+
+    pin = pin and can_pin()
     with tempfile.TemporaryDirectory() as d:
-        wall = _pair("lockstep", seconds, Path(d) / "lock")
+        config = None
+        if spin_s is not None:
+            config = Path(d) / "spin.toml"
+            config.write_text(f"[loop]\nlockstep_spin_s = {spin_s!r}\n", encoding="utf-8")
+        spin = load_config(config).loop.lockstep_spin_s
+        how = (f"pinned: rac sim on CPU {SIM_CPU}, rac run on CPU {CTL_CPU}" if pin
+               else "not pinned")
+        print(f"lockstep: {how}; lockstep_spin_s {1e3 * spin:g} ms")
+        wall = _pair("lockstep", seconds, Path(d) / "lock", pin=pin, config=config)
         meta = json.loads((Path(d) / "lock" / "meta.json").read_text())["extra"]
         loop_s = meta["wall_time_s"]
         print(f"lockstep over udp_multicast: {seconds:g} s simulated, loop {loop_s:.2f}"
-              f" s wall ({seconds / loop_s:.1f}x real time); with process start-up "
-              f"{wall:.2f} s ({seconds / wall:.1f}x)")
-    bench_transport_floor()
+              f" s wall ({seconds / loop_s:.1f}x real time, {1e3 * loop_s / seconds:.0f} us"
+              f" per tick); with process start-up {wall:.2f} s ({seconds / wall:.1f}x)")
+    floor_spin = spin if spin > 0.0 else load_config().loop.lockstep_spin_s
+    bench_transport_floor(spin_s=0.0, pin=pin)
+    bench_transport_floor(spin_s=floor_spin, pin=pin)
 
 
 PING_ID, PONG_ID = 0x021, 0x010  # a feedback frame's ID and the valve command's
 
 
-def _ping_pong(role: str, ticks: int, frames_out: int) -> None:
-    """One side of the transport floor: python-can alone, no codec, no plant, no law."""
-    from bench.bus import open_bus
+def _ping_pong(role: str, ticks: int, frames_out: int, spin_s: float = 0.0,
+               pin: bool = False) -> None:
+    """One side of the transport floor: python-can alone, no codec, no plant, no law.
 
+    Receives go through ``recv_foreign`` as the nodes' do (own echoes skipped), spinning up
+    to ``spin_s`` first; ``pin`` puts each side on the CPU its node gets in ``_pair``.
+    """
+    from bench.bus import open_bus, recv_foreign
+    from bench.rt import describe, set_affinity
+
+    if pin:
+        step = set_affinity([SIM_CPU if role == "sim" else CTL_CPU])
+        if not step.ok:
+            raise SystemExit(f"ping-pong {role}: {describe([step])}")
     bus = open_bus({"interface": "udp_multicast"})
     out = [can.Message(arbitration_id=PING_ID + i, is_extended_id=False, data=bytes(8))
            for i in range(frames_out)]
     answer = can.Message(arbitration_id=PONG_ID, is_extended_id=False, data=bytes(8))
     try:
         if role == "sim":  # start when the controller is up, then: frames out, wait, repeat
+            own = frozenset(m.arbitration_id for m in out)
             while (m := bus.recv(10.0)) is not None and m.arbitration_id != PONG_ID:
                 pass
             for _ in range(ticks + 1):
                 for m in out:
                     bus.send(m)
-                while (m := bus.recv(2.0)) is not None and m.arbitration_id != PONG_ID:
-                    pass
-                if m is None:
+                if recv_foreign(bus, own, 2.0, spin_s) is None:
                     return
         else:
+            own = frozenset({PONG_ID})  # its own echo is not a frame in
             time.sleep(0.5)  # the simulator's socket is up
             bus.send(answer)
             t0 = 0.0
             for k in range(ticks):
-                got = 0
-                while got < frames_out:
-                    m = bus.recv(5.0)
-                    if m is None:
+                for _ in range(frames_out):
+                    if recv_foreign(bus, own, 5.0, spin_s) is None:
                         raise SystemExit("ping-pong: the other side went silent")
-                    got += m.arbitration_id != PONG_ID  # its own echo is not a frame in
                 if k == 100:
                     t0 = time.perf_counter()
                 bus.send(answer)
             tick = (time.perf_counter() - t0) / (ticks - 100)
+            how = f"spinning {1e3 * spin_s:g} ms" if spin_s > 0.0 else "blocking"
             print(f"transport floor, udp_multicast, python-can alone ({frames_out} frames out, "
-                  f"1 back, every frame echoed): {1e6 * tick:.1f} us per tick "
-                  f"({1e-3 / tick:.1f}x real time)")
+                  f"1 back, every frame echoed; {how} receives, {'pinned' if pin else 'unpinned'})"
+                  f": {1e6 * tick:.1f} us per tick ({1e-3 / tick:.1f}x real time)")
     finally:
         bus.shutdown()
 
 
-def bench_transport_floor(ticks: int = 5000, frames_out: int = 2) -> None:
+def bench_transport_floor(ticks: int = 5000, frames_out: int = 2, spin_s: float = 0.0,
+                          pin: bool = False) -> None:
     """What the lockstep exchange costs with nothing else: the bound on lockstep speed."""
     me = shlex.quote(str(Path(__file__).resolve()))
     py = shlex.quote(sys.executable)
-    side = f"{py} {me} _pingpong --ticks {ticks} --frames {frames_out}"
+    side = (f"{py} {me} _pingpong --ticks {ticks} --frames {frames_out} --spin {spin_s!r}"
+            + (" --pin-side" if pin else ""))
     script = f"{side} --role sim & S=$!\n{side} --role ctl\nwait $S\n"
     subprocess.run(["unshare", "-rn", "sh", "-c", NETNS, "sh", "sh", "-c", script],
                    cwd=REPO, check=True, timeout=120)
@@ -237,12 +294,19 @@ def main() -> None:
     ap.add_argument("what", nargs="?", default="tick",  # `make bench` runs it bare: tick
                     choices=("tick", "roundtrip", "lateness", "lockstep", "all", "_pingpong"))
     ap.add_argument("--seconds", type=float, default=None)
+    ap.add_argument("--no-pin", dest="pin", action="store_false",
+                    help=f"lockstep: do not pin (default: sim on CPU {SIM_CPU}, controller on "
+                    f"CPU {CTL_CPU}, when there are both)")
+    ap.add_argument("--spin", type=float, default=None, metavar="S",
+                    help="lockstep: [loop] lockstep_spin_s for both processes (default: the "
+                    "config's)")
     ap.add_argument("--role", choices=("sim", "ctl"), help=argparse.SUPPRESS)
     ap.add_argument("--ticks", type=int, default=5000, help=argparse.SUPPRESS)
     ap.add_argument("--frames", type=int, default=2, help=argparse.SUPPRESS)
+    ap.add_argument("--pin-side", action="store_true", help=argparse.SUPPRESS)  # _pingpong
     args = ap.parse_args()
     if args.what == "_pingpong":  # one side of bench_transport_floor, in its namespace
-        _ping_pong(args.role, args.ticks, args.frames)
+        _ping_pong(args.role, args.ticks, args.frames, args.spin or 0.0, args.pin_side)
         return
     print(machine())
     if args.what in ("tick", "all"):
@@ -250,7 +314,7 @@ def main() -> None:
     if args.what in ("roundtrip", "all"):
         bench_roundtrip()
     if args.what in ("lockstep", "all"):
-        bench_lockstep(args.seconds or 10.0)
+        bench_lockstep(args.seconds or 10.0, pin=args.pin, spin_s=args.spin)
     if args.what in ("lateness", "all"):
         bench_lateness(args.seconds or 60.0)
 
