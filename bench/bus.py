@@ -178,9 +178,11 @@ def recv_foreign(
     kernel (``select``) and the wake-up when the frame comes costs 20-40 us on the VMs this
     was measured on; polling sees the frame as soon as it is queued, at the cost of a CPU
     kept busy while waiting. It pays off in lockstep, where the peer answers within one
-    tick's work (a few hundred us): each tick hands over twice. Not for a fixed-rate loop,
-    whose waits are timed by its clock, nor for two nodes as threads of one process (the
-    poll holds the GIL that the peer needs to answer).
+    tick's work (100-140 us a side): each tick hands over twice; best with each process on a
+    CPU of its own, since unpinned beside other busy work it is several times slower
+    (docs/benchmarks.md). Not for a fixed-rate loop, whose waits are timed by its clock, nor
+    for two nodes as threads of one process (the spinning one competes for the GIL that the
+    other needs to answer).
     """
     start = time.monotonic()
     deadline = None if timeout is None else start + timeout

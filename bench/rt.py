@@ -31,8 +31,9 @@ def _libc() -> ctypes.CDLL | None:
 def set_affinity(cpus: Iterable[int]) -> RtStep:
     """Pin this process (and the threads it starts from now on) to ``cpus``.
 
-    The kernel keeps those of ``cpus`` that exist and are allowed; none of them is a refusal
-    naming the CPUs this process may use.
+    The kernel keeps those of ``cpus`` that exist and are allowed (the detail says when some
+    were dropped); with none of them it refuses, and the detail says why and which CPUs the
+    process stays on. Never raises.
     """
     want = sorted(set(cpus))
     try:
