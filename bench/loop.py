@@ -26,7 +26,7 @@ from pathlib import Path
 
 import can
 
-from bench.bus import BUS_ERRORS, drain, recv_foreign
+from bench.bus import BUS_ERRORS, AdaptiveSpin, drain, lockstep_spin, recv_foreign
 from bench.config import BenchConfig
 from bench.control_step import ControlStep
 from bench.errors import BenchError, BusError
@@ -122,6 +122,9 @@ class ControllerNode:
         self.n_ticks = round(opts.duration_s / self.dt)
         self.writer = LogWriter(log_dir, BUS_LOG_COLUMNS, self.n_ticks + 1)
         self.result = LoopResult()
+        # lockstep: the simulator answers within its tick's work; spin for it while that
+        # pays, when pinned to a CPU
+        self.lockstep_spin = lockstep_spin(cfg.loop.lockstep_spin_s)
         self.sup = Supervisor(cfg.supervisor, cfg.loop.safe_command)
         self.event = event  # one line per supervisor transition or warning
         self._n_trans = self._n_warn = 0  # transitions and warnings handed to event
@@ -194,7 +197,7 @@ class ControllerNode:
         elif name == "SIM_STATUS":
             self.sim_time = s["sim_time"]
 
-    def _recv(self, timeout: float, spin_s: float = 0.0) -> can.Message | None:
+    def _recv(self, timeout: float, spin_s: float | AdaptiveSpin = 0.0) -> can.Message | None:
         """recv_foreign (busy-polling up to ``spin_s`` first: lockstep only; a real-time wait
         is timed by the fixed-rate clock); a python-can error is the supervisor's (FAULT),
         never a crash."""
@@ -516,7 +519,7 @@ class ControllerNode:
         k = 0
         self._next_status = self.clock()
         timeout = self.opts.lockstep_timeout_s
-        spin = self.cfg.loop.lockstep_spin_s  # the simulator answers within its tick's work
+        spin = self.lockstep_spin
         dt = self.dt
         while k < self.n_ticks:
             if got_pos and got_pres:

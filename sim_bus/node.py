@@ -61,7 +61,7 @@ from typing import Literal
 
 import can
 
-from bench.bus import drain, recv_foreign
+from bench.bus import drain, lockstep_spin, recv_foreign
 from bench.rate import FixedRate
 from dbc.codec import Codec, Decoded, PlantModel, SensorStatus, SimMode, Status, ValveMode
 from sim_bus.faults import FaultInjector
@@ -109,9 +109,10 @@ class SimNode:
     deadline and the frame rates; spin_s is the ticker's final busy-wait (``bench.rate``). For
     realtime tests inject ``bench.rate.VirtualClock`` with ``spin_s=0`` (a virtual clock does
     not move while spinning). The lockstep wait for the command busy-polls the bus for up to
-    ``lockstep_spin_s`` (``bench.bus.recv_foreign``; 0, the default, never: a controller
-    thread in the same process needs the GIL to answer), then blocks in ``bus.recv``, at most
-    ``POLL_S`` at a time.
+    ``lockstep_spin_s`` while that pays, and only in a process pinned to a CPU
+    (``bench.bus.lockstep_spin``; 0, the default, never: a controller thread in the same
+    process needs the GIL to answer), then blocks in ``bus.recv``, at most ``POLL_S`` at a
+    time.
     Counters are plain attributes; ``stats()`` returns them all.
     """
 
@@ -157,7 +158,7 @@ class SimNode:
         self._clock = clock
         self._sleep = sleep
         self._spin_s = spin_s
-        self._lockstep_spin_s = lockstep_spin_s
+        self.lockstep_spin = lockstep_spin(lockstep_spin_s)  # pinned only; counts hits, misses
 
         status = codec.frame("SIM_STATUS")
         sim_time_step = status.message.get_signal_by_name("sim_time").conversion.scale
@@ -274,6 +275,7 @@ class SimNode:
             "tx_frames": self.tx_frames, "rx_frames": self.rx_frames, "tx_errors": self.tx_errors,
             "tx_rate_hz": tx, "rx_rate_hz": rx, "command_age_ticks": self.command_age_ticks,
             "max_command_age_ticks": self.max_command_age_ticks,
+            "spin_hits": self.lockstep_spin.hits, "spin_misses": self.lockstep_spin.misses,
         }
         for status, n in sorted(self.commands_rejected.items()):
             out[f"rejected_{status.name}"] = n
@@ -532,7 +534,7 @@ class SimNode:
         if self.crashed:
             return False
         clock = self._clock
-        spin = self._lockstep_spin_s
+        spin = self.lockstep_spin
         deadline = clock() + self.resend_s
         while True:
             if (stop is not None and stop()) or self.crashed:

@@ -171,7 +171,8 @@ def run(args: argparse.Namespace) -> int:
     print(f"rac sim: ticks {s['ticks']}, commands ok {s['commands_ok']}, rejected "
           f"{s['commands_rejected']}, stale {s['commands_stale']}, ignored "
           f"{s['frames_ignored']}, watchdog trips {s['watchdog_trips']}, overruns "
-          f"{s['overruns']}, resends {s['resends']}, tx errors {s['tx_errors']}",
+          f"{s['overruns']}, resends {s['resends']}, tx errors {s['tx_errors']}, lockstep spins "
+          f"caught {s['spin_hits']} missed {s['spin_misses']}",
           file=sys.stderr)
     if node.faults is not None:
         counts = ", ".join(f"{k} {v}" for k, v in node.faults.stats().items())

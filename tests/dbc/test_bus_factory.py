@@ -13,9 +13,11 @@ from bench import bus as busmod
 from bench.bus import (
     DEFAULT_UDP_GROUP,
     DEFAULT_VIRTUAL_CHANNEL,
+    AdaptiveSpin,
     BusConfigError,
     BusOpenError,
     drain,
+    lockstep_spin,
     open_bus,
     recv_foreign,
     resolve,
@@ -218,3 +220,45 @@ def test_spin_on_a_real_bus_takes_a_frame_queued_before_and_skips_own_echoes() -
         assert msg is not None and msg.arbitration_id == 0x21
         a.send(_frame(0x10))
         assert recv_foreign(a, frozenset({0x10}), 0.02, spin_s=0.005) is None
+
+
+def test_adaptive_spin_backs_off_while_spins_miss_and_comes_back_when_they_catch() -> None:
+    spin = AdaptiveSpin(2e-3)
+    assert spin.budget() == 2e-3
+    skipped = []
+    for _ in range(12):  # every spin runs out: skip 1, 2, 4, ... receives, at most 1024
+        spin.record(False)
+        n = 0
+        while spin.budget() == 0.0:
+            n += 1
+        skipped.append(n)
+    assert skipped == [1, 2, 4, 8, 16, 32, 64, 128, 256, 512, 1024, 1024]
+    assert spin.misses == 12 and spin.hits == 0
+    for _ in range(11):  # the probes catch their frames: the back-off halves each time
+        spin.record(True)
+    assert spin.backoff == 0 and spin.hits == 11
+    assert [spin.budget() for _ in range(3)] == [2e-3] * 3  # spinning on every receive
+    spin.record(False)  # one slow answer (a GC pause, a slow tick): one receive skipped
+    assert [spin.budget() for _ in range(2)] == [0.0, 2e-3]
+    with pytest.raises(ValueError, match="spin_s"):
+        AdaptiveSpin(-1.0)
+
+
+def test_recv_foreign_tells_the_adaptive_spin_what_its_spin_did(fake_time: _FakeTime) -> None:
+    spin = AdaptiveSpin(1e-3)
+    bus = _ScriptedBus(fake_time, [None, _frame(0x21)], step=100e-6)
+    assert recv_foreign(bus, frozenset(), 1.0, spin) is not None  # type: ignore[arg-type]
+    assert (spin.hits, spin.misses) == (1, 0)
+    bus = _ScriptedBus(fake_time, [None] * 10 + [_frame(0x21)], step=100e-6)  # 1 ms of polls
+    msg = recv_foreign(bus, frozenset(), 1.0, spin)  # type: ignore[arg-type]
+    assert msg is not None and (spin.hits, spin.misses) == (1, 1)  # caught by the block
+    bus = _ScriptedBus(fake_time, [_frame(0x21)], step=100e-6)
+    assert recv_foreign(bus, frozenset(), 1.0, spin) is not None  # type: ignore[arg-type]
+    assert bus.timeouts == [pytest.approx(1.0)]  # backed off: no polling, straight to the block
+
+
+@pytest.mark.parametrize(("cpus", "spin"), [({0}, 2e-3), (set(range(64)), 0.0)])
+def test_a_lockstep_node_spins_only_when_pinned(monkeypatch, cpus, spin) -> None:
+    monkeypatch.setattr(busmod.os, "sched_getaffinity", lambda pid: cpus)
+    monkeypatch.setattr(busmod.os, "cpu_count", lambda: 64)
+    assert lockstep_spin(2e-3).spin_s == spin

@@ -204,14 +204,17 @@ def test_lockstep_steps_only_on_the_fb_counter_of_the_last_pos_fb(channel: str) 
     assert [r.name for r in ctrl.frames()] == ["POS_FB", "PRES_FB"]
 
 
-def test_lockstep_spin_takes_the_answer_and_still_sees_a_stop(channel: str) -> None:
-    """lockstep_spin_s > 0: the wait polls first; the protocol is the same."""
+def test_lockstep_spin_takes_the_answer_and_still_sees_a_stop(channel: str, monkeypatch) -> None:
+    """lockstep_spin_s > 0 in a pinned process: the wait polls first; the same protocol."""
+    monkeypatch.setattr(os, "sched_getaffinity", lambda pid: {0})  # pinned to CPU 0
     node = make_node(channel, "lockstep", resend_s=0.5, lockstep_spin_s=0.002, echo=True)
+    assert node.lockstep_spin.spin_s == 0.002
     ctrl = Ctrl(channel)
     c0 = node.codec.next_counter("POS_FB")
     ctrl.send(3.0, c0)  # queued before the wait: the first polls find it
     assert node.lockstep_tick()
     assert (node.ticks, node.commands_ok, node.command) == (1, 1, 3.0)
+    assert node.lockstep_spin.hits >= 1
     waits = []
 
     def stop_after_one_wait() -> bool:  # no answer: the wait spins, blocks, then sees this
