@@ -54,6 +54,7 @@ class NativeState:
     active: bool
     reason: str
     build_dir: Path
+    warn: bool = False  # a build is there but cannot be used: say so (stale, other Python)
 
 
 def source_path(module: str, root: Path = ROOT) -> Path:
@@ -79,19 +80,19 @@ def check(build_dir: Path = BUILD_DIR, root: Path = ROOT,
         built = manifest["modules"]
         tag = manifest["cache_tag"]
     except (OSError, ValueError, KeyError, TypeError) as exc:
-        return NativeState(False, f"pure Python (unreadable {path}: {exc})", build_dir)
+        return NativeState(False, f"pure Python (unreadable {path}: {exc})", build_dir, True)
     if tag != sys.implementation.cache_tag:
         return NativeState(False, f"pure Python (native build is for {tag}, this is "
-                           f"{sys.implementation.cache_tag}: `make native`)", build_dir)
+                           f"{sys.implementation.cache_tag}: `make native`)", build_dir, True)
     if sorted(built) != sorted(modules):
         return NativeState(False, "pure Python (native build of another module list: "
-                           "`make native`)", build_dir)
+                           "`make native`)", build_dir, True)
     now = source_hashes(modules, root)
     stale = [m for m in modules if built[m] != now[m]]
     if stale:
         names = ", ".join(str(source_path(m, root).relative_to(root)) for m in stale)
         return NativeState(False, f"pure Python (native build is stale: {names} changed since "
-                           "`make native`)", build_dir)
+                           "`make native`)", build_dir, True)
     return NativeState(True, f"native (mypyc, {len(modules)} modules)", build_dir)
 
 
@@ -106,7 +107,7 @@ def state() -> NativeState:
         if not _state.active:
             if os.environ.get(ENV) == "1":
                 raise ImportError(f"{ENV}=1 but {_state.reason}")
-            if "stale" in _state.reason or "another" in _state.reason or "is for" in _state.reason:
+            if _state.warn:
                 warnings.warn(_state.reason, RuntimeWarning, stacklevel=3)
         else:
             _load_group(_state.build_dir)

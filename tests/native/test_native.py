@@ -40,19 +40,20 @@ def test_an_edited_source_makes_the_build_stale_and_names_the_file(tmp_path) -> 
     build = _tree(tmp_path)
     (tmp_path / "pkg" / "other.py").write_text("NAME = 'edited'\n")
     s = check(build, tmp_path, MODULES, env="")
-    assert not s.active and "stale" in s.reason and "pkg/other.py" in s.reason
+    assert not s.active and s.warn and "stale" in s.reason and "pkg/other.py" in s.reason
     assert "pkg/fast.py" not in s.reason
 
 
-@pytest.mark.parametrize(("make", "env", "says"), [
-    (lambda p: _tree(p), "0", "RAC_NATIVE=0"),
-    (lambda p: p / "nothing-built", "", "no native build"),
-    (lambda p: _tree(p, tag="cpython-299"), "", "is for cpython-299"),
-    (lambda p: _tree(p, modules=MODULES[:1]), "", "another module list"),
+@pytest.mark.parametrize(("make", "env", "says", "warn"), [
+    (lambda p: _tree(p), "0", "RAC_NATIVE=0", False),
+    (lambda p: p / "nothing-built", "", "no native build", False),
+    (lambda p: _tree(p, tag="cpython-299"), "", "is for cpython-299", True),
+    (lambda p: _tree(p, modules=MODULES[:1]), "", "another module list", True),
 ])
-def test_pure_python_otherwise_and_why(tmp_path, make, env, says) -> None:
+def test_pure_python_otherwise_and_why(tmp_path, make, env, says, warn) -> None:
     s = check(make(tmp_path), tmp_path, MODULES, env=env)
     assert not s.active and s.reason.startswith("pure Python") and says in s.reason
+    assert s.warn is warn  # a build that is there but unusable is said aloud
 
 
 def test_an_unreadable_manifest_is_pure_python(tmp_path) -> None:
