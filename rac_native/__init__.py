@@ -1,12 +1,12 @@
 """The optional native build: the 1 kHz path's pure-Python modules compiled with mypyc.
 
-Same source, same numbers (``tests/test_native.py`` holds closed-loop runs bit-identical
-across the two builds), several times less interpreter time per call. ``make native`` builds
-it into ``build/native/`` with a manifest of the sources' hashes. Each package's
-``__init__`` calls :func:`activate`, which puts the compiled modules ahead of the sources on
-the package's ``__path__`` only when every one of them was built from the sources as they
-are now, for this interpreter: an edited module is never silently replaced by a stale build
-(pure Python then runs, with a warning saying why).
+Same source, same numbers (``tests/native/test_native.py`` holds a closed-loop run
+bit-identical across the two builds), several times less interpreter time per call.
+``make native`` builds it into ``build/native/`` with a manifest of the sources' hashes.
+Each package's ``__init__`` calls :func:`activate`, which puts the compiled modules ahead of
+the sources on the package's ``__path__`` only when every one of them was built from the
+sources as they are now, for this interpreter: an edited module is never silently replaced
+by a stale build (pure Python then runs, with a warning saying why).
 
 ``RAC_NATIVE=0``: pure Python. ``RAC_NATIVE=1``: the native build or ImportError (CI, the
 benchmarks' native runs). Unset: native when it is there and fresh.
@@ -87,7 +87,11 @@ def check(build_dir: Path = BUILD_DIR, root: Path = ROOT,
     if sorted(built) != sorted(modules):
         return NativeState(False, "pure Python (native build of another module list: "
                            "`make native`)", build_dir, True)
-    now = source_hashes(modules, root)
+    try:
+        now = source_hashes(modules, root)
+    except OSError as exc:  # a compiled module's source is gone
+        return NativeState(False, f"pure Python (native build of missing sources: {exc})",
+                           build_dir, True)
     stale = [m for m in modules if built[m] != now[m]]
     if stale:
         names = ", ".join(str(source_path(m, root).relative_to(root)) for m in stale)
@@ -103,14 +107,19 @@ def state() -> NativeState:
     """This process's decision, made once (at the first package import)."""
     global _state
     if _state is None:
-        _state = check()
-        if not _state.active:
+        s = check()
+        if s.active:
+            try:
+                _load_group(s.build_dir)
+            except ImportError as exc:  # a broken build: the sources still run
+                s = NativeState(False, f"pure Python (native build does not load: {exc})",
+                                s.build_dir, True)
+        if not s.active:
             if os.environ.get(ENV) == "1":
-                raise ImportError(f"{ENV}=1 but {_state.reason}")
-            if _state.warn:
-                warnings.warn(_state.reason, RuntimeWarning, stacklevel=3)
-        else:
-            _load_group(_state.build_dir)
+                raise ImportError(f"{ENV}=1 but {s.reason}")
+            if s.warn:
+                warnings.warn(s.reason, RuntimeWarning, stacklevel=3)
+        _state = s
     return _state
 
 

@@ -56,6 +56,23 @@ def test_pure_python_otherwise_and_why(tmp_path, make, env, says, warn) -> None:
     assert s.warn is warn  # a build that is there but unusable is said aloud
 
 
+def test_a_build_whose_source_is_gone_is_pure_python(tmp_path) -> None:
+    build = _tree(tmp_path)
+    (tmp_path / "pkg" / "fast.py").unlink()
+    s = check(build, tmp_path, MODULES, env="")
+    assert not s.active and s.warn and "missing sources" in s.reason
+
+
+def test_a_build_that_does_not_load_is_pure_python(monkeypatch, tmp_path) -> None:
+    fresh = check(_tree(tmp_path), tmp_path, MODULES, env="")  # no shared library in it
+    monkeypatch.setattr(rac_native, "check", lambda: fresh)
+    monkeypatch.setattr(rac_native, "_state", None)
+    monkeypatch.delenv("RAC_NATIVE", raising=False)
+    with pytest.warns(RuntimeWarning, match="does not load"):
+        assert not rac_native.state().active
+    assert rac_native.activate("pkg", ["src/pkg"]) == ["src/pkg"]
+
+
 def test_an_unreadable_manifest_is_pure_python(tmp_path) -> None:
     build = _tree(tmp_path)
     (build / MANIFEST).write_text("{not json")
