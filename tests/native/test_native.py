@@ -64,8 +64,13 @@ def test_a_build_whose_source_is_gone_is_pure_python(tmp_path) -> None:
 
 
 def test_a_build_that_does_not_load_is_pure_python(monkeypatch, tmp_path) -> None:
-    fresh = check(_tree(tmp_path), tmp_path, MODULES, env="")  # no shared library in it
+    fresh = check(_tree(tmp_path), tmp_path, MODULES, env="")
+
+    def broken(build_dir: Path) -> None:
+        raise ImportError("undefined symbol: CPyStatic_x")  # as a broken .so would
+
     monkeypatch.setattr(rac_native, "check", lambda: fresh)
+    monkeypatch.setattr(rac_native, "_load_group", broken)
     monkeypatch.setattr(rac_native, "_state", None)
     monkeypatch.delenv("RAC_NATIVE", raising=False)
     with pytest.warns(RuntimeWarning, match="does not load"):
