@@ -225,13 +225,13 @@ def lockstep_spin(spin_s: float) -> AdaptiveSpin:
 
 def recv_foreign(
     bus: can.BusABC, own_ids: Collection[int], timeout: float | None,
-    spin_s: float | AdaptiveSpin = 0.0,
+    spin: AdaptiveSpin | None = None,
 ) -> can.Message | None:
     """Next frame not sent by this node, or None after ``timeout`` [s] (0: only if queued).
 
-    ``spin_s`` > 0 busy-polls ``bus.recv(0.0)`` for up to that long (never past ``timeout``)
-    before the blocking receive takes the rest of the time; an ``AdaptiveSpin`` says how long
-    each time and is told whether the spin caught its frame. A blocking receive sleeps in the
+    With ``spin``, first busy-polls ``bus.recv(0.0)`` for as long as ``spin.budget()`` says
+    (never past ``timeout``), then the blocking receive takes the rest of the time; ``spin``
+    is told whether the poll caught the frame. A blocking receive sleeps in the
     kernel (``select``) and the wake-up when the frame comes costs 20-40 us on the VMs this
     was measured on; polling sees the frame as soon as it is queued, at the cost of a CPU
     kept busy while waiting. It pays off in lockstep, where the peer answers within one
@@ -242,9 +242,7 @@ def recv_foreign(
     """
     start = time.monotonic()
     deadline = None if timeout is None else start + timeout
-    policy = spin_s if isinstance(spin_s, AdaptiveSpin) else None
-    budget = policy.budget() if policy is not None else spin_s
-    if budget > 0.0:
+    if spin is not None and (budget := spin.budget()) > 0.0:
         spin_end = start + budget if deadline is None else min(start + budget, deadline)
         recv = bus.recv
         while True:
@@ -253,11 +251,9 @@ def recv_foreign(
                 if time.monotonic() >= spin_end:
                     break
             elif msg.arbitration_id not in own_ids:
-                if policy is not None:
-                    policy.record(True)
+                spin.record(True)
                 return msg
-        if policy is not None:
-            policy.record(False)
+        spin.record(False)
         if deadline is not None and spin_end >= deadline:
             return None  # the spin took the whole timeout
     while True:

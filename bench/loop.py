@@ -197,12 +197,12 @@ class ControllerNode:
         elif name == "SIM_STATUS":
             self.sim_time = s["sim_time"]
 
-    def _recv(self, timeout: float, spin_s: float | AdaptiveSpin = 0.0) -> can.Message | None:
-        """recv_foreign (busy-polling up to ``spin_s`` first: lockstep only; a real-time wait
-        is timed by the fixed-rate clock); a python-can error is the supervisor's (FAULT),
-        never a crash."""
+    def _recv(self, timeout: float, spin: AdaptiveSpin | None = None) -> can.Message | None:
+        """recv_foreign (busy-polling first with ``spin``: lockstep only; a real-time wait is
+        timed by the fixed-rate clock); a python-can error is the supervisor's (FAULT), never
+        a crash."""
         try:
-            return recv_foreign(self.bus, self.own_ids, timeout, spin_s)
+            return recv_foreign(self.bus, self.own_ids, timeout, spin)
         except BUS_ERRORS as exc:
             self.sup.bus_error("receive", exc)
             return None

@@ -233,9 +233,10 @@ def _ping_pong(role: str, ticks: int, frames_out: int, spin_s: float = 0.0,
     """One side of the transport floor: python-can alone, no codec, no plant, no law.
 
     Receives go through ``recv_foreign`` as the nodes' do (own echoes skipped), spinning up
-    to ``spin_s`` first; ``pin`` puts each side on the CPU its node gets in ``_pair``.
+    to ``spin_s`` first with the nodes' back-off; ``pin`` puts each side on the CPU its node
+    gets in ``_pair``.
     """
-    from bench.bus import open_bus, recv_foreign
+    from bench.bus import AdaptiveSpin, open_bus, recv_foreign
     from bench.rt import describe, set_affinity
 
     if pin:
@@ -243,6 +244,7 @@ def _ping_pong(role: str, ticks: int, frames_out: int, spin_s: float = 0.0,
         if not step.ok:
             raise SystemExit(f"ping-pong {role}: {describe([step])}")
     bus = open_bus({"interface": "udp_multicast"})
+    spin = AdaptiveSpin(spin_s)
     out = [can.Message(arbitration_id=PING_ID + i, is_extended_id=False, data=bytes(8))
            for i in range(frames_out)]
     answer = can.Message(arbitration_id=PONG_ID, is_extended_id=False, data=bytes(8))
@@ -254,7 +256,7 @@ def _ping_pong(role: str, ticks: int, frames_out: int, spin_s: float = 0.0,
             for _ in range(ticks + 1):
                 for m in out:
                     bus.send(m)
-                if recv_foreign(bus, own, 2.0, spin_s) is None:
+                if recv_foreign(bus, own, 2.0, spin) is None:
                     return
         else:
             own = frozenset({PONG_ID})  # its own echo is not a frame in
@@ -263,7 +265,7 @@ def _ping_pong(role: str, ticks: int, frames_out: int, spin_s: float = 0.0,
             t0 = 0.0
             for k in range(ticks):
                 for _ in range(frames_out):
-                    if recv_foreign(bus, own, 5.0, spin_s) is None:
+                    if recv_foreign(bus, own, 5.0, spin) is None:
                         raise SystemExit("ping-pong: the other side went silent")
                 if k == 100:
                     t0 = time.perf_counter()

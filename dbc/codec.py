@@ -572,6 +572,8 @@ def _cantools_decode(message: Message, data: bytes) -> dict[str, Any]:
     out = message.decode(data, decode_choices=False, scaling=True, allow_excess=False)
     assert isinstance(out, dict)  # a plain frame (not a container) decodes to a dict
     return out
+
+
 _new_tuple = tuple.__new__
 
 

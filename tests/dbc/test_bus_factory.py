@@ -176,7 +176,7 @@ def test_spin_returns_a_foreign_frame_that_comes_while_polling(fake_time: _FakeT
     own = frozenset({0x10})
     script = [None, None, _frame(0x10), None, _frame(0x21), _frame(0x22)]
     bus = _ScriptedBus(fake_time, script, step=10e-6)
-    msg = recv_foreign(bus, own, 1.0, spin_s=1e-3)  # type: ignore[arg-type]
+    msg = recv_foreign(bus, own, 1.0, AdaptiveSpin(1e-3))  # type: ignore[arg-type]
     assert msg is not None and msg.arbitration_id == 0x21  # the own echo skipped
     assert bus.timeouts == [0.0] * 5  # polled only: no blocking receive
     assert bus.script == [script[-1]]  # the next frame stays queued
@@ -186,7 +186,7 @@ def test_spin_then_the_blocking_receive_for_the_rest_of_the_timeout(
     fake_time: _FakeTime,
 ) -> None:
     bus = _ScriptedBus(fake_time, [], step=100e-6)
-    assert recv_foreign(bus, frozenset(), 3e-3, spin_s=1e-3) is None  # type: ignore[arg-type]
+    assert recv_foreign(bus, frozenset(), 3e-3, AdaptiveSpin(1e-3)) is None  # type: ignore[arg-type]
     polls = [t for t in bus.timeouts if t == 0.0]
     assert len(polls) == 10 and len(bus.timeouts) == 11  # 1 ms of polls, then one block
     assert bus.timeouts[-1] == pytest.approx(2e-3)  # what the spin left of the 3 ms
@@ -194,17 +194,17 @@ def test_spin_then_the_blocking_receive_for_the_rest_of_the_timeout(
 
 def test_spin_blocks_after_it_when_a_frame_comes_later(fake_time: _FakeTime) -> None:
     bus = _ScriptedBus(fake_time, [None] * 5 + [_frame(0x21)], step=200e-6)
-    msg = recv_foreign(bus, frozenset(), None, spin_s=1e-3)  # type: ignore[arg-type]
+    msg = recv_foreign(bus, frozenset(), None, AdaptiveSpin(1e-3))  # type: ignore[arg-type]
     assert msg is not None and msg.arbitration_id == 0x21
     assert bus.timeouts == [0.0] * 5 + [None]  # no timeout: the block waits as long as it takes
 
 
 def test_spin_is_capped_by_the_timeout(fake_time: _FakeTime) -> None:
     bus = _ScriptedBus(fake_time, [], step=100e-6)
-    assert recv_foreign(bus, frozenset(), 5e-4, spin_s=0.1) is None  # type: ignore[arg-type]
+    assert recv_foreign(bus, frozenset(), 5e-4, AdaptiveSpin(0.1)) is None  # type: ignore[arg-type]
     assert bus.timeouts == [0.0] * 5  # 0.5 ms of polls, nothing left to block for
     bus = _ScriptedBus(fake_time, [], step=100e-6)
-    assert recv_foreign(bus, frozenset(), 0.0, spin_s=0.1) is None  # type: ignore[arg-type]
+    assert recv_foreign(bus, frozenset(), 0.0, AdaptiveSpin(0.1)) is None  # type: ignore[arg-type]
     assert bus.timeouts == [0.0]  # timeout 0: one look, as without the spin
 
 
@@ -216,10 +216,10 @@ def test_spin_on_a_real_bus_takes_a_frame_queued_before_and_skips_own_echoes() -
     ):
         a.send(_frame(0x10))  # echoed back to a: its own
         b.send(_frame(0x21))
-        msg = recv_foreign(a, frozenset({0x10}), 1.0, spin_s=0.01)
+        msg = recv_foreign(a, frozenset({0x10}), 1.0, AdaptiveSpin(0.01))
         assert msg is not None and msg.arbitration_id == 0x21
         a.send(_frame(0x10))
-        assert recv_foreign(a, frozenset({0x10}), 0.02, spin_s=0.005) is None
+        assert recv_foreign(a, frozenset({0x10}), 0.02, AdaptiveSpin(0.005)) is None
 
 
 def test_adaptive_spin_backs_off_while_spins_miss_and_comes_back_when_they_catch() -> None:
