@@ -19,6 +19,7 @@ from typing import Any
 from bench.errors import ConfigError
 from bench.supervisor import SupervisorConfig
 from dbc import secoc
+from rac_core.arc import ArcBounds, ArcGains
 from rac_core.baselines import PidGains
 from rac_core.estimator import EstimatorParams
 from rac_core.model import CylinderModel
@@ -47,6 +48,21 @@ class Estimates:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
+
+
+@dataclass(frozen=True, slots=True)
+class Datasheet:
+    """What the data sheet says beyond [nominal]: the ARC's prior for the terms it models.
+
+    block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the block's pipe per side;
+    valve_hz, valve_damping: the valve's second order; coulomb [N]: dry friction.
+    """
+
+    block_laminar: float = 1.0e9
+    block_turbulent: float = 6.0e13
+    valve_hz: float = 150.0
+    valve_damping: float = 0.7
+    coulomb: float = 30.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -169,11 +185,14 @@ class BenchConfig:
     bounds: Bounds
     rac: dict[str, RacGains]
     pid: dict[str, PidGains]
+    arc: dict[str, ArcGains]
     predictor: dict[str, PredictorConfig]
     estimator: EstimatorParams
     reference: ReferenceConfig
     loop: LoopConfig
     bus: BusConfig
+    datasheet: Datasheet = field(default_factory=Datasheet)
+    arc_bounds: ArcBounds = field(default_factory=ArcBounds)
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     secoc: SecocConfig = field(default_factory=SecocConfig)
     faults: tuple[FaultSpec, ...] = ()  # [[faults]]: what `rac sim` injects (sim_bus/faults.py)
@@ -201,8 +220,12 @@ _SECTIONS: dict[str, type] = {
     "bus": BusConfig,
     "supervisor": SupervisorConfig,
     "secoc": SecocConfig,
+    "datasheet": Datasheet,
+    "arc_bounds": ArcBounds,
 }
-_PER_PLANT: dict[str, type] = {"rac": RacGains, "pid": PidGains, "predictor": PredictorConfig}
+_PER_PLANT: dict[str, type] = {
+    "rac": RacGains, "pid": PidGains, "arc": ArcGains, "predictor": PredictorConfig,
+}
 
 
 def default_toml() -> str:

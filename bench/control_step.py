@@ -13,6 +13,7 @@ from typing import Any
 
 from bench.config import BenchConfig
 from bench.errors import ConfigError
+from rac_core.arc import ArcController, ArcPrior
 from rac_core.baselines import PidController
 from rac_core.estimator import StateEstimator
 from rac_core.model import physical_from_theta, theta_from_physical
@@ -20,7 +21,7 @@ from rac_core.predictor import CommandTimeline, StatePredictor
 from rac_core.rac import RacController, ThetaBounds
 from rac_core.trajectory import StartupBlend, make_trajectory
 
-CONTROLLERS = ("rac", "pid", "nominal")
+CONTROLLERS = ("rac", "pid", "nominal", "arc")
 
 Reference = Callable[[float], tuple[float, float, float, float]]
 
@@ -30,6 +31,11 @@ def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Any:
     m = cfg.cylinder
     if kind == "pid":
         return PidController(cfg.pid_gains(gain_set), m)
+    if kind == "arc":
+        nom, ds = cfg.nominal, cfg.datasheet
+        prior = ArcPrior(nom.eta, nom.beta, nom.b, ds.block_laminar, ds.block_turbulent,
+                         ds.valve_hz, ds.valve_damping, ds.coulomb)
+        return ArcController(m, cfg.arc[gain_set], prior, cfg.arc_bounds, cfg.loop.dt)
     if kind not in CONTROLLERS:
         raise ValueError(f"controller must be one of {CONTROLLERS}, not {kind!r}")
     gains = cfg.rac_gains(gain_set)
@@ -110,7 +116,8 @@ class ControlStep:
         self.estimator.reset(y0)
         ref = build_reference(cfg, trajectory, y0)
         self.reference: Reference = _Shifted(ref, t0) if t0 else ref
-        self.lag_ticks = cfg.predictor[gain_set].valve_lag_ticks
+        # the ARC leads the valve on its feed-forward instead (rac_core/arc.py)
+        self.lag_ticks = 0 if controller == "arc" else cfg.predictor[gain_set].valve_lag_ticks
         self.timeline = CommandTimeline(self.dt, cfg.loop.bus_latency_s if realtime else 0.0)
         self.predictor = StatePredictor(cfg.cylinder, self.dt, cfg.predictor[gain_set].substeps)
         self.realtime = realtime
@@ -172,8 +179,11 @@ class ControlStep:
         # eqs. (11) int(e_y) and (17) theta_hat integrate over time: Euler over the real step
         u = self.controller.update(ref_at, xp, pp, step)
         self.timeline.sent(t_now, u)
-        sigma, th1, th2, th3 = self.controller.telemetry()
-        if th2 > 0.0:  # baselines report nan thetas, and nan > 0 is False
+        tel = self.controller.telemetry()
+        sigma, th1, th2, th3 = tel[:4]
+        if len(tel) > 4:
+            eta_h, beta_h, b_h = tel[4:7]
+        elif th2 > 0.0:  # baselines report nan thetas, and nan > 0 is False
             eta_h, beta_h, b_h = physical_from_theta(th1, th2, th3, self.model)
             self.estimator.set_damping(b_h)
         else:

@@ -1,0 +1,436 @@
+"""The adaptive robust controller (ARC) for the real bench: a velocity-source backstepping law.
+
+The paper's RAC (``rac.py``, eqs. 11-19) cancels the hydraulic stiffness at the jerk level and
+has no block in its flow model (eq. 3): on the full plant it is 23x worse than a PID. This law
+is built on the same design model (eqs. 1-4) with what the bench adds (docs/controller.md,
+"The ARC"):
+
+    M dv/dt  = S*PL - b*v - Fc*sf(v) + d               eq. (1), PL = p1 - p2, sf = tanh(v/v_sf)
+    C dPL/dt = QL - S*v,   C = V1*V2/((V1 + V2)*beta)   eq. (2) with the load flow QL
+
+- Step 1: e = y - y_d, eps = k1*e + ki*int(e), desired velocity ve = v_d - eps.
+- Step 2: demanded load flow Q = S*ve + Q_comp (+ the optional pressure loop k3). With the
+  storage function M*z2^2/2 + C*z3^2/2 the plant's own -S*z2 term cancels step 1's cross term,
+  so the measured velocity is not cancelled: the loop is a velocity source.
+- Q_comp = C*(M*j_d + b*a_d + Fc*sf'(v_d)*a_d)/S from the reference only (friction
+  pre-compression: the chambers are loaded before the velocity reverses).
+- Feed-forward led by the nominal valve (1 + 2*zeta/wv*s + s^2/wv^2) and aimed ``lead_s`` past
+  the sample (the middle of the zero-order hold plus any transport latency).
+- Flow inversion, eq. (3)-(4) with the block in series: each orifice sees its side's drop minus
+  the block's Rl*|Q| + Rt*Q^2 at the demanded flow (floored at half the side drop); u = Q /
+  (eta*alpha*F), F the volume-weighted mean of the two orifice square roots (the weights of
+  eq. 9). Supply and tank pressures measured.
+
+Adaptation (each estimate projected onto its box, ``ArcBounds``):
+
+- eta and the block scale s: indirect, by recursive least squares on the flow equation of each
+  path, Q^2 = (eta*alpha)^2 * x^2 * (dp_side - s*(Rl*|Q| + Rt*Q^2)), linear in
+  ((eta*alpha)^2, (eta*alpha)^2*s), with Q from the filtered velocity and pressure rates
+  (Q1 = S*v + V1/beta*dp1/dt, eq. 2) and the spool x from the nominal valve model; all signals
+  through one low-pass filter. Which of the two a reference excites is the information matrix
+  of this regression (``FlowRegression``).
+- Coulomb friction: the filtered-error gradient. eps is H(s) = (k1*s + ki)/(s^2 + k1*s + ki),
+  an SPR filter, of the velocity error; the regressor of Fc in the velocity error goes through
+  the same H, and Fc_hat -= gamma*eps*H[phi] (normalised by 1 mm/s).
+- The lumped disturbance: the integral term ki*int(e) of ve, a flow offset d = -S*ki*int(e)
+  [m^3/s] held in its bound (conditional integration past it).
+
+Plain floats throughout: this runs at 1 kHz.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+from rac_core.model import CylinderModel
+
+SQRT_FLOOR = 1.0e3  # [Pa] smallest orifice drop the inversion divides by (0.01 bar)
+
+
+@dataclass(frozen=True, slots=True)
+class ArcGains:
+    """Design constants of the ARC (docs/controller.md, "The ARC").
+
+    k1 [1/s], ki [1/s^2]: the velocity-error filter H(s) = (k1 s + ki)/(s^2 + k1 s + ki).
+    k2 [N*s/m], k3 [1/s]: the optional pressure loop z3 = PL - PLd (0: pure velocity source).
+    lead_s [s]: how far past the sample the feed-forward aims: half a tick (the ZOH) plus the
+        transport latency the gains were tuned for.
+    valve_lead: lead the feed-forward by the nominal valve's inverse. block_inversion: the
+        block in series with the orifices in the flow inversion. precompression: Q_comp.
+    sf_velocity [m/s]: width of the friction sign function sf(v) = tanh(v/sf_velocity).
+    gamma_fc [N^2/(m/s)^2/s]: Coulomb adaptation gain (0: fixed at the prior).
+    gamma_lag [s^2/m^2]: valve-lag adaptation gain (0: fixed at the prior
+        2*zeta/wv).
+    rls_time_s [s]: forgetting time constant of the flow regression; rls_filter_hz [Hz] its
+        low-pass; rls_min_opening [V]: spool openings below this are not regressed (the
+        critically centred valve near null); rls_p0: initial covariance (prior weight).
+    u_max [V]: command saturation. adapt: False fixes every estimate at its prior.
+    """
+
+    k1: float = 100.0
+    ki: float = 2.0e4
+    k2: float = 0.0
+    k3: float = 0.0
+    lead_s: float = 0.5e-3
+    valve_lead: bool = True
+    block_inversion: bool = True
+    precompression: bool = True
+    sf_velocity: float = 1.0e-3
+    gamma_fc: float = 1.0e11
+    gamma_lag: float = 1.0
+    rls_time_s: float = 2.0
+    rls_filter_hz: float = 20.0
+    rls_min_opening: float = 0.5
+    rls_p0: float = 1.0
+    u_max: float = 10.0
+    adapt: bool = True
+
+    def __post_init__(self) -> None:
+        for name in ("k1", "ki", "sf_velocity", "rls_time_s", "rls_filter_hz", "u_max",
+                     "rls_p0"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("k2", "k3", "lead_s", "gamma_fc", "gamma_lag", "rls_min_opening"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True, slots=True)
+class ArcPrior:
+    """The data sheet the ARC starts from (every suite case gets the same).
+
+    eta, beta, b: as [nominal]. block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the
+    block's pipe per side. valve_hz, valve_damping: the valve's second order. coulomb [N].
+    """
+
+    eta: float = 2.545e-7
+    beta: float = 1.7e9
+    b: float = 400.0
+    block_laminar: float = 1.0e9
+    block_turbulent: float = 6.0e13
+    valve_hz: float = 150.0
+    valve_damping: float = 0.7
+    coulomb: float = 30.0
+
+    def __post_init__(self) -> None:
+        for name in ("eta", "beta", "valve_hz", "valve_damping"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        for name in ("b", "block_laminar", "block_turbulent", "coulomb"):
+            if not getattr(self, name) >= 0.0:
+                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+
+
+@dataclass(frozen=True, slots=True)
+class ArcBounds:
+    """Projection boxes: eta and the block scale as factors of the prior, Coulomb in N, the
+    lumped flow disturbance in m^3/s (symmetric)."""
+
+    eta: tuple[float, float] = (0.5, 2.0)
+    block: tuple[float, float] = (0.2, 5.0)
+    coulomb: tuple[float, float] = (0.0, 150.0)
+    disturbance: float = 2.0e-5
+    valve_lag: tuple[float, float] = (0.3e-3, 4.0e-3)
+
+    def __post_init__(self) -> None:
+        for name in ("eta", "block"):
+            lo, hi = getattr(self, name)
+            if not 0.0 < lo <= 1.0 <= hi:
+                raise ValueError(f"{name} bounds need 0 < low <= 1 <= high, got {lo, hi}")
+        lo, hi = self.coulomb
+        if not 0.0 <= lo < hi:
+            raise ValueError(f"coulomb bounds need 0 <= low < high, got {lo, hi}")
+        if not self.disturbance > 0.0:
+            raise ValueError("disturbance bound must be > 0")
+        lo, hi = self.valve_lag
+        if not 0.0 <= lo < hi:
+            raise ValueError(f"valve_lag bounds need 0 <= low < high, got {lo, hi}")
+
+
+def zoh_second_order(wn: float, zeta: float, dt: float) -> tuple[float, ...]:
+    """Exact-to-rounding discretisation of x'' = wn^2*(u - x) - 2*zeta*wn*x' with u held over dt.
+
+    Returns (f11, f12, f21, f22, g1, g2): [x, x'](t + dt) = F @ [x, x'](t) + G*u. Built once
+    (at construction) by 64 RK4 steps of each basis response: plain floats, no numpy.
+    """
+    n = 64
+    h = dt / n
+
+    def rhs(x: float, xd: float, u: float) -> tuple[float, float]:
+        return xd, wn * wn * (u - x) - 2.0 * zeta * wn * xd
+
+    def run(x: float, xd: float, u: float) -> tuple[float, float]:
+        for _ in range(n):
+            k1 = rhs(x, xd, u)
+            k2 = rhs(x + 0.5 * h * k1[0], xd + 0.5 * h * k1[1], u)
+            k3 = rhs(x + 0.5 * h * k2[0], xd + 0.5 * h * k2[1], u)
+            k4 = rhs(x + h * k3[0], xd + h * k3[1], u)
+            x += h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            xd += h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+        return x, xd
+
+    f11, f21 = run(1.0, 0.0, 0.0)
+    f12, f22 = run(0.0, 1.0, 0.0)
+    g1, g2 = run(0.0, 0.0, 1.0)
+    return f11, f12, f21, f22, g1, g2
+
+
+class FlowRegression:
+    """The flow equation of one valve path as a linear regression (indirect adaptation).
+
+    Q^2 = a1*x^2*dp - a2*x^2*(Rl*|Q| + Rt*Q^2) with a1 = (eta*alpha)^2, a2 = a1*s (eqs. 3-4
+    with the block in series), normalised so that the prior is theta = (1, 1):
+    target Q^2/Qn^2, regressors a1n*x^2*dp/Qn^2 and -a1n*x^2*(Rl*|Q| + Rt*Q^2)/Qn^2.
+    ``sample`` gives (phi1, phi2, target) for one path; the RLS and the batch identifiability
+    check (``information``) share it.
+    """
+
+    __slots__ = ("a1n", "inv_qn2", "rl", "rt")
+
+    def __init__(self, prior: ArcPrior, alpha: float, q_norm: float = 1.0e-4) -> None:
+        self.a1n = (prior.eta * alpha) ** 2
+        self.inv_qn2 = 1.0 / (q_norm * q_norm)
+        self.rl, self.rt = prior.block_laminar, prior.block_turbulent
+
+    def sample(self, x: float, dp: float, q: float) -> tuple[float, float, float]:
+        """Regressors and target for spool x [V], side drop dp [Pa], path flow q [m^3/s]."""
+        aq = q if q > 0.0 else -q
+        x2 = self.a1n * x * x * self.inv_qn2
+        return x2 * dp, -x2 * (self.rl * aq + self.rt * aq * aq), q * q * self.inv_qn2
+
+
+def information(phis: list[tuple[float, float]]) -> tuple[float, float, float]:
+    """The 2x2 information matrix sum(phi phi^T) of the flow regression: (r11, r12, r22)."""
+    r11 = r12 = r22 = 0.0
+    for p1, p2 in phis:
+        r11 += p1 * p1
+        r12 += p1 * p2
+        r22 += p2 * p2
+    return r11, r12, r22
+
+
+class ArcController:
+    """The ARC (module docstring), one call per sample; implements ``Controller``.
+
+    Discrete-time choices: int(e), the filters and the estimates step over the given dt (one
+    tick, or n + 1 after n skipped ones); ``hold_adaptation`` pauses every estimate (a sample
+    already used, a late tick): adapting on a command that never acted drives them away.
+    """
+
+    def __init__(self, model: CylinderModel, gains: ArcGains, prior: ArcPrior,
+                 bounds: ArcBounds, dt: float = 1.0e-3) -> None:
+        self.model, self.gains, self.prior, self.box = model, gains, prior, bounds
+        self.dt = dt
+        s = model.area
+        self._s = s
+        self._c = model.c
+        self._v0 = model.v0
+        self._m = model.mass
+        self._alpha = model.alpha
+        wv = 2.0 * math.pi * prior.valve_hz
+        self._lag0 = 2.0 * prior.valve_damping / wv if gains.valve_lead else 0.0  # 1/G_v(s)
+        self._tau2 = 1.0 / (wv * wv) if gains.valve_lead else 0.0
+        self._valve = zoh_second_order(wv, prior.valve_damping, dt)  # spool model for the RLS
+        wf = 2.0 * math.pi * gains.rls_filter_hz
+        self._filt = zoh_second_order(wf, 0.8, dt)  # one low-pass for every regressed signal
+        self._reg = FlowRegression(prior, model.alpha)
+        self._lam = math.exp(-dt / gains.rls_time_s)  # RLS forgetting per tick
+        self._rl = prior.block_laminar if gains.block_inversion else 0.0
+        self._rt = prior.block_turbulent if gains.block_inversion else 0.0
+        self._i_max = bounds.disturbance / (s * gains.ki)  # |int(e)| bound from |d| <= box
+        self.reset()
+
+    def reset(self, y0: float = 0.0) -> None:
+        """Clear the integral and the filters; estimates back to the prior."""
+        pr = self.prior
+        self.int_e = 0.0
+        self.eps = 0.0
+        self.eta_h = pr.eta
+        self.block_h = 1.0
+        self.fc_h = pr.coulomb
+        self.lag_h = self._lag0  # the valve's group delay 2*zeta/wv [s], led on the ff
+        self.u = 0.0
+        self._sat = 0
+        self.hold_adaptation = False
+        self._xv = self._xvd = 0.0  # nominal spool model [V, V/s]
+        # low-passed signals (value, rate): y, p1, p2, ps, pt, spool
+        self._f = [[y0, 0.0], [math.nan, 0.0], [math.nan, 0.0], [math.nan, 0.0],
+                   [math.nan, 0.0], [0.0, 0.0]]
+        self._th1 = self._th2 = 1.0  # RLS: a1/a1n, a2/a1n
+        p0 = self.gains.rls_p0
+        self._p11, self._p12, self._p22 = p0, 0.0, p0
+        self._hfc = [0.0, 0.0]  # H[phi] states (value, rate) of the Fc and lag regressors
+        self._hlag = [0.0, 0.0]
+
+    def update(
+        self,
+        ref: tuple[float, float, float, float],
+        x: tuple[float, float, float],
+        p: tuple[float, float, float, float],
+        dt: float,
+    ) -> float:
+        """One control step: the saturated valve command u [V]."""
+        g = self.gains
+        yd, vd, ad, jd = ref
+        y, v, _a = x
+        p1, p2, ps, pt = p
+        s, m = self._s, self._m
+        e = y - yd
+        # conditional integration (anti-windup), and the lumped-disturbance box
+        i_new = self.int_e + e * dt
+        if not ((self._sat < 0 and e > 0.0) or (self._sat > 0 and e < 0.0)):
+            lim = self._i_max
+            self.int_e = lim if i_new > lim else (-lim if i_new < -lim else i_new)
+        eps = g.k1 * e + g.ki * self.int_e
+        # feed-forward flow from the reference, led by the valve and aimed lead_s ahead
+        h = g.lead_s
+        t1, t2 = self.lag_h, self._tau2
+        w_ff = vd + (h + t1) * ad + (0.5 * h * h + t1 * h + t2) * jd
+        vol1 = self._v0 + s * yd
+        vol2 = self._v0 - s * yd
+        c_h = vol1 * vol2 / ((vol1 + vol2) * self.prior.beta)  # C of eq. (2), at the reference
+        q_comp = 0.0
+        phi_fc = 0.0
+        if g.precompression:
+            vs = g.sf_velocity
+            th = math.tanh((vd + (h + t1) * ad) / vs)  # the reversal, aimed like the rest
+            dsf = (1.0 - th * th) / vs * ad  # d/dt sf(v_d)
+            phi_fc = c_h * dsf / s  # [m^3/s per N]
+            q_comp = c_h * (m * jd + self.prior.b * ad) / s + self.fc_h * phi_fc
+        q = s * (w_ff - eps) + q_comp
+        if g.k3 > 0.0:  # pressure loop: z3 = PL - PLd, PLd from step 1 (velocity source + damping)
+            ev = v - vd
+            ve = vd - eps
+            dve = ad - g.k1 * ev - g.ki * e
+            pld = (m * dve + self.prior.b * v + self.fc_h * math.tanh(vd / g.sf_velocity)
+                   - g.k2 * (v - ve)) / s
+            q -= c_h * g.k3 * ((p1 - p2) - pld)
+        u = self._invert(q, y, p1, p2, ps, pt)
+        umax = g.u_max
+        if u > umax:
+            u, self._sat = umax, 1
+        elif u < -umax:
+            u, self._sat = -umax, -1
+        else:
+            self._sat = 0
+        n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), 10)
+        for _ in range(n):
+            self._filter(y, p1, p2, ps, pt)
+        if g.adapt and not self.hold_adaptation:
+            self._adapt_flow()
+            if g.gamma_fc > 0.0:  # velocity error per N of Fc: phi_fc/S
+                fc = self.fc_h - g.gamma_fc * dt * eps * self._spr(self._hfc, phi_fc / s, dt)
+                lo, hi = self.box.coulomb
+                self.fc_h = lo if fc < lo else (hi if fc > hi else fc)
+            if g.gamma_lag > 0.0:  # velocity error per s of over-lead: a_d
+                lag = self.lag_h - g.gamma_lag * dt * eps * self._spr(self._hlag, ad, dt)
+                lo, hi = self.box.valve_lag
+                self.lag_h = lo if lag < lo else (hi if lag > hi else lag)
+        for _ in range(n):  # the spool model moves on with the command just computed
+            f11, f12, f21, f22, g1, g2 = self._valve
+            xv, xvd = self._xv, self._xvd
+            self._xv = f11 * xv + f12 * xvd + g1 * u
+            self._xvd = f21 * xv + f22 * xvd + g2 * u
+        self.eps = eps
+        self.u = u
+        return u
+
+    def _invert(self, q: float, y: float, p1: float, p2: float, ps: float, pt: float) -> float:
+        """u for the load flow q: eqs. (3)-(4) with the block in series (module docstring)."""
+        if q >= 0.0:
+            d1, d2 = ps - p1, p2 - pt
+        else:
+            d1, d2 = p1 - pt, ps - p2
+        aq = q if q >= 0.0 else -q
+        blk = self.block_h * (self._rl + self._rt * aq) * aq
+        d1 = max(d1 - blk, 0.5 * d1, SQRT_FLOOR)
+        d2 = max(d2 - blk, 0.5 * d2, SQRT_FLOOR)
+        c = self._c
+        f = ((c - y) * math.sqrt(d1) + (c + y) * math.sqrt(d2)) / (2.0 * c)  # eq. (9) weights
+        return q / (self.eta_h * self._alpha * f)
+
+    def _filter(self, y: float, p1: float, p2: float, ps: float, pt: float) -> None:
+        """Advance the regression's low-pass on the measurements and the spool model."""
+        f11, f12, f21, f22, g1, g2 = self._filt
+        for st, val in zip(self._f, (y, p1, p2, ps, pt, self._xv), strict=True):
+            if st[0] != st[0]:  # first sample: start settled
+                st[0] = val
+                continue
+            a, b = st
+            st[0] = f11 * a + f12 * b + g1 * val
+            st[1] = f21 * a + f22 * b + g2 * val
+
+    def _adapt_flow(self) -> None:
+        """RLS on both valve paths, then eta_h, block_h projected into their boxes."""
+        (yf, vf), (p1, dp1), (p2, dp2), (ps, _), (pt, _), (xs, _) = self._f
+        g = self.gains
+        if (xs if xs > 0.0 else -xs) < g.rls_min_opening:
+            return
+        s = self._s
+        vol1 = self._v0 + s * yf
+        vol2 = self._v0 - s * yf
+        beta = self.prior.beta
+        q1 = s * vf + vol1 / beta * dp1  # flow into chamber 1, eq. (2)
+        q2 = s * vf - vol2 / beta * dp2  # flow out of chamber 2
+        sides = ((ps - p1, q1), (p2 - pt, q2)) if xs > 0.0 else ((p1 - pt, -q1), (ps - p2, -q2))
+        lam = self._lam
+        th1, th2 = self._th1, self._th2
+        p11, p12, p22 = self._p11, self._p12, self._p22
+        reg = self._reg
+        for dp, qj in sides:
+            if qj <= 0.0 or dp <= 0.0:  # flow against the opening: not this model
+                continue
+            f1, f2, target = reg.sample(xs, dp, qj)
+            k1 = p11 * f1 + p12 * f2
+            k2 = p12 * f1 + p22 * f2
+            den = lam + f1 * k1 + f2 * k2
+            k1 /= den
+            k2 /= den
+            err = target - (th1 * f1 + th2 * f2)
+            th1 += k1 * err
+            th2 += k2 * err
+            p11, p12, p22 = ((p11 - k1 * (p11 * f1 + p12 * f2)) / lam,
+                             (p12 - k1 * (p12 * f1 + p22 * f2)) / lam,
+                             (p22 - k2 * (p12 * f1 + p22 * f2)) / lam)
+        cap = 1.0e3 * g.rls_p0  # covariance wind-up guard under poor excitation
+        if p11 > cap or p22 > cap:
+            p11, p12, p22 = min(p11, cap), 0.0, min(p22, cap)
+        box = self.box
+        lo, hi = box.eta[0] ** 2, box.eta[1] ** 2
+        th1 = lo if th1 < lo else (hi if th1 > hi else th1)
+        blo, bhi = box.block
+        sc = th2 / th1
+        sc = blo if sc < blo else (bhi if sc > bhi else sc)
+        th2 = sc * th1
+        self._th1, self._th2 = th1, th2
+        self._p11, self._p12, self._p22 = p11, p12, p22
+        self.eta_h = self.prior.eta * math.sqrt(th1)
+        self.block_h = sc
+
+    def _spr(self, st: list[float], phi: float, dt: float) -> float:
+        """H[phi] with H(s) = (k1 s + ki)/(s^2 + k1 s + ki), the filter eps sees (semi-implicit
+        Euler over dt): the filtered regressor of the gradient eps*H[phi]."""
+        k1, ki = self.gains.k1, self.gains.ki
+        hp, hpd = st
+        hpd += dt * (ki * (phi - hp) - k1 * hpd)
+        hp += dt * hpd
+        st[0], st[1] = hp, hpd
+        return hp + k1 / ki * hpd
+
+    @property
+    def disturbance(self) -> float:
+        """The lumped flow disturbance the integral carries, d = -S*ki*int(e) [m^3/s]."""
+        return -self._s * self.gains.ki * self.int_e
+
+    def telemetry(self) -> tuple[float, ...]:
+        """TELEMETRY order: eps as sigma; no thetas; eta_h, beta_h, b_h; block, Fc, d."""
+        nan = math.nan
+        return (self.eps, nan, nan, nan, self.eta_h, self.prior.beta, self.prior.b,
+                self.block_h, self.fc_h, self.disturbance)
+
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        """The projection box of each adapted estimate, by TELEMETRY name."""
+        b, pr = self.box, self.prior
+        return {"eta_h": (b.eta[0] * pr.eta, b.eta[1] * pr.eta), "block_h": b.block,
+                "fc_h": b.coulomb, "d_h": (-b.disturbance, b.disturbance)}
