@@ -1,4 +1,4 @@
-"""Cost of one RAC + estimator step, the 1 kHz path's math (not a test).
+"""Cost of one controller + estimator step (rac, pid, arc), the 1 kHz path's math (not a test).
 
     .venv/bin/python benchmarks/bench_controller.py
 
@@ -21,12 +21,13 @@ from rac_core.estimator import StateEstimator
 def main() -> None:
     cfg = load_config()
     log = run_offline(cfg, RunSpec(plant="full", state="estimated", duration=5.0)).log.to_log()
-    rows = list(zip(log["y_d"], log["v_d"], log["a_d"], log["y_true"], log["p1"], log["p2"],
-                    log["ps"], log["pt"], strict=True))
+    # as Python floats, which is what the loop hands the controller (numpy scalars cost 3x)
+    cols = ("y_d", "v_d", "a_d", "y_true", "p1", "p2", "ps", "pt")
+    rows = list(zip(*(log[c].tolist() for c in cols), strict=True))
     dt = cfg.loop.dt
     clock = time.perf_counter_ns
     print(machine())
-    for name in ("rac", "pid"):
+    for name in ("rac", "pid", "arc"):
         best = None
         for _ in range(3):
             ctrl = build_controller(cfg, name, "full")

@@ -64,7 +64,8 @@ class ArcGains:
         2*zeta/wv).
     rls_time_s [s]: forgetting time constant of the flow regression; rls_filter_hz [Hz] its
         low-pass; rls_min_opening [V]: spool openings below this are not regressed (the
-        critically centred valve near null); rls_p0: initial covariance (prior weight).
+        critically centred valve near null); rls_p0: initial covariance (prior weight);
+        rls_every: ticks per update (the regressed signals are low-passed far below 1 kHz).
     u_max [V]: command saturation. adapt: False fixes every estimate at its prior.
     """
 
@@ -83,6 +84,7 @@ class ArcGains:
     rls_filter_hz: float = 20.0
     rls_min_opening: float = 0.5
     rls_p0: float = 1.0
+    rls_every: int = 4
     u_max: float = 10.0
     adapt: bool = True
 
@@ -91,6 +93,8 @@ class ArcGains:
                      "rls_p0"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 1 <= self.rls_every <= 50:
+            raise ValueError(f"rls_every must be within 1..50, got {self.rls_every}")
         for name in ("k2", "k3", "lead_s", "gamma_fc", "gamma_lag", "rls_min_opening"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
@@ -235,7 +239,8 @@ class ArcController:
         wf = 2.0 * math.pi * gains.rls_filter_hz
         self._filt = zoh_second_order(wf, 0.8, dt)  # one low-pass for every regressed signal
         self._reg = FlowRegression(prior, model.alpha)
-        self._lam = math.exp(-dt / gains.rls_time_s)  # RLS forgetting per tick
+        self._every = gains.rls_every
+        self._lam = math.exp(-dt * gains.rls_every / gains.rls_time_s)  # forgetting per update
         self._rl = prior.block_laminar if gains.block_inversion else 0.0
         self._rt = prior.block_turbulent if gains.block_inversion else 0.0
         self._i_max = bounds.disturbance / (s * gains.ki)  # |int(e)| bound from |d| <= box
@@ -254,14 +259,16 @@ class ArcController:
         self._sat = 0
         self.hold_adaptation = False
         self._xv = self._xvd = 0.0  # nominal spool model [V, V/s]
-        # low-passed signals (value, rate): y, p1, p2, ps, pt, spool
-        self._f = [[y0, 0.0], [math.nan, 0.0], [math.nan, 0.0], [math.nan, 0.0],
-                   [math.nan, 0.0], [0.0, 0.0]]
+        # low-passed (value, rate) of y, p1, p2 and the spool model; None until the first sample
+        self._fy = self._fyd = self._f1 = self._f1d = self._f2 = self._f2d = 0.0
+        self._fx = self._fxd = 0.0
+        self._fresh = True
+        self._tick = 0
         self._th1 = self._th2 = 1.0  # RLS: a1/a1n, a2/a1n
         p0 = self.gains.rls_p0
         self._p11, self._p12, self._p22 = p0, 0.0, p0
-        self._hfc = [0.0, 0.0]  # H[phi] states (value, rate) of the Fc and lag regressors
-        self._hlag = [0.0, 0.0]
+        self._hfc = (0.0, 0.0)  # H[phi] states (value, rate) of the Fc and lag regressors
+        self._hlag = (0.0, 0.0)
 
     def update(
         self,
@@ -315,23 +322,37 @@ class ArcController:
         else:
             self._sat = 0
         n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), 10)
-        for _ in range(n):
-            self._filter(y, p1, p2, ps, pt)
+        self._filter(y, p1, p2)
+        for _ in range(n - 1):
+            self._filter(y, p1, p2)
+        self._tick += 1
         if g.adapt and not self.hold_adaptation:
-            self._adapt_flow()
-            if g.gamma_fc > 0.0:  # velocity error per N of Fc: phi_fc/S
-                fc = self.fc_h - g.gamma_fc * dt * eps * self._spr(self._hfc, phi_fc / s, dt)
+            if self._tick % self._every == 0:
+                self._adapt_flow(ps, pt)
+            # gradients eps*H[phi], H(s) = (k1 s + ki)/(s^2 + k1 s + ki) the filter that eps
+            # sees (semi-implicit Euler): Fc's velocity error per N is phi_fc/S, the lag's a_d
+            k1, ki = g.k1, g.ki
+            if g.gamma_fc > 0.0:
+                hp, hpd = self._hfc
+                hpd += dt * (ki * (phi_fc / s - hp) - k1 * hpd)
+                hp += dt * hpd
+                self._hfc = hp, hpd
+                fc = self.fc_h - g.gamma_fc * dt * eps * (hp + k1 / ki * hpd)
                 lo, hi = self.box.coulomb
                 self.fc_h = lo if fc < lo else (hi if fc > hi else fc)
-            if g.gamma_lag > 0.0:  # velocity error per s of over-lead: a_d
-                lag = self.lag_h - g.gamma_lag * dt * eps * self._spr(self._hlag, ad, dt)
+            if g.gamma_lag > 0.0:
+                hp, hpd = self._hlag
+                hpd += dt * (ki * (ad - hp) - k1 * hpd)
+                hp += dt * hpd
+                self._hlag = hp, hpd
+                lag = self.lag_h - g.gamma_lag * dt * eps * (hp + k1 / ki * hpd)
                 lo, hi = self.box.valve_lag
                 self.lag_h = lo if lag < lo else (hi if lag > hi else lag)
-        for _ in range(n):  # the spool model moves on with the command just computed
-            f11, f12, f21, f22, g1, g2 = self._valve
-            xv, xvd = self._xv, self._xvd
-            self._xv = f11 * xv + f12 * xvd + g1 * u
-            self._xvd = f21 * xv + f22 * xvd + g2 * u
+        f11, f12, f21, f22, g1, g2 = self._valve  # the spool model moves on with this u
+        xv, xvd = self._xv, self._xvd
+        for _ in range(n):
+            xv, xvd = f11 * xv + f12 * xvd + g1 * u, f21 * xv + f22 * xvd + g2 * u
+        self._xv, self._xvd = xv, xvd
         self.eps = eps
         self.u = u
         return u
@@ -350,20 +371,29 @@ class ArcController:
         f = ((c - y) * math.sqrt(d1) + (c + y) * math.sqrt(d2)) / (2.0 * c)  # eq. (9) weights
         return q / (self.eta_h * self._alpha * f)
 
-    def _filter(self, y: float, p1: float, p2: float, ps: float, pt: float) -> None:
-        """Advance the regression's low-pass on the measurements and the spool model."""
+    def _filter(self, y: float, p1: float, p2: float) -> None:
+        """Advance the regression's low-pass on y, p1, p2 and the spool model (one tick)."""
+        if self._fresh:  # first sample: start settled
+            self._fy, self._f1, self._f2, self._fx = y, p1, p2, self._xv
+            self._fresh = False
+            return
         f11, f12, f21, f22, g1, g2 = self._filt
-        for st, val in zip(self._f, (y, p1, p2, ps, pt, self._xv), strict=True):
-            if st[0] != st[0]:  # first sample: start settled
-                st[0] = val
-                continue
-            a, b = st
-            st[0] = f11 * a + f12 * b + g1 * val
-            st[1] = f21 * a + f22 * b + g2 * val
+        a, b = self._fy, self._fyd
+        self._fy, self._fyd = f11 * a + f12 * b + g1 * y, f21 * a + f22 * b + g2 * y
+        a, b = self._f1, self._f1d
+        self._f1, self._f1d = f11 * a + f12 * b + g1 * p1, f21 * a + f22 * b + g2 * p1
+        a, b = self._f2, self._f2d
+        self._f2, self._f2d = f11 * a + f12 * b + g1 * p2, f21 * a + f22 * b + g2 * p2
+        a, b, xv = self._fx, self._fxd, self._xv
+        self._fx, self._fxd = f11 * a + f12 * b + g1 * xv, f21 * a + f22 * b + g2 * xv
 
-    def _adapt_flow(self) -> None:
-        """RLS on both valve paths, then eta_h, block_h projected into their boxes."""
-        (yf, vf), (p1, dp1), (p2, dp2), (ps, _), (pt, _), (xs, _) = self._f
+    def _adapt_flow(self, ps: float, pt: float) -> None:
+        """RLS on both valve paths, then eta_h, block_h projected into their boxes.
+
+        Supply and tank pressure enter unfiltered: they move far slower than the low-pass.
+        """
+        yf, vf, p1, dp1, p2, dp2 = self._fy, self._fyd, self._f1, self._f1d, self._f2, self._f2d
+        xs = self._fx
         g = self.gains
         if (xs if xs > 0.0 else -xs) < g.rls_min_opening:
             return
@@ -407,16 +437,6 @@ class ArcController:
         self._p11, self._p12, self._p22 = p11, p12, p22
         self.eta_h = self.prior.eta * math.sqrt(th1)
         self.block_h = sc
-
-    def _spr(self, st: list[float], phi: float, dt: float) -> float:
-        """H[phi] with H(s) = (k1 s + ki)/(s^2 + k1 s + ki), the filter eps sees (semi-implicit
-        Euler over dt): the filtered regressor of the gradient eps*H[phi]."""
-        k1, ki = self.gains.k1, self.gains.ki
-        hp, hpd = st
-        hpd += dt * (ki * (phi - hp) - k1 * hpd)
-        hp += dt * hpd
-        st[0], st[1] = hp, hpd
-        return hp + k1 / ki * hpd
 
     @property
     def disturbance(self) -> float:
