@@ -58,6 +58,8 @@ class ArcGains:
         transport latency the gains were tuned for.
     valve_lead: lead the feed-forward by the nominal valve's inverse. block_inversion: the
         block in series with the orifices in the flow inversion. precompression: Q_comp.
+    orifice_floor: the least share of a side's drop the inversion leaves the orifice (the block
+        estimate may be too high; 0 < floor < 1).
     sf_velocity [m/s]: width of the friction sign function sf(v) = tanh(v/sf_velocity).
     gamma_fc [N^2/(m/s)^2/s]: Coulomb adaptation gain (0: fixed at the prior).
     gamma_lag [s^2/m^2]: valve-lag adaptation gain (0: fixed at the prior
@@ -77,6 +79,7 @@ class ArcGains:
     valve_lead: bool = True
     block_inversion: bool = True
     precompression: bool = True
+    orifice_floor: float = 0.1
     sf_velocity: float = 1.0e-3
     gamma_fc: float = 1.0e11
     gamma_lag: float = 1.0
@@ -93,6 +96,8 @@ class ArcGains:
                      "rls_p0"):
             if not getattr(self, name) > 0.0:
                 raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        if not 0.0 < self.orifice_floor < 1.0:
+            raise ValueError(f"orifice_floor must be within (0, 1), got {self.orifice_floor}")
         if not 1 <= self.rls_every <= 50:
             raise ValueError(f"rls_every must be within 1..50, got {self.rls_every}")
         for name in ("k2", "k3", "lead_s", "gamma_fc", "gamma_lag", "rls_min_opening"):
@@ -132,16 +137,18 @@ class ArcBounds:
     lumped flow disturbance in m^3/s (symmetric)."""
 
     eta: tuple[float, float] = (0.5, 2.0)
-    block: tuple[float, float] = (0.2, 5.0)
+    block: tuple[float, float] = (0.0, 5.0)
     coulomb: tuple[float, float] = (0.0, 150.0)
     disturbance: float = 2.0e-5
-    valve_lag: tuple[float, float] = (0.3e-3, 4.0e-3)
+    valve_lag: tuple[float, float] = (0.0, 4.0e-3)
 
     def __post_init__(self) -> None:
-        for name in ("eta", "block"):
-            lo, hi = getattr(self, name)
-            if not 0.0 < lo <= 1.0 <= hi:
-                raise ValueError(f"{name} bounds need 0 < low <= 1 <= high, got {lo, hi}")
+        lo, hi = self.eta
+        if not 0.0 < lo <= 1.0 <= hi:
+            raise ValueError(f"eta bounds need 0 < low <= 1 <= high, got {lo, hi}")
+        lo, hi = self.block
+        if not 0.0 <= lo <= 1.0 <= hi:
+            raise ValueError(f"block bounds need 0 <= low <= 1 <= high, got {lo, hi}")
         lo, hi = self.coulomb
         if not 0.0 <= lo < hi:
             raise ValueError(f"coulomb bounds need 0 <= low < high, got {lo, hi}")
@@ -153,12 +160,13 @@ class ArcBounds:
 
 
 def zoh_second_order(wn: float, zeta: float, dt: float) -> tuple[float, ...]:
-    """Exact-to-rounding discretisation of x'' = wn^2*(u - x) - 2*zeta*wn*x' with u held over dt.
+    """Zero-order-hold discretisation of x'' = wn^2*(u - x) - 2*zeta*wn*x' with u held over dt.
 
     Returns (f11, f12, f21, f22, g1, g2): [x, x'](t + dt) = F @ [x, x'](t) + G*u. Built once
-    (at construction) by 64 RK4 steps of each basis response: plain floats, no numpy.
+    (at construction) by 256 RK4 steps of each basis response (within 1e-12 of the exact
+    matrix exponential at 150 Hz and 1 ms): plain floats, no numpy.
     """
-    n = 64
+    n = 256
     h = dt / n
 
     def rhs(x: float, xd: float, u: float) -> tuple[float, float]:
@@ -239,6 +247,7 @@ class ArcController:
         wf = 2.0 * math.pi * gains.rls_filter_hz
         self._filt = zoh_second_order(wf, 0.8, dt)  # one low-pass for every regressed signal
         self._reg = FlowRegression(prior, model.alpha)
+        self._floor = gains.orifice_floor
         self._every = gains.rls_every
         self._lam = math.exp(-dt * gains.rls_every / gains.rls_time_s)  # forgetting per update
         self._rl = prior.block_laminar if gains.block_inversion else 0.0
@@ -365,8 +374,9 @@ class ArcController:
             d1, d2 = p1 - pt, ps - p2
         aq = q if q >= 0.0 else -q
         blk = self.block_h * (self._rl + self._rt * aq) * aq
-        d1 = max(d1 - blk, 0.5 * d1, SQRT_FLOOR)
-        d2 = max(d2 - blk, 0.5 * d2, SQRT_FLOOR)
+        fl = self._floor
+        d1 = max(d1 - blk, fl * d1, SQRT_FLOOR)
+        d2 = max(d2 - blk, fl * d2, SQRT_FLOOR)
         c = self._c
         f = ((c - y) * math.sqrt(d1) + (c + y) * math.sqrt(d2)) / (2.0 * c)  # eq. (9) weights
         return q / (self.eta_h * self._alpha * f)

@@ -1,0 +1,141 @@
+"""The ARC's structural claims, on the design model: exact flow inversion, a passive velocity
+loop, estimates that never leave their boxes."""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rac_core.arc import ArcBounds, ArcController, ArcGains, ArcPrior, zoh_second_order
+from rac_core.model import BAR, CylinderModel, psi1, psi2
+
+MODEL = CylinderModel()
+PRIOR = ArcPrior()
+DT = 1.0e-3
+
+
+def bare_gains(**kw: object) -> ArcGains:
+    """The law alone: no lead, no block, no pre-compression, no adaptation."""
+    base = dict(valve_lead=False, block_inversion=False, precompression=False, adapt=False,
+                lead_s=0.0)
+    base.update(kw)
+    return ArcGains(**base)  # type: ignore[arg-type]
+
+
+def load_flow(u: float, y: float, p: tuple[float, float, float, float]) -> float:
+    """The load flow the control model delivers at command u (eqs. 3-4, weights of eq. 9)."""
+    p1, p2, ps, pt = p
+    ga = PRIOR.eta * u  # psi carries alpha
+    q1 = ga * psi1(p1, ps, pt, u, MODEL.alpha)  # into chamber 1
+    q2 = ga * psi2(p2, ps, pt, u, MODEL.alpha)  # out of chamber 2
+    c = MODEL.c
+    return ((c - y) * q1 + (c + y) * q2) / (2.0 * c)
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    q=st.floats(-1.5e-4, 1.5e-4),
+    y=st.floats(-0.16, 0.16),
+    p1=st.floats(5 * BAR, 65 * BAR),
+    p2=st.floats(5 * BAR, 65 * BAR),
+)
+def test_flow_inversion_is_exact_on_the_control_model(q: float, y: float, p1: float,
+                                                      p2: float) -> None:
+    ctrl = ArcController(MODEL, bare_gains(), PRIOR, ArcBounds(), DT)
+    p = (p1, p2, 70 * BAR, 1 * BAR)
+    u = ctrl._invert(q, y, *p)
+    assert load_flow(u, y, p) == pytest.approx(q, rel=1e-9, abs=1e-15)
+
+
+def test_velocity_loop_storage_decreases_with_exact_parameters() -> None:
+    """An ideal flow source (v = Q/S, eq. 2 with C -> 0): e' = -k1*e - ki*int(e), so
+    W = (ki*int(e)^2 + e^2)/2 has W' = -k1*e^2; sampled at 1 kHz it falls at every step."""
+    g = bare_gains()
+    ctrl = ArcController(MODEL, g, PRIOR, ArcBounds(disturbance=1.0), DT)
+    ctrl.reset(0.0)
+    p = (40 * BAR, 30 * BAR, 70 * BAR, 1 * BAR)
+    y, yd = 2.0e-3, 0.0  # 2 mm off a fixed set point
+    ws = []
+    for _ in range(400):
+        u = ctrl.update((yd, 0.0, 0.0, 0.0), (y, 0.0, 0.0), p, DT)
+        e = y - yd
+        ws.append(0.5 * (g.ki * ctrl.int_e**2 + e * e))
+        y += load_flow(u, y, p) / MODEL.area * DT
+    assert all(b < a for a, b in itertools.pairwise(ws))
+    assert ws[-1] < 1e-6 * ws[0]
+
+
+def test_zoh_second_order_matches_the_closed_form_step_response() -> None:
+    wn, zeta = 2 * math.pi * 150.0, 0.7
+    f11, f12, f21, f22, g1, g2 = zoh_second_order(wn, zeta, DT)
+    x = xd = 0.0
+    for _ in range(3):
+        x, xd = f11 * x + f12 * xd + g1, f21 * x + f22 * xd + g2
+    t = 3 * DT
+    wd = wn * math.sqrt(1 - zeta * zeta)
+    exact = 1 - math.exp(-zeta * wn * t) * (math.cos(wd * t) + zeta * wn / wd * math.sin(wd * t))
+    assert x == pytest.approx(exact, abs=1e-12)
+
+
+finite = st.floats(allow_nan=False, allow_infinity=False, width=64)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    steps=st.lists(
+        st.tuples(
+            st.floats(-0.2, 0.2), st.floats(-1.0, 1.0), st.floats(-50.0, 50.0),
+            st.floats(-2000.0, 2000.0),  # y_d, v_d, a_d, j_d
+            st.floats(-0.2, 0.2), st.floats(-1.0, 1.0), st.floats(-50.0, 50.0),  # y, v, a
+            st.floats(-1 * BAR, 300 * BAR), st.floats(-1 * BAR, 300 * BAR),  # p1, p2
+            st.floats(0.0, 300 * BAR), st.floats(-1 * BAR, 20 * BAR),  # ps, pt
+            st.sampled_from([DT, DT, DT, 3 * DT, 12 * DT]), st.booleans(),
+        ),
+        min_size=1, max_size=60,
+    )
+)
+def test_estimates_stay_in_their_boxes_whatever_the_inputs(steps: list[tuple]) -> None:
+    box = ArcBounds()
+    ctrl = ArcController(MODEL, ArcGains(rls_every=1, gamma_fc=1e14, gamma_lag=1e3), PRIOR,
+                         box, DT)
+    ctrl.reset(0.0)
+    for yd, vd, ad, jd, y, v, a, p1, p2, ps, pt, dt, hold in steps:
+        ctrl.hold_adaptation = hold
+        u = ctrl.update((yd, vd, ad, jd), (y, v, a), (p1, p2, ps, pt), dt)
+        assert math.isfinite(u) and abs(u) <= ctrl.gains.u_max
+        b = ctrl.bounds()
+        tel = dict(zip(("eta_h", "block_h", "fc_h", "d_h"),
+                       (ctrl.eta_h, ctrl.block_h, ctrl.fc_h, ctrl.disturbance), strict=True))
+        for name, value in tel.items():
+            lo, hi = b[name]
+            assert lo - 1e-12 * abs(lo) <= value <= hi + 1e-12 * abs(hi), name
+        assert box.valve_lag[0] <= ctrl.lag_h <= box.valve_lag[1]
+
+
+def test_reset_restores_the_prior() -> None:
+    ctrl = ArcController(MODEL, ArcGains(), PRIOR, ArcBounds(), DT)
+    for _ in range(50):
+        ctrl.update((0.0, 0.1, 1.0, 0.0), (1e-4, 0.1, 1.0), (40 * BAR, 30 * BAR, 70 * BAR,
+                                                               1 * BAR), DT)
+    ctrl.reset(0.0)
+    assert (ctrl.eta_h, ctrl.block_h, ctrl.fc_h, ctrl.int_e) == (PRIOR.eta, 1.0, PRIOR.coulomb,
+                                                                  0.0)
+
+
+@pytest.mark.parametrize("kw", [{"k1": 0.0}, {"ki": -1.0}, {"k3": -1.0}, {"rls_every": 0},
+                                {"orifice_floor": 1.0}, {"gamma_fc": -1.0}])
+def test_bad_gains_are_refused(kw: dict) -> None:
+    with pytest.raises(ValueError):
+        ArcGains(**kw)
+
+
+@pytest.mark.parametrize("kw", [{"eta": (0.0, 2.0)}, {"block": (1.5, 2.0)},
+                                {"coulomb": (10.0, 5.0)}, {"disturbance": 0.0},
+                                {"valve_lag": (2e-3, 1e-3)}])
+def test_bad_bounds_are_refused(kw: dict) -> None:
+    with pytest.raises(ValueError):
+        ArcBounds(**kw)
