@@ -9,13 +9,13 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
-from typing import Any
 
 from bench.config import BenchConfig
 from bench.errors import ConfigError
 from rac_core.baselines import PidController
+from rac_core.controller import TELEMETRY, Controller
 from rac_core.estimator import StateEstimator
-from rac_core.model import physical_from_theta, theta_from_physical
+from rac_core.model import theta_from_physical
 from rac_core.predictor import CommandTimeline, StatePredictor
 from rac_core.rac import RacController, ThetaBounds
 from rac_core.trajectory import StartupBlend, make_trajectory
@@ -25,7 +25,7 @@ CONTROLLERS = ("rac", "pid", "nominal")
 Reference = Callable[[float], tuple[float, float, float, float]]
 
 
-def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Any:
+def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Controller:
     """The RAC, the nominal law (the RAC with adaptation off, at the initial estimates) or PID."""
     m = cfg.cylinder
     if kind == "pid":
@@ -74,6 +74,8 @@ class _Shifted:
         return self.ref(t - self.t0)
 
 
+_B_H = TELEMETRY.index("b_h")
+
 #: Longest step the estimator and the law take [ticks]: the supervisor's default stale_ticks
 #: (no new sample for that long and the run is SAFE anyway).
 MAX_STEP_TICKS = 10
@@ -82,9 +84,10 @@ MAX_STEP_TICKS = 10
 class ControlStep:
     """Estimator + reference + controller for one run; call once per tick.
 
-    ``__call__`` returns the valve command and leaves the tick's log values (the first
-    columns of ``LOG_COLUMNS`` up to ``b_hat``) in ``row``: reference, estimate (or truth) and
-    pressures at the sample time; the law itself works on the predicted state (predictor).
+    ``__call__`` returns the valve command and leaves the tick's log values
+    (``TICK_COLUMNS`` then ``CONTROLLER_COLUMNS``) in ``row``: reference, estimate (or truth),
+    pressures and the controller's telemetry at the sample time; the law itself works on the
+    predicted state (predictor).
     ``t0``: when the run starts (the reference's time origin; the loop's time goes on).
 
     Time is the tick's t, not a count of calls: after n skipped ticks (an overrun: no call)
@@ -104,7 +107,7 @@ class ControlStep:
     ) -> None:
         self.dt = cfg.loop.dt
         self.model = cfg.cylinder
-        self.controller = build_controller(cfg, controller, gain_set)
+        self.controller: Controller = build_controller(cfg, controller, gain_set)
         self.controller.reset(y0)
         self.estimator = StateEstimator(cfg.estimator, cfg.cylinder, self.dt)
         self.estimator.reset(y0)
@@ -120,7 +123,6 @@ class ControlStep:
         # adaptation chase each other (seen: theta to its lower bounds within seconds)
         self._phys = (cfg.nominal.eta, cfg.nominal.beta, cfg.nominal.b)
         self.row: tuple[float, ...] = ()
-        self._nan = float("nan")
         self._t_call: float | None = None  # t of the previous call
         self._t_sample = -math.inf  # t of the call that brought the newest sample
 
@@ -157,33 +159,29 @@ class ControlStep:
         else:  # a repeated sample's estimate is predicted over its age: it is for t_sample + age
             t_sample += age
         commands = self.timeline.horizon(t_sample, t_now, self.lag_ticks)
-        if hasattr(self.controller, "hold_adaptation"):
-            # no adapting (eq. 17) on an old sample, after skipped ticks, nor on a late tick:
-            # a command that never went out, or may never act (nor for a settling time after:
-            # it shows in sigma for ~3/K, and adapting on that drives theta1_hat to its bound;
-            # seen at 5% late ticks, and at 5% skipped ones)
-            late = len(commands) > self.lag_ticks + (1 if self.realtime else 0)
-            if late or repeat or step > dt:
-                self._hold_until = t + self.hold_after_late_s
-            self.controller.hold_adaptation = t < self._hold_until
+        # no adapting (eq. 17) on an old sample, after skipped ticks, nor on a late tick:
+        # a command that never went out, or may never act (nor for a settling time after:
+        # it shows in sigma for ~3/K, and adapting on that drives theta1_hat to its bound;
+        # seen at 5% late ticks, and at 5% skipped ones)
+        late = len(commands) > self.lag_ticks + (1 if self.realtime else 0)
+        if late or repeat or step > dt:
+            self._hold_until = t + self.hold_after_late_s
+        self.controller.hold_adaptation = t < self._hold_until
         xp, pp = self.predictor.predict(x, p, commands, *self._phys)
         lead = len(commands) * dt
         ref_at = self.reference(t + lead)
         # eqs. (11) int(e_y) and (17) theta_hat integrate over time: Euler over the real step
         u = self.controller.update(ref_at, xp, pp, step)
         self.timeline.sent(t_now, u)
-        sigma, th1, th2, th3 = self.controller.telemetry()
-        if th2 > 0.0:  # baselines report nan thetas, and nan > 0 is False
-            eta_h, beta_h, b_h = physical_from_theta(th1, th2, th3, self.model)
+        telemetry = self.controller.telemetry()
+        b_h = telemetry[_B_H]
+        if math.isfinite(b_h):  # the estimator's damping follows the controller's estimate
             self.estimator.set_damping(b_h)
-        else:
-            eta_h = beta_h = b_h = self._nan
         # the log pairs the reference and the state at the sample time t (not the predicted
         # instant the law worked on), so y - y_d is the tracking error at t
         ref = self.reference(t) if lead else ref_at
         self.row = (
-            t, ref[0], x[0], ref[1], x[1], ref[2], x[2], u, p[0], p[1], p[2], p[3],
-            sigma, th1, th2, th3, eta_h, beta_h, b_h,
+            t, ref[0], x[0], ref[1], x[1], ref[2], x[2], u, p[0], p[1], p[2], p[3], *telemetry,
         )
         return u
 

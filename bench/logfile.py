@@ -2,8 +2,8 @@
 
 ``log.csv`` is one header line of column names, then one row per tick, comma separated, each
 value printed with ``'%.10g'`` (10 significant digits; ``nan``/``inf`` as such). All values SI.
-Any column list is accepted: the real-time loop appends its timing columns after
-``LOG_COLUMNS``, and a reader never requires them.
+Any column list is accepted: the loop on the bus writes its timing columns in place of the
+truth columns, and a reader never requires either.
 """
 
 from __future__ import annotations
@@ -16,11 +16,29 @@ from pathlib import Path
 
 import numpy as np
 
-LOG_COLUMNS: tuple[str, ...] = (
+from rac_core.controller import TELEMETRY
+
+
+def log_name(telemetry: str) -> str:
+    """The log's column for a ``TELEMETRY`` name: ``th1`` -> ``theta1_hat``, ``eta_h`` ->
+    ``eta_hat``; ``sigma`` as it is."""
+    if telemetry.startswith("th") and telemetry[2:].isdigit():
+        return f"theta{telemetry[2:]}_hat"
+    if telemetry.endswith("_h"):
+        return telemetry[:-2] + "_hat"
+    return telemetry
+
+
+#: What the loop knows at a tick: time, reference and state (what the controller used),
+#: command, pressures.
+TICK_COLUMNS: tuple[str, ...] = (
     "t", "y_d", "y", "v_d", "v", "a_d", "a", "u", "p1", "p2", "ps", "pt",
-    "sigma", "theta1_hat", "theta2_hat", "theta3_hat", "eta_hat", "beta_hat", "b_hat",
-    "y_true", "v_true", "a_true",
 )  # fmt: skip
+#: The controller's telemetry (``rac_core.controller.TELEMETRY``, in its order).
+CONTROLLER_COLUMNS: tuple[str, ...] = tuple(log_name(n) for n in TELEMETRY)
+#: The plant's true state: offline runs only.
+TRUTH_COLUMNS: tuple[str, ...] = ("y_true", "v_true", "a_true")
+LOG_COLUMNS: tuple[str, ...] = (*TICK_COLUMNS, *CONTROLLER_COLUMNS, *TRUTH_COLUMNS)
 """Columns of ``log.csv`` (docs/architecture.md); ``y, v, a`` are what the controller used."""
 
 FLOAT_FORMAT = "%.10g"

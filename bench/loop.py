@@ -30,18 +30,23 @@ from bench.bus import BUS_ERRORS, AdaptiveSpin, drain, lockstep_spin, recv_forei
 from bench.config import BenchConfig
 from bench.control_step import ControlStep
 from bench.errors import BenchError, BusError
-from bench.logfile import LOG_COLUMNS
+from bench.logfile import CONTROLLER_COLUMNS, TICK_COLUMNS
 from bench.logwriter import LogWriter
 from bench.rate import FixedRate
 from bench.supervisor import Supervisor
 from dbc.codec import Codec, ControllerState, Decoded, FaultCode, Status
+from rac_core.controller import TELEMETRY
 
 TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state", "fault")
 #: An operator tool starts a new alive-counter stream per session (rac ctl): its first frame
 #: may repeat or jump the counter. Such a frame is not used, and not an E2E error.
 OPERATOR_RESYNC = frozenset({Status.COUNTER_REPEAT, Status.COUNTER_JUMP})
-BUS_LOG_COLUMNS = (*LOG_COLUMNS[: LOG_COLUMNS.index("b_hat") + 1], *TIMING_COLUMNS)
+BUS_LOG_COLUMNS = (*TICK_COLUMNS, *CONTROLLER_COLUMNS, *TIMING_COLUMNS)
 MODES = ("realtime", "lockstep")
+_THETAS = ("th1", "th2", "th3")
+_N_TICK = len(TICK_COLUMNS)
+_SIGMA, _TH1, _ETA_H = (_N_TICK + TELEMETRY.index(n) for n in ("sigma", "th1", "eta_h"))
+_NAN_TELEMETRY = (math.nan,) * len(TELEMETRY)
 
 
 @dataclass(frozen=True, slots=True)
@@ -280,17 +285,17 @@ class ControllerNode:
             self._send_status()
         if self.step is None:
             return
-        sigma, th1, th2, th3 = self.step.controller.telemetry()
+        row = self.step.row
+        sigma, th1, th2, th3 = row[_SIGMA:_TH1 + 3]
         if k % p["CTRL_TELEM_TRACK"] == 1 % p["CTRL_TELEM_TRACK"]:
             self._send(enc("CTRL_TELEM_TRACK", {"tracking_error": _finite(e_y),
                                                 "sigma": _finite(sigma)}, saturate=True))
         if th2 > 0.0 and k % p["CTRL_TELEM_THETA"] == 2 % p["CTRL_TELEM_THETA"]:
             self._send(enc("CTRL_TELEM_THETA", {"theta1_hat": th1, "theta2_hat": th2,
                                                 "theta3_hat": th3}, saturate=True))
-        row = self.step.row
         if th2 > 0.0 and k % p["CTRL_TELEM_PHYS"] == 3 % p["CTRL_TELEM_PHYS"]:
-            self._send(enc("CTRL_TELEM_PHYS", {"eta_hat": row[16], "beta_hat": row[17],
-                                               "b_hat": row[18]}, saturate=True))
+            self._send(enc("CTRL_TELEM_PHYS", {"eta_hat": row[_ETA_H], "beta_hat": row[_ETA_H + 1],
+                                               "b_hat": row[_ETA_H + 2]}, saturate=True))
 
     # -- one tick ----------------------------------------------------------------------------
 
@@ -311,9 +316,10 @@ class ControllerNode:
                 self.cfg, self.opts.controller, self.opts.gain_set, self.y, self.opts.trajectory,
                 realtime=self.opts.mode == "realtime", t0=t,
             )
-            bounds = getattr(self.step.controller, "bounds", None)
-            if bounds is not None:
-                sup.theta_bounds = (bounds.lower, bounds.upper)
+            bounds = self.step.controller.bounds()
+            if all(n in bounds for n in _THETAS):
+                sup.theta_bounds = (tuple(bounds[n][0] for n in _THETAS),
+                                    tuple(bounds[n][1] for n in _THETAS))
         if control and self.step is not None:
             # an old sample (position or pressures) is not measured again, nor adapted on
             repeat = self.pos_counter == self._used_counter or self.t_pres < self._t_pres_used
@@ -327,7 +333,7 @@ class ControllerNode:
             else:
                 u = self.step(t, self.y, p, repeat=repeat)
             row = self.step.row
-            u_ok = sup.command(k, t, u, row[2] - row[1], row[13], row[14], row[15])
+            u_ok = sup.command(k, t, u, row[2] - row[1], row[_TH1], row[_TH1 + 1], row[_TH1 + 2])
             if u_ok != u:  # tripped on this tick's output: log what was sent
                 u = u_ok
                 row = (*row[:7], u, *row[8:])
@@ -336,7 +342,7 @@ class ControllerNode:
             nan = math.nan
             yd, vd, ad = self.step.reference(t)[:3] if self.step is not None else (nan,) * 3
             row = (t, yd, self.y, vd, nan, ad, nan, u, self.p1, self.p2, self.ps, self.pt,
-                   nan, nan, nan, nan, nan, nan, nan)
+                   *_NAN_TELEMETRY)
         self.u = u
         self._send_command(u)
         if sup.state is ControllerState.STOPPING and not self.closing:  # an operator STOP

@@ -6,9 +6,9 @@
 - The nominal (non-adaptive) law is ``RacController`` with ``adapt=False`` in ``rac.py``; it is
   not duplicated here.
 
-Interface (docs/architecture.md): ``reset(y0)``, ``update(ref, x, p, dt) -> u`` [V] saturated
-to +-u_max, ``telemetry() -> (sigma, th1, th2, th3)``. For the PID, sigma is the position
-error e_y = y - y_d [m] (the paper's sign, eq. 11) and the thetas are nan (it has none).
+Each implements ``rac_core.controller.Controller``. For the PID, the telemetry's sigma is the
+position error e_y = y - y_d [m] (the paper's sign, eq. 11) and the rest is nan (it estimates
+nothing).
 """
 
 from __future__ import annotations
@@ -103,7 +103,8 @@ class PidController:
     because it has no extra gain to tune and never lets the integral grow while saturated.
     """
 
-    __slots__ = ("_e", "_integral", "_load", "_supply", "_u_unsat", "gains", "model")
+    __slots__ = ("_e", "_integral", "_load", "_supply", "_u_unsat", "gains", "hold_adaptation",
+                 "model")
 
     def __init__(self, gains: PidGains | None = None, model: CylinderModel | None = None) -> None:
         """``model`` is accepted for a uniform ``Controller(gains, model)`` construction; the
@@ -119,6 +120,7 @@ class PidController:
         self._u_unsat = 0.0
         self._load = math.nan  # low-passed p1 - p2 [Pa]; starts at the first measurement
         self._supply = math.nan  # low-passed pp - pT [Pa]
+        self.hold_adaptation = False  # the PID adapts nothing: set by the bench, ignored
 
     @property
     def integral(self) -> float:
@@ -191,6 +193,12 @@ class PidController:
         lim = g.u_max
         return lim if u > lim else (-lim if u < -lim else u)
 
-    def telemetry(self) -> tuple[float, float, float, float]:
-        """(e_y = y - y_d [m], nan, nan, nan): the PID has no parameter estimates."""
-        return -self._e, math.nan, math.nan, math.nan
+    def telemetry(self) -> tuple[float, ...]:
+        """``rac_core.controller.TELEMETRY``: e_y = y - y_d [m] as sigma, nan for the rest (the
+        PID estimates nothing)."""
+        nan = math.nan
+        return -self._e, nan, nan, nan, nan, nan, nan, nan, nan, nan
+
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        """No adapted estimate: empty."""
+        return {}

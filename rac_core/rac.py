@@ -18,7 +18,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from rac_core.model import CylinderModel, big_psi
+from rac_core.model import CylinderModel, big_psi, physical_from_theta
 
 ROBUST_FORMS = ("linear", "sat")
 
@@ -85,7 +85,7 @@ def project(theta: float, tau: float, lo: float, hi: float) -> float:
 
 
 class RacController:
-    """The paper's RAC (eqs. 11-19), one call per sample.
+    """The paper's RAC (eqs. 11-19), one call per sample (a ``rac_core.controller.Controller``).
 
     Discrete-time choices (each a deviation from the continuous-time paper, named here):
     - Integrals (int e_y, theta_hat) are forward-Euler over the given dt, and theta_hat is
@@ -117,7 +117,7 @@ class RacController:
             raise ValueError(f"initial theta {theta0} outside bounds {bounds}")
         self.model = model
         self.gains = gains
-        self.bounds = bounds
+        self.theta_bounds = bounds
         self.theta0 = theta0
         c = model.c
         self._c = c
@@ -185,7 +185,7 @@ class RacController:
         else:
             self._sat = 0
         if g.adapt and not self.hold_adaptation:
-            b = self.bounds
+            b = self.theta_bounds
             lo, hi = b.lower, b.upper
             tau1 = g.gamma1 * sigma * psi * u / c2y  # eq. (17)
             tau2 = -g.gamma2 * sigma * 2.0 * v / c2y
@@ -197,6 +197,15 @@ class RacController:
         self.psi = psi
         return u
 
-    def telemetry(self) -> tuple[float, float, float, float]:
-        """sigma and the current estimates theta1_hat, theta2_hat, theta3_hat."""
-        return self.sigma, self.th1, self.th2, self.th3
+    def telemetry(self) -> tuple[float, ...]:
+        """``rac_core.controller.TELEMETRY``: sigma, theta1..3_hat and the physical eta, beta,
+        b they stand for (``physical_from_theta``); the ARC's estimates are nan."""
+        th1, th2, th3 = self.th1, self.th2, self.th3
+        eta_h, beta_h, b_h = physical_from_theta(th1, th2, th3, self.model)
+        nan = math.nan
+        return self.sigma, th1, th2, th3, eta_h, beta_h, b_h, nan, nan, nan
+
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        """The projection box [theta_min, theta_max] of each theta_hat (eq. 10)."""
+        lo, hi = self.theta_bounds.lower, self.theta_bounds.upper
+        return {"th1": (lo[0], hi[0]), "th2": (lo[1], hi[1]), "th3": (lo[2], hi[2])}

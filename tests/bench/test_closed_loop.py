@@ -64,9 +64,10 @@ def test_estimates_stay_in_their_bounds_along_a_run(cfg) -> None:
     log = result.log.to_log()
     from bench.control_step import build_controller
 
-    bounds = build_controller(cfg, "rac", "control").bounds
-    for i, name in enumerate(("theta1_hat", "theta2_hat", "theta3_hat")):
-        assert np.all(log[name] >= bounds.lower[i]) and np.all(log[name] <= bounds.upper[i])
+    bounds = build_controller(cfg, "rac", "control").bounds()
+    for key, name in (("th1", "theta1_hat"), ("th2", "theta2_hat"), ("th3", "theta3_hat")):
+        lower, upper = bounds[key]
+        assert np.all(log[name] >= lower) and np.all(log[name] <= upper)
 
 
 def _exact_run(cfg, rate_hz: float):
@@ -107,7 +108,7 @@ def test_sigma_decays_at_the_designed_rate_with_exact_parameters(cfg) -> None:
 def test_runs_are_deterministic(cfg) -> None:
     a, _ = _run(cfg, plant="full", controller="rac", state="estimated", duration=0.5, seed=3)
     b, _ = _run(cfg, plant="full", controller="rac", state="estimated", duration=0.5, seed=3)
-    assert np.array_equal(a.log.array(), b.log.array())
+    assert np.array_equal(a.log.array(), b.log.array(), equal_nan=True)  # nan: no such estimate
 
 
 def test_seed_changes_the_sensor_noise_only(cfg) -> None:

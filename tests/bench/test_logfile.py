@@ -16,7 +16,7 @@ def test_columns_are_the_architecture_list() -> None:
     assert LOG_COLUMNS == (
         "t", "y_d", "y", "v_d", "v", "a_d", "a", "u", "p1", "p2", "ps", "pt",
         "sigma", "theta1_hat", "theta2_hat", "theta3_hat", "eta_hat", "beta_hat", "b_hat",
-        "y_true", "v_true", "a_true",
+        "block_hat", "fc_hat", "d_hat", "y_true", "v_true", "a_true",
     )  # fmt: skip
 
 
@@ -98,7 +98,7 @@ def test_ticklog_access_and_bad_rows() -> None:
     assert log.array().shape == (2, len(LOG_COLUMNS))
     np.testing.assert_array_equal(log["u"], [7.0, 7.0])
     assert isinstance(log.to_log(), Log)
-    with pytest.raises(ValueError, match="22 columns"):
+    with pytest.raises(ValueError, match=f"{len(LOG_COLUMNS)} columns"):
         log.append(row[:-1])
     with pytest.raises(ValueError):
         log.append((*row, 1.0))

@@ -1,0 +1,54 @@
+"""What every controller of the bench implements: the ``Controller`` protocol.
+
+The bench (``bench.control_step``) holds one of these per run and calls ``update`` once per
+tick; it knows a controller only through this protocol. ``telemetry()`` returns one value per
+name of ``TELEMETRY``, in that order (nan where the controller has no such quantity); the log's
+controller columns and the telemetry frames come from it.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+#: What ``Controller.telemetry()`` returns, in order:
+#: sigma (eq. 11; the PID: e_y = y - y_d [m]), the RAC's theta1..3_hat (eq. 17) and the
+#: physical eta_h, beta_h, b_h derived from them (``model.physical_from_theta``);
+#: block_h: block-resistance scale estimate [-], fc_h: Coulomb friction estimate [N],
+#: d_h: lumped disturbance estimate [N] (the ARC controller).
+TELEMETRY: tuple[str, ...] = (
+    "sigma", "th1", "th2", "th3", "eta_h", "beta_h", "b_h", "block_h", "fc_h", "d_h",
+)  # fmt: skip
+
+
+class Controller(Protocol):
+    """One control law, one call per sample.
+
+    ``hold_adaptation``: set by the bench on ticks whose data cannot be trusted (late or
+    repeated samples): a law that adapts pauses its adaptation; others ignore it.
+    """
+
+    hold_adaptation: bool
+
+    def reset(self, y0: float) -> None:
+        """Back to the initial state for a run starting at position y0 [m]."""
+        ...
+
+    def update(
+        self,
+        ref: tuple[float, float, float, float],
+        x: tuple[float, float, float],
+        p: tuple[float, float, float, float],
+        dt: float,
+    ) -> float:
+        """Valve command [V], saturated, for ref = (y_d, v_d, a_d, j_d), x = (y, v, a) and
+        p = (p1, p2, supply, tank) [Pa], dt [s] since the previous call."""
+        ...
+
+    def telemetry(self) -> tuple[float, ...]:
+        """The values named by ``TELEMETRY``, in its order (nan where there is none)."""
+        ...
+
+    def bounds(self) -> dict[str, tuple[float, float]]:
+        """(lower, upper) of the projection box of each adapted estimate, keyed by its
+        ``TELEMETRY`` name; empty for a controller that adapts nothing."""
+        ...
