@@ -223,7 +223,8 @@ def information(phis: list[tuple[float, float]]) -> tuple[float, float, float]:
 
 
 class ArcController:
-    """The ARC (module docstring), one call per sample; implements ``Controller``.
+    """The ARC (module docstring), one call per sample; implements ``rac_core.controller``'s
+    ``Controller``.
 
     Discrete-time choices: int(e), the filters and the estimates step over the given dt (one
     tick, or n + 1 after n skipped ones); ``hold_adaptation`` pauses every estimate (a sample
@@ -454,13 +455,14 @@ class ArcController:
         return -self._s * self.gains.ki * self.int_e
 
     def telemetry(self) -> tuple[float, ...]:
-        """TELEMETRY order: eps as sigma; no thetas; eta_h, beta_h, b_h; block, Fc, d."""
+        """TELEMETRY order: eps as sigma; no thetas; eta_h, beta_h, b_h; block, Fc, d, lag."""
         nan = math.nan
         return (self.eps, nan, nan, nan, self.eta_h, self.prior.beta, self.prior.b,
-                self.block_h, self.fc_h, self.disturbance)
+                self.block_h, self.fc_h, self.disturbance, self.lag_h)
 
     def bounds(self) -> dict[str, tuple[float, float]]:
         """The projection box of each adapted estimate, by TELEMETRY name."""
         b, pr = self.box, self.prior
         return {"eta_h": (b.eta[0] * pr.eta, b.eta[1] * pr.eta), "block_h": b.block,
-                "fc_h": b.coulomb, "d_h": (-b.disturbance, b.disturbance)}
+                "fc_h": b.coulomb, "d_h": (-b.disturbance, b.disturbance),
+                "lag_h": b.valve_lag}
