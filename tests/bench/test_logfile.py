@@ -16,7 +16,7 @@ def test_columns_are_the_architecture_list() -> None:
     assert LOG_COLUMNS == (
         "t", "y_d", "y", "v_d", "v", "a_d", "a", "u", "p1", "p2", "ps", "pt",
         "sigma", "theta1_hat", "theta2_hat", "theta3_hat", "eta_hat", "beta_hat", "b_hat",
-        "block_hat", "fc_hat", "d_hat", "y_true", "v_true", "a_true",
+        "block_hat", "fc_hat", "d_hat", "lag_hat", "y_true", "v_true", "a_true",
     )  # fmt: skip
 
 

@@ -4,6 +4,7 @@ import math
 
 import pytest
 
+from rac_core.arc import ArcBounds, ArcController, ArcGains, ArcPrior
 from rac_core.baselines import PidController
 from rac_core.controller import TELEMETRY, Controller
 from rac_core.model import BAR, CylinderModel, physical_from_theta, theta_from_physical
@@ -20,16 +21,17 @@ def _rac(adapt: bool = True) -> Controller:
 
 
 def _controllers() -> list[Controller]:
-    return [_rac(), _rac(adapt=False), PidController(model=M)]
+    arc = ArcController(M, ArcGains(), ArcPrior(), ArcBounds(), DT)
+    return [_rac(), _rac(adapt=False), PidController(model=M), arc]
 
 
 def test_telemetry_names_are_unique_and_the_lead_s_list() -> None:
     assert TELEMETRY == ("sigma", "th1", "th2", "th3", "eta_h", "beta_h", "b_h", "block_h",
-                         "fc_h", "d_h")
+                         "fc_h", "d_h", "lag_h")
     assert len(set(TELEMETRY)) == len(TELEMETRY)
 
 
-@pytest.mark.parametrize("ctrl", _controllers(), ids=("rac", "nominal", "pid"))
+@pytest.mark.parametrize("ctrl", _controllers(), ids=("rac", "nominal", "pid", "arc"))
 def test_every_controller_keeps_the_protocol(ctrl: Controller) -> None:
     ctrl.reset(0.01)
     assert ctrl.hold_adaptation is False
@@ -38,7 +40,7 @@ def test_every_controller_keeps_the_protocol(ctrl: Controller) -> None:
     tel = ctrl.telemetry()
     assert len(tel) == len(TELEMETRY) and all(type(x) is float for x in tel)
     for name, (lo, hi) in ctrl.bounds().items():
-        assert name in TELEMETRY and 0.0 < lo < hi
+        assert name in TELEMETRY and lo < hi
         assert lo <= tel[TELEMETRY.index(name)] <= hi
 
 
@@ -49,7 +51,7 @@ def test_rac_telemetry_holds_the_physical_estimates_and_nan_for_the_arc_s() -> N
     assert tel["sigma"] != 0.0
     eta, beta, b = physical_from_theta(tel["th1"], tel["th2"], tel["th3"], M)
     assert (tel["eta_h"], tel["beta_h"], tel["b_h"]) == (eta, beta, b)
-    assert all(math.isnan(tel[n]) for n in ("block_h", "fc_h", "d_h"))
+    assert all(math.isnan(tel[n]) for n in ("block_h", "fc_h", "d_h", "lag_h"))
     assert set(rac.bounds()) == {"th1", "th2", "th3"}
 
 
