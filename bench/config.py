@@ -19,12 +19,14 @@ from typing import Any
 from bench.errors import ConfigError
 from bench.supervisor import SupervisorConfig
 from dbc import secoc
+from dbc.bus_time import STUFFING
 from rac_core.baselines import PidGains
 from rac_core.estimator import EstimatorParams
 from rac_core.model import CylinderModel
 from rac_core.rac import RacGains
 from sim_bus.faults import FaultSpec
 from sim_bus.faults import from_config as faults_from_config
+from sim_bus.latency import VALVE_POLICIES
 from sim_bus.params import PlantParams
 
 PLANT_KINDS = ("full", "control")
@@ -127,6 +129,38 @@ class BusConfig:
     options: dict[str, Any] = field(default_factory=dict)
 
 
+#: What ``[timing] latency`` may name instead of seconds: the timing model's latency, one tick.
+LATENCY_NAMES = ("model", "tick")
+
+
+@dataclass(frozen=True, slots=True)
+class TimingConfig:
+    """The loop's timing on the bench (docs/architecture.md "Timing"): ``bench.timing`` adds
+    the parts up; ``latency`` is what offline runs and the lockstep simulator apply."""
+
+    stuffing: str = "worst"  # bus times with the most stuff bits ("worst") or none ("nominal")
+    sensor_s: float = 0.0  # sample instant to its feedback frames queued
+    compute_s: float = 100e-6  # controller: last feedback frame in to its command queued
+    valve_policy: str = "on-arrival"  # or "next-cycle" (valve cycle synchronous with samples)
+    latency: float | str = 0.0  # [s], "model" (the sum above) or "tick"; 0: the paper's loop
+
+    def __post_init__(self) -> None:
+        if self.stuffing not in STUFFING:
+            raise ValueError(f"stuffing must be one of {STUFFING}, not {self.stuffing!r}")
+        if self.valve_policy not in VALVE_POLICIES:
+            raise ValueError(f"valve_policy must be one of {VALVE_POLICIES}, "
+                             f"not {self.valve_policy!r}")
+        for name in ("sensor_s", "compute_s"):
+            if not 0.0 <= getattr(self, name) <= 0.01:
+                raise ValueError(f"{name} must be within 0..0.01 s")
+        if isinstance(self.latency, str):
+            if self.latency not in LATENCY_NAMES:
+                raise ValueError(f"latency must be seconds or one of {LATENCY_NAMES}, "
+                                 f"not {self.latency!r}")
+        elif not 0.0 <= self.latency <= 0.01:
+            raise ValueError("latency must be within 0..0.01 s")
+
+
 #: The shipped development key (ASCII "rac-bench development key public"): everyone has it.
 #: A real bench must set its own ``[secoc] key`` (docs/safety.md "Source authentication").
 DEV_SECOC_KEY = "7261632d62656e636820646576656c6f706d656e74206b6579207075626c6963"
@@ -176,6 +210,7 @@ class BenchConfig:
     bus: BusConfig
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     secoc: SecocConfig = field(default_factory=SecocConfig)
+    timing: TimingConfig = field(default_factory=TimingConfig)
     faults: tuple[FaultSpec, ...] = ()  # [[faults]]: what `rac sim` injects (sim_bus/faults.py)
     source: str = "defaults"
 
@@ -201,6 +236,7 @@ _SECTIONS: dict[str, type] = {
     "bus": BusConfig,
     "supervisor": SupervisorConfig,
     "secoc": SecocConfig,
+    "timing": TimingConfig,
 }
 _PER_PLANT: dict[str, type] = {"rac": RacGains, "pid": PidGains, "predictor": PredictorConfig}
 

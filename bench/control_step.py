@@ -101,6 +101,7 @@ class ControlStep:
         trajectory: str | None = None,
         realtime: bool = False,
         t0: float = 0.0,
+        latency_s: float = 0.0,
     ) -> None:
         self.dt = cfg.loop.dt
         self.model = cfg.cylinder
@@ -111,6 +112,11 @@ class ControlStep:
         ref = build_reference(cfg, trajectory, y0)
         self.reference: Reference = _Shifted(ref, t0) if t0 else ref
         self.lag_ticks = cfg.predictor[gain_set].valve_lag_ticks
+        # latency_s: where no timestamps say it (offline, lockstep), the command acts this long
+        # after its sample (bench.timing.run_latency); the timeline then counts it in flight
+        # as on the bus
+        self.latency_s = latency_s
+        realtime = realtime or latency_s > 0.0
         self.timeline = CommandTimeline(self.dt, cfg.loop.bus_latency_s if realtime else 0.0)
         self.predictor = StatePredictor(cfg.cylinder, self.dt, cfg.predictor[gain_set].substeps)
         self.realtime = realtime
@@ -151,7 +157,7 @@ class ControlStep:
         # Control the state the command will meet: it acts after the commands in flight (and
         # the valve's lag). Offline and in lockstep it acts at once, at the sample instant.
         if t_sample is None or t_now is None:
-            t_sample, t_now = t, t - self.timeline.latency_s
+            t_sample, t_now = t, t + self.latency_s - self.timeline.latency_s
         elif not math.isfinite(t_sample):  # no receive timestamp: assume half a tick old
             t_sample = t_now - 0.5 * dt
         else:  # a repeated sample's estimate is predicted over its age: it is for t_sample + age

@@ -12,11 +12,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import rac_native
-from bench.config import BenchConfig
+from bench.config import GAIN_SETS, BenchConfig
 from bench.control_step import CONTROLLERS, ControlStep
 from bench.errors import ConfigError
 from bench.logfile import LOG_COLUMNS, TickLog
 from dbc.codec import Codec
+from sim_bus.latency import DelayedCommand
 from sim_bus.params import PlantParams
 from sim_bus.plant import make_plant
 
@@ -36,6 +37,8 @@ class RunSpec:
     seed: int = 0
     bus_frames: bool = False  # pass samples and commands through the CAN frames' resolution
     changes: tuple[tuple[float, str, float], ...] = ()  # (t [s], plant parameter, value)
+    latency: float = 0.0  # [s] each command acts this long after its sample; 0: the paper's
+    gains: str | None = None  # gain set (bench.config.GAIN_SETS); None: the plant's
 
     def __post_init__(self) -> None:
         for name, allowed in (
@@ -47,6 +50,10 @@ class RunSpec:
                 raise ConfigError(f"{name} must be one of {allowed}, not {getattr(self, name)!r}")
         if not self.duration > 0.0:
             raise ConfigError("duration must be > 0")
+        if not 0.0 <= self.latency < 1.0:  # the tick's bound is run_offline's (it knows dt)
+            raise ConfigError(f"latency must be >= 0 s and short, not {self.latency}")
+        if self.gains is not None and self.gains not in GAIN_SETS:
+            raise ConfigError(f"gains must be one of {GAIN_SETS}, not {self.gains!r}")
         names = PlantParams.param_names()
         for _, name, _ in self.changes:  # fail before anything runs, not at time t
             if name not in names:
@@ -72,7 +79,13 @@ def run_offline(
     n = round(spec.duration / dt)
     plant = make_plant(spec.plant, cfg.plant, seed=spec.seed)
     meas = plant.measure()  # tick 0's sample: the blend starts from it, as on the bus
-    step = ControlStep(cfg, spec.controller, spec.plant, meas[0], spec.trajectory)
+    gains = spec.gains or spec.plant
+    step = ControlStep(cfg, spec.controller, gains, meas[0], spec.trajectory,
+                       latency_s=spec.latency)
+    try:
+        delay = DelayedCommand(spec.latency, dt)  # latency 0: plant.step(u, dt) exactly
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
     full_state = spec.state == "full"
     frames = BusFrames(Codec.load(), dt) if spec.bus_frames else None
     log = TickLog(n, LOG_COLUMNS)
@@ -95,7 +108,7 @@ def run_offline(
         else:
             u = step(k * dt, ym, (p1m, p2m, psm, ptm))
         append((*step.row, tr.y, tr.v, tr.a))
-        plant.step(u if frames is None else frames.command(u), dt)
+        delay.step(plant, u if frames is None else frames.command(u))
         if bar is not None and (k & 1023) == 0:
             bar.update(k)
     wall = time.perf_counter() - t0
@@ -106,6 +119,8 @@ def run_offline(
     extra = {
         "plant": spec.plant,
         "controller": spec.controller,
+        "gains": gains,
+        "latency_s": spec.latency,
         "state": spec.state,
         "trajectory": spec.trajectory or cfg.reference.trajectory,
         "duration_s": spec.duration,

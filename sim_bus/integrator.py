@@ -182,6 +182,7 @@ class PlantBase:
         self._omega = 2.0 * math.pi * params.valve.natural_frequency_hz
         self._zeta = params.valve.damping
         self._dt = -1.0  # forces the sub-step grid to be rebuilt on the next step
+        self._grids: dict[float, tuple[int, float, tuple[float, float, float, float]]] = {}
         self.sensors.params = params.sensors
         if hasattr(self, "_state"):
             self._state = self._retuned_state(self._state)
@@ -224,12 +225,23 @@ class PlantBase:
         self.sensors.reset()
 
     def _set_grid(self, dt: float) -> None:
-        if not dt > 0.0 or not math.isfinite(dt):
-            raise ValueError(f"dt must be positive and finite, got {dt}")
-        n = max(1, math.ceil(dt * 1000.0 * self.substeps - 1e-9))
-        self._dt, self._n, self._h = dt, n, dt / n
-        self._phi = (0.0, 0.0, 0.0, 0.0) if self.IDEAL_VALVE else spool_transition(
-            self._omega, self._zeta, 0.5 * self._h)
+        """The sub-step grid of a step of dt: n = ceil(dt / (1 ms / substeps)) equal sub-steps.
+
+        Kept per dt (a tick split where its command changes takes two step lengths a tick).
+        """
+        grid = self._grids.get(dt)
+        if grid is None:
+            if not dt > 0.0 or not math.isfinite(dt):
+                raise ValueError(f"dt must be positive and finite, got {dt}")
+            n = max(1, math.ceil(dt * 1000.0 * self.substeps - 1e-9))
+            h = dt / n
+            phi = (0.0, 0.0, 0.0, 0.0) if self.IDEAL_VALVE else spool_transition(
+                self._omega, self._zeta, 0.5 * h)
+            grid = (n, h, phi)
+            if len(self._grids) < 8:  # a few step lengths per run; never grows without bound
+                self._grids[dt] = grid
+        self._dt = dt
+        self._n, self._h, self._phi = grid
 
     def step(self, u: float, dt: float) -> None:
         """Advance by dt [s] with the command u [V] held (saturated at +-u_max)."""

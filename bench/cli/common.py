@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from bench.config import BenchConfig, BusConfig
+from bench.config import GAIN_SETS, LATENCY_NAMES, BenchConfig, BusConfig
 from bench.offline import CONTROLLERS, PLANTS, STATE_MODES
 from rac_core.trajectory import TRAJECTORIES
 
@@ -32,7 +32,27 @@ def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None
     p.add_argument("--change", action="append", default=[], type=parse_change,
                    metavar="T:NAME=VALUE",
                    help="set a plant parameter during the run, e.g. 5:beta=0.8e9 (repeat)")
+    p.add_argument("--gains", choices=GAIN_SETS, default=None,
+                   help="gain set (default: the plant's; 'bench': the real-time set)")
+    p.add_argument("--latency", type=parse_latency, default=None, metavar="S|model|tick",
+                   help="each command acts S seconds after its sample, inside the tick; "
+                   "'model': the [timing] model's latency, 'tick': one tick (default: "
+                   "[timing] latency, 0: the paper's loop)")
     add_config_arg(p)
+
+
+def parse_latency(text: str) -> float | str:
+    """argparse type of --latency: seconds >= 0, or one of LATENCY_NAMES."""
+    if text in LATENCY_NAMES:
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = -1.0
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(
+            f"expected seconds >= 0 or one of {', '.join(LATENCY_NAMES)}, not {text!r}")
+    return value
 
 
 def parse_change(text: str) -> tuple[float, str, float]:

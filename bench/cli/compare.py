@@ -32,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     summaries, logs = {}, {}
     for name in names:
-        spec = spec_from_args(args, controller=name)
+        spec = spec_from_args(args, cfg, controller=name)
         result = run_offline(cfg, spec, progress=True)
         summaries[name] = save_run(result, out / name, plots=False)
         logs[name] = read_csv(out / name / "log.csv")

@@ -7,8 +7,10 @@ import json
 from pathlib import Path
 
 from bench.cli.common import add_run_args, load_run_config
+from bench.config import BenchConfig
 from bench.offline import RunResult, RunSpec, run_offline
 from bench.report import report
+from bench.timing import run_latency
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -24,7 +26,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def spec_from_args(args: argparse.Namespace, controller: str | None = None) -> RunSpec:
+def spec_from_args(args: argparse.Namespace, cfg: BenchConfig,
+                   controller: str | None = None) -> RunSpec:
     return RunSpec(
         plant=args.plant,
         controller=controller or args.controller,
@@ -33,6 +36,8 @@ def spec_from_args(args: argparse.Namespace, controller: str | None = None) -> R
         duration=args.duration,
         seed=args.seed,
         changes=tuple(args.change),
+        latency=run_latency(cfg, args.latency),
+        gains=args.gains,
     )
 
 
@@ -47,11 +52,12 @@ def save_run(result: RunResult, out: Path, plots: bool = True) -> dict:
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_run_config(args)
-    spec = spec_from_args(args)
+    spec = spec_from_args(args, cfg)
     result = run_offline(cfg, spec, progress=True)
     summary = save_run(result, Path(args.out), plots=not args.no_plots)
     print(
-        f"{spec.controller} on the {spec.plant} model ({spec.state} state), {spec.duration:g} s: "
+        f"{spec.controller} on the {spec.plant} model ({spec.state} state, latency "
+        f"{spec.latency * 1e6:.0f} us), {spec.duration:g} s: "
         f"RMS error {summary['rms_error_um']:.2f} um, second half "
         f"{summary['rms_error_second_half_um']:.2f} um, max |u| {summary['max_abs_u']:.2f} V, "
         f"{summary['real_time_factor']:.1f}x real time -> {args.out}"
