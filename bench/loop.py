@@ -66,6 +66,7 @@ class LoopOptions:
     sync_max_step_s: float = 20e-6
     sync_wait_margin_s: float = 300e-6  # a late sample is awaited until this before the next tick
     lock_in_s: float = 0.3  # READY: phase-lock this long before the first control tick
+    latency_s: float = 0.0  # lockstep: the simulator's command latency (bench.timing.run_latency)
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -310,6 +311,7 @@ class ControllerNode:
             self.step = ControlStep(
                 self.cfg, self.opts.controller, self.opts.gain_set, self.y, self.opts.trajectory,
                 realtime=self.opts.mode == "realtime", t0=t,
+                latency_s=self.opts.latency_s if self.opts.mode == "lockstep" else 0.0,
             )
             bounds = getattr(self.step.controller, "bounds", None)
             if bounds is not None:

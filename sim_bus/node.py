@@ -53,6 +53,7 @@ authenticated freshness value; periodic syncs of the running session change noth
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 from collections import deque
@@ -65,6 +66,7 @@ from bench.bus import drain, lockstep_spin, recv_foreign
 from bench.rate import FixedRate
 from dbc.codec import Codec, Decoded, PlantModel, SensorStatus, SimMode, Status, ValveMode
 from sim_bus.faults import FaultInjector
+from sim_bus.latency import VALVE_POLICIES, DelayedCommand, ValvePolicy
 from sim_bus.plant import Plant
 
 Mode = Literal["realtime", "lockstep"]
@@ -133,6 +135,9 @@ class SimNode:
         lockstep_spin_s: float = 0.0,
         plant_model: PlantModel | None = None,
         faults: FaultInjector | None = None,
+        latency_s: float = 0.0,
+        valve_policy: ValvePolicy = "next-cycle",
+        frame_clock_offset: float | None = None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
@@ -146,6 +151,15 @@ class SimNode:
             raise ValueError(f"resend_s must be > 0, not {resend_s}")
         if not lockstep_spin_s >= 0.0:
             raise ValueError(f"lockstep_spin_s must be >= 0, not {lockstep_spin_s}")
+        if valve_policy not in VALVE_POLICIES:
+            raise ValueError(f"valve_policy must be one of {VALVE_POLICIES}, not {valve_policy!r}")
+        self._delay = DelayedCommand(latency_s, dt)  # lockstep: the command acts latency_s late
+        self.latency_s = latency_s
+        self.valve_policy: ValvePolicy = valve_policy
+        self.on_arrival = valve_policy == "on-arrival" and mode == "realtime"
+        # receive timestamps (time.time() on python-can's buses) minus this: the node's clock
+        self._frame_offset = (time.time() - clock() if frame_clock_offset is None
+                              else frame_clock_offset)
         self.bus = bus
         self.plant = plant
         self.codec = codec
@@ -211,6 +225,14 @@ class SimNode:
         self.ticks_caught_up = 0  # real time: plant ticks integrated after a stall, unsent
         self.watchdog_tripped = True  # no command yet: valve at 0 V (not counted as a trip)
         self._pos_tick = [-1] * 16  # tick at which the POS_FB with each alive counter went out
+        self._pos_time = [0.0] * 16  # clock time of that tick's sample
+        self._pending = 0  # on-arrival: 1 while the published sample's tick is not integrated
+        self._t_sample = 0.0  # on-arrival: clock time of the sample the plant stands at
+        self._arrivals: list[tuple[float, float]] = []  # on-arrival: (clock time, command)
+        self._arrival = 0.0  # clock time the last accepted command arrived
+        # realtime: per command, sample instant to arrival and to acting [s] (the last 2^16)
+        self.arrival_latencies: deque[float] = deque(maxlen=1 << 16)
+        self.applied_latencies: deque[float] = deque(maxlen=1 << 16)
         self.command_age_ticks = -1  # ticks from that POS_FB to its command (realtime latency)
         self.max_command_age_ticks = -1
 
@@ -277,10 +299,26 @@ class SimNode:
             "max_command_age_ticks": self.max_command_age_ticks,
             "spin_hits": self.lockstep_spin.hits, "spin_misses": self.lockstep_spin.misses,
         }
+        out.update(self.latency_stats())
         for status, n in sorted(self.commands_rejected.items()):
             out[f"rejected_{status.name}"] = n
         if self.faults is not None:
             out.update(self.faults.stats())
+        return out
+
+    def latency_stats(self) -> dict[str, float]:
+        """Sample-to-command latency [s]: lockstep the configured one; real time the median
+        and 99th percentile, over the commands received, to their arrival and to their acting
+        (NaN before any)."""
+        if self.lockstep:
+            return {"latency_applied_s": self.latency_s}
+        out = {}
+        for name, values in (("arrival", self.arrival_latencies),
+                             ("applied", self.applied_latencies)):
+            v = sorted(values)
+            n = len(v)
+            out[f"latency_{name}_s"] = v[n // 2] if n else math.nan
+            out[f"latency_{name}_p99_s"] = v[min(n - 1, int(0.99 * n))] if n else math.nan
         return out
 
     def status_line(self) -> str:
@@ -354,6 +392,8 @@ class SimNode:
             else:
                 self.held = float(s["command"])
             sent = self._pos_tick[fb]
+            if not self.lockstep:
+                self._note_arrival(msg, fb, sent)
             if sent >= 0:
                 self.command_age_ticks = self.k - sent
                 if self.command_age_ticks > self.max_command_age_ticks:
@@ -368,6 +408,23 @@ class SimNode:
         else:
             self.frames_ignored += 1  # an accepted ID that does not decode (e.g. 29-bit)
         return False
+
+    def _note_arrival(self, msg: can.Message, fb: int, sent: int) -> None:
+        """Real time: when the command arrived (its receive timestamp on this clock, not
+        before its sample nor after now), and its latency from the sample it answers."""
+        now = self._now
+        t = msg.timestamp - self._frame_offset if msg.timestamp > 0.0 else now
+        t_sample = self._pos_time[fb]
+        if sent >= 0 and t < t_sample:
+            t = t_sample
+        if t > now:
+            t = now
+        self._arrival = t
+        if sent >= 0:
+            self.arrival_latencies.append(t - t_sample)
+            # on-arrival it acts when it arrives (within the tick being integrated); next
+            # cycle at this tick
+            self.applied_latencies.append((t if self.on_arrival else now) - t_sample)
 
     def _sync(self, r: Decoded) -> None:
         """A SECOC_SYNC: adopt it as a new session at start or while idle (module docstring)."""
@@ -452,6 +509,7 @@ class SimNode:
         self._send(self._encode("POS_FB", {"status": SensorStatus.OK, "position": y},
                                 self._pos_range))
         self._pos_tick[counter] = k
+        self._pos_time[counter] = self._now
         self.expected_fb = counter
         self._send(self._encode("PRES_FB", {"status": SensorStatus.OK, "p1": p1, "p2": p2,
                                             "ps": ps}, self._pres_range))
@@ -470,8 +528,39 @@ class SimNode:
         return self.feedback
 
     def _advance(self, u: float) -> None:
+        """One tick of the plant: u held (real time), or acting ``latency_s`` after the sample
+        (lockstep; ``sim_bus.latency``, as offline)."""
         with self._lock:
-            self.plant.step(u, self.dt)
+            if self.lockstep:
+                self._delay.step(self.plant, u)
+                u = self._delay.acting
+            else:
+                self.plant.step(u, self.dt)
+        self.command = u
+        self.k += 1
+
+    def _advance_on_arrival(self, u: float) -> None:
+        """On-arrival: the tick from the published sample, u acting from its start, each
+        command drained since from its arrival on (clamped into the tick)."""
+        dt = self.dt
+        t0 = self._t_sample
+        done = 0.0
+        plant = self.plant
+        with self._lock:
+            t_plant = plant.t
+            for t_arrival, new in self._arrivals:
+                at = t_arrival - t0
+                if at >= dt:
+                    at = dt
+                if at > done:
+                    plant.step(u, at - done)
+                    done = at
+                u = new
+            if done < dt:
+                plant.step(u, dt - done)
+            plant.t = t_plant + dt
+        self._arrivals.clear()
+        self._pending = 0
         self.command = u
         self.k += 1
 
@@ -486,12 +575,33 @@ class SimNode:
         after a stall, first the missed ticks (never past tick ``limit`` - 1)."""
         self._catch_up(now, limit)
         self._now = now
+        if self.on_arrival:
+            self._on_arrival_tick(now, limit)
+            return
         for msg in drain(self.bus, self._own):
             if self.handle_frame(msg):
                 self._last_command_at = now
         u = self._valve_command(now)
         self._send_tick(self._sample())
         self._advance(u)
+
+    def _on_arrival_tick(self, now: float, limit: int | None) -> None:
+        """On-arrival: integrate the tick just ended with each command from its arrival (the
+        watchdog as at ``now`` before them), then publish the new sample."""
+        u = self._valve_command(now)
+        for msg in drain(self.bus, self._own):
+            if self.handle_frame(msg):
+                self._last_command_at = now
+                self._arrivals.append((self._arrival, self.held))
+        if self._pending:
+            self._advance_on_arrival(u)
+            if limit is not None and self.k >= limit:
+                return
+        else:
+            self._arrivals.clear()  # before the first sample: they act from it on (held)
+        self._t_sample = now
+        self._send_tick(self._sample())
+        self._pending = 1
 
     def _catch_up(self, now: float, limit: int | None) -> None:
         """Integrate the ticks missed since the last one (the plant keeps time with the
@@ -502,17 +612,25 @@ class SimNode:
         skipped one would otherwise count twice. A tick before its grid instant re-anchors it.
         """
         grid = self._grid
-        if grid is None or now < grid[0] + (self.k - grid[1]) * self.dt:
-            self._grid = (now, self.k)
+        k = self.k + self._pending  # on-arrival: the pending tick is this one's to integrate
+        if grid is None or now < grid[0] + (k - grid[1]) * self.dt:
+            self._grid = (now, k)
             return
-        missed = grid[1] + int((now - grid[0]) / self.dt + 1e-6) - self.k
+        missed = grid[1] + int((now - grid[0]) / self.dt + 1e-6) - k
         if limit is not None:
-            missed = min(missed, limit - 1 - self.k)
+            missed = min(missed, limit - 1 - k)
         for j in range(missed, 0, -1):
             if self.faults is not None:
                 self.faults.update(self.k)  # plant faults switch on their own tick
-            self._advance(self._valve_command(now - j * self.dt))
+            u = self._valve_command(now - j * self.dt)
+            if self._pending:  # the published sample's tick first, then the missed ones
+                self._advance_on_arrival(u)
+                self._pending = 1
+            else:
+                self._advance(u)
             self.ticks_caught_up += 1
+        if missed > 0 and self._pending:
+            self._t_sample = now - self.dt  # the tick left to integrate ends now
 
     def _valve_command(self, now: float) -> float:
         """The command acting at ``now``: the held one, 0 V once the watchdog has run out."""

@@ -5,8 +5,10 @@ channel, exchange every frame through the bus and the codec (E2E checks included
 share one interpreter, so they also share one 1 kHz clock: the controller's loop runs the
 simulator node's real-time tick at the start of each of its ticks (as two threads, the GIL
 made both late by up to milliseconds, and the RAC does not survive commands that miss their
-tick). A command therefore acts one tick after its sample, as over a real bus. Then the
-report (summary and figures) is written to DIR.
+tick). The simulator's valve takes a command as ``[timing] valve_policy`` says: on arrival
+(the plant integrated to the frame's receive time, then on with it) or at its next tick; the
+latency it measured from each sample to its command goes to meta.json and the summary. Then
+the report (summary and figures) is written to DIR.
 """
 
 from __future__ import annotations
@@ -53,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
     sim_bus = open_bus(bus_cfg)
     ctl_bus = open_bus(bus_cfg)
     plant = make_plant(args.plant, cfg.plant, seed=args.seed)
-    sim = SimNode(sim_bus, plant, codec, mode="realtime", dt=cfg.loop.dt)
+    sim = SimNode(sim_bus, plant, codec, mode="realtime", dt=cfg.loop.dt,
+                  valve_policy=cfg.timing.valve_policy)
     opts = LoopOptions(mode="realtime", duration_s=args.duration, controller=args.controller,
                        gain_set="control" if args.plant == "control" else "bench",
                        sync_to_feedback=False)  # one clock: nothing to lock to
@@ -72,10 +75,14 @@ def run(args: argparse.Namespace) -> int:
     sys.stderr.write("\n")
     from bench.cli.run import write_meta  # the same meta.json as `rac run`
 
-    write_meta(out, cfg, opts, node, truth=cfg.plant)
+    lat = sim.latency_stats()
+    write_meta(out, cfg, opts, node, truth=cfg.plant,
+               extra={"valve_policy": sim.valve_policy, **lat})
     s = report(out)
     print(
         f"{result.ticks} ticks, {result.overruns} overruns, {result.stale_ticks} stale; "
+        f"valve {sim.valve_policy}: command latency median {lat['latency_applied_s'] * 1e6:.0f}"
+        f" us (p99 {lat['latency_applied_p99_s'] * 1e6:.0f}); "
         f"RMS error {s['rms_error_um']:.2f} um, second half {s['rms_error_second_half_um']:.2f}"
         f" um, max |u| {s['max_abs_u']:.2f} V; figures and summary in {out}/"
     )

@@ -22,13 +22,20 @@ from pathlib import Path
 
 import rac_native
 from bench.bus import open_bus
-from bench.cli.common import add_bus_args, add_config_arg, add_cpu_arg, bus_settings
+from bench.cli.common import (
+    add_bus_args,
+    add_config_arg,
+    add_cpu_arg,
+    bus_settings,
+    parse_latency,
+)
 from bench.config import GAIN_SETS, BenchConfig, load_config
 from bench.control_step import CONTROLLERS
 from bench.errors import BenchError
 from bench.loop import MODES, ControllerNode, LoopOptions, print_status
 from bench.report import report
 from bench.rt import NoGc, describe, set_affinity, setup_realtime
+from bench.timing import run_latency
 from bench.trace import CanTrace
 from dbc.codec import ControllerState, FaultCode
 from rac_core.trajectory import TRAJECTORIES
@@ -55,6 +62,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rt-priority", type=int, default=80)
     add_cpu_arg(p, "; in lockstep and with --no-rt too, affinity only")
     p.add_argument("--no-report", action="store_true", help="skip figures and summary")
+    p.add_argument("--latency", type=parse_latency, default=None, metavar="S|model|tick",
+                   help="lockstep: the latency the simulator applies (as `rac sim --latency`; "
+                   "default: [timing] latency)")
     p.set_defaults(func=run)
 
 
@@ -103,7 +113,8 @@ def run(args: argparse.Namespace) -> int:
     cfg = with_arm_mode(load_config(args.config), args.arm)
     gains = args.gains or ("bench" if args.mode == "realtime" else "full")
     opts = LoopOptions(mode=args.mode, duration_s=args.duration, controller=args.controller,
-                       gain_set=gains, trajectory=args.trajectory)
+                       gain_set=gains, trajectory=args.trajectory,
+                       latency_s=run_latency(cfg, args.latency))
     if args.mode == "realtime" and not args.no_rt:
         print("real-time set-up: " + describe(setup_realtime(args.rt_priority, tuple(args.cpu))),
               file=sys.stderr)
@@ -158,9 +169,11 @@ def run(args: argparse.Namespace) -> int:
     return code
 
 
-def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=None) -> None:
+def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=None,
+               extra: dict | None = None) -> None:
     """meta.json for the report: the reference values (nominal data, or the simulated plant's
-    true parameters when known) and the run's counters."""
+    true parameters when known), the run's counters, and ``extra`` (e.g. what the simulator
+    measured)."""
     r = node.result
     ref = truth or cfg.nominal
     meta = {
@@ -176,6 +189,8 @@ def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=No
             "transitions": node.transitions(),
             "real_time_factor": (r.ticks * cfg.loop.dt / r.wall_s) if r.wall_s > 0 else None,
             "build": rac_native.describe(),
+            **({"latency_s": opts.latency_s} if opts.mode == "lockstep" else {}),
+            **(extra or {}),
         },
     }
     out.mkdir(parents=True, exist_ok=True)

@@ -13,12 +13,14 @@ from typing import Any, TextIO
 
 import rac_native
 from bench.bus import open_bus, resolve
-from bench.cli.common import add_config_arg, add_cpu_arg, bus_mapping
+from bench.cli.common import add_config_arg, add_cpu_arg, bus_mapping, parse_latency
 from bench.config import PLANT_KINDS, load_config
 from bench.errors import ConfigError
 from bench.rt import describe, set_affinity
+from bench.timing import run_latency
 from dbc.codec import Codec
 from sim_bus.faults import FAULT_NAMES, FaultInjector, FaultSpec, FaultSpecError, parse_fault
+from sim_bus.latency import VALVE_POLICIES
 from sim_bus.node import MODES, SimNode
 from sim_bus.plant import make_plant
 
@@ -64,6 +66,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help=f"inject a fault (repeatable; docs/faults.md): {', '.join(FAULT_NAMES)}; "
                    "every fault takes at=S and duration=S, e.g. drop:p=0.05 or "
                    "freeze:sensor=position,at=2.0")
+    p.add_argument("--latency", type=parse_latency, default=None, metavar="S|model|tick",
+                   help="lockstep: each command acts S after its sample, inside the tick "
+                   "('model': the [timing] model's, 'tick': one; default: [timing] latency)")
+    p.add_argument("--valve-policy", choices=VALVE_POLICIES, default=None,
+                   help="realtime: the valve takes a command on arrival (the plant integrated "
+                   "to its receive time) or at its next cycle (default: [timing] valve_policy)")
     add_cpu_arg(p)
     p.set_defaults(func=run)
 
@@ -134,6 +142,8 @@ def run(args: argparse.Namespace) -> int:
         print("rac sim: " + describe([set_affinity(args.cpu)]), file=sys.stderr, flush=True)
     plant = make_plant(args.plant, cfg.plant, seed=args.seed)
     codec = Codec.load(secoc_key=cfg.secoc.key_bytes)
+    latency = run_latency(cfg, args.latency) if args.mode == "lockstep" else 0.0
+    policy = args.valve_policy or cfg.timing.valve_policy
     stop = threading.Event()
     with stop_on_signals(stop):  # from before the banner until the bus is shut down
         mapping = bus_mapping(cfg.bus, args.interface, args.channel)
@@ -150,7 +160,8 @@ def run(args: argparse.Namespace) -> int:
             try:
                 node = SimNode(bus, plant, codec, mode=args.mode, dt=cfg.loop.dt,
                                sensor_delay_s=args.sensor_delay, valve_watchdog_s=args.watchdog,
-                               lockstep_spin_s=cfg.loop.lockstep_spin_s, faults=faults)
+                               lockstep_spin_s=cfg.loop.lockstep_spin_s, faults=faults,
+                               latency_s=latency, valve_policy=policy)
             except ValueError as exc:  # FaultSpecError too (e.g. an id the DBC defines)
                 raise ConfigError(str(exc)) from exc
             if faults is not None:
@@ -158,6 +169,8 @@ def run(args: argparse.Namespace) -> int:
                       file=sys.stderr, flush=True)
             print(f"rac sim: {args.plant} plant, {args.mode}, {where.interface} {where.channel}, "
                   f"dt {cfg.loop.dt * 1e3:g} ms, SecOC {'on' if codec.secured else 'off'}, "
+                  + (f"latency {latency * 1e6:.0f} us, " if args.mode == "lockstep"
+                     else f"valve {policy}, ") +
                   f"{rac_native.describe()}; "
                   "Ctrl-C to stop", file=sys.stderr, flush=True)
             with status_printer(node, sys.stderr):
@@ -174,6 +187,12 @@ def run(args: argparse.Namespace) -> int:
           f"{s['overruns']}, resends {s['resends']}, tx errors {s['tx_errors']}, lockstep spins "
           f"caught {s['spin_hits']} missed {s['spin_misses']}",
           file=sys.stderr)
+    if args.mode == "realtime":
+        lat = node.latency_stats()
+        print(f"rac sim: valve {policy}: command latency from its sample, median arrival "
+              f"{lat['latency_arrival_s'] * 1e6:.0f} us, acting "
+              f"{lat['latency_applied_s'] * 1e6:.0f} us (p99 "
+              f"{lat['latency_applied_p99_s'] * 1e6:.0f} us)", file=sys.stderr)
     if node.faults is not None:
         counts = ", ".join(f"{k} {v}" for k, v in node.faults.stats().items())
         print(f"rac sim: faults: {counts}", file=sys.stderr)

@@ -17,20 +17,26 @@ from bench.config import load_config
 from bench.logfile import read_csv
 from bench.offline import RunSpec, run_offline
 from bench.report import summary
+from bench.timing import run_latency
 
 pytestmark = pytest.mark.integration
 
 BUS = ["--interface", "udp_multicast"]
 
 
-@pytest.mark.parametrize(("plant", "duration", "bound_um"), [("control", 10.0, 15.0),
-                                                             ("full", 3.0, None)])
-def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration, bound_um):
+@pytest.mark.parametrize(("plant", "duration", "bound_um", "latency"),
+                         [("control", 10.0, 15.0, None), ("full", 3.0, None, None),
+                          ("full", 2.0, None, "model")])
+def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration, bound_um,
+                                                      latency):
+    """Also at the timing model's latency ([timing], 475 us): each command acts that long
+    after its sample, inside the tick, on both sides alike."""
     log_dir = tmp_path / "run"
+    lat = ["--latency", latency] if latency else []
     done = sim_and_run(
-        [*BUS, "--mode", "lockstep", "--plant", plant, "--seed", "0"],
+        [*BUS, "--mode", "lockstep", "--plant", plant, "--seed", "0", *lat],
         [*BUS, "--mode", "lockstep", "--gains", plant, "--duration", str(duration),
-         "--log", str(log_dir), "--no-report"],
+         "--log", str(log_dir), "--no-report", *lat],
         tmp_path,
     )
     assert done.returncode == 0, done.stdout + done.stderr
@@ -41,8 +47,10 @@ def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration,
     assert meta["extra"]["rx_bad"] == {}
 
     cfg = load_config()
+    seconds = run_latency(cfg, latency) if latency else 0.0
+    assert meta["extra"]["latency_s"] == seconds
     off = run_offline(cfg, RunSpec(plant=plant, state="estimated", duration=duration,
-                                   bus_frames=True)).log.to_log()
+                                   bus_frames=True, latency=seconds)).log.to_log()
     assert len(bus) == len(off)
     for col in ("y_d", "y", "p1", "p2", "u", "sigma", "theta1_hat"):
         scale = np.max(np.abs(off[col]))
