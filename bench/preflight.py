@@ -7,6 +7,7 @@ raises. ``rac check`` prints them and exits non-zero when any FAILs.
 from __future__ import annotations
 
 import json
+import math
 import os
 import platform
 import resource
@@ -18,6 +19,9 @@ from pathlib import Path
 
 import can
 
+from bench.config import BenchConfig
+from bench.errors import ConfigError
+from bench.rt import NoGc
 from dbc.codec import Codec
 
 PASS, WARN, FAIL, SKIP = "PASS", "WARN", "FAIL", "SKIP"
@@ -116,4 +120,49 @@ def realtime_rights() -> list[Check]:
     iso = Path("/sys/devices/system/cpu/isolated")
     cpus = iso.read_text().strip() if iso.exists() else ""
     out.append(Check("isolated CPUs", PASS if cpus else WARN, cpus or "none (isolcpus=)"))
+    return out
+
+
+def loop_timing(cfg: BenchConfig, ticks: int = 2000) -> list[Check]:
+    """The ``[timing]`` model's latency, and the one part of it this PC measures cheaply: the
+    controller's compute time (decode POS_FB and PRES_FB, a control step of the real-time
+    gain set, encode VALVE_CMD; no bus), over ``ticks`` ticks of synthetic samples, against
+    ``compute_s``. Bus times follow from the DBC and ``[bus] bitrate`` (checked above on
+    socketcan); the sensors' and the valve's own delays are not measurable from here."""
+    from bench.control_step import ControlStep
+    from bench.timing import loop_latency
+
+    codec = Codec.load(secoc_key=cfg.secoc.key_bytes)
+    sensors = Codec.load()
+    rx = codec.receiver()
+    dt = cfg.loop.dt
+    frames = []
+    for k in range(ticks):
+        y = 0.01 * math.sin(10.0 * k * dt)
+        frames.append((sensors.encode_position(y), sensors.encode_pressures(36e5, 35e5, 70e5)))
+    step = ControlStep(cfg, "rac", "bench", 0.0, realtime=True)
+    spent = []
+    clock = time.perf_counter
+    with NoGc():
+        for k, (pos, pres) in enumerate(frames):
+            t0 = clock()
+            y = rx.decode(pos).signals["position"]
+            s = rx.decode(pres).signals
+            t = k * dt
+            u = step(t, y, (s["p1"], s["p2"], s["ps"], 1e5), t_sample=t - 0.5 * dt, t_now=t)
+            codec.encode_valve_command(u, fb_counter=pos.data[1] & 0xF)
+            spent.append(clock() - t0)
+    spent = sorted(spent[ticks // 10:])  # the first tenth warms the caches up
+    median, p99 = spent[len(spent) // 2], spent[int(0.99 * len(spent))]
+    want = cfg.timing.compute_s
+    ok = median <= want
+    out = [Check("compute time", PASS if ok else WARN,
+                 f"median {median * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us over {len(spent)} "
+                 f"ticks (no bus; GC off); [timing] compute_s {want * 1e6:.0f} us"
+                 + ("" if ok else ": raise it to the median, or `rac simulate --latency "
+                    "model` under-predicts"))]
+    try:
+        out.append(Check("latency model", PASS, loop_latency(cfg, codec).describe()))
+    except ConfigError as exc:  # e.g. a sum beyond what a run can apply
+        out.append(Check("latency model", FAIL, str(exc)))
     return out

@@ -9,12 +9,21 @@ from bench.bus import open_bus
 from bench.cli.common import add_bus_args, add_config_arg, bus_settings
 from bench.config import load_config
 from bench.errors import BusError
-from bench.preflight import FAIL, WARN, Check, frame_rates, realtime_rights, socketcan_link
+from bench.preflight import (
+    FAIL,
+    WARN,
+    Check,
+    frame_rates,
+    loop_timing,
+    realtime_rights,
+    socketcan_link,
+)
 from dbc.codec import Codec
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("check", help="pre-flight: interface, bit rate, frame rates, RT rights")
+    p = sub.add_parser("check", help="pre-flight: interface, bit rate, frame rates, RT rights, "
+                       "compute time and the latency model")
     add_bus_args(p)
     add_config_arg(p)
     p.add_argument("--listen", type=float, default=1.0, metavar="S",
@@ -45,6 +54,7 @@ def run(args: argparse.Namespace) -> int:
             with contextlib.suppress(Exception):
                 bus.shutdown()
     checks += realtime_rights()
+    checks += loop_timing(cfg)
     width = max(len(c.name) for c in checks)
     for c in checks:
         print(f"{c.result:4s}  {c.name:<{width}}  {c.detail}")

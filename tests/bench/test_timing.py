@@ -67,3 +67,16 @@ def test_offline_latency_acts_inside_the_tick_and_is_recorded() -> None:
     assert (a["y_true"][50:] != b["y_true"][50:]).any()
     with pytest.raises(ConfigError, match="latency"):
         run_offline(cfg, RunSpec(plant="control", duration=0.1, latency=0.02))
+
+
+def test_rac_check_times_the_compute_and_states_the_model() -> None:
+    from bench.preflight import FAIL, PASS, WARN, loop_timing
+
+    compute, model = loop_timing(with_timing(compute_s=1e-9), ticks=200)
+    assert compute.name == "compute time" and compute.result == WARN  # nothing takes 1 ns
+    assert "median" in compute.detail and "p99" in compute.detail
+    assert model.result == PASS and "acts" in model.detail
+    compute, _ = loop_timing(with_timing(compute_s=0.005), ticks=200)
+    assert compute.result == PASS
+    _, model = loop_timing(with_timing(compute_s=0.01), ticks=20)  # beyond 10 ticks in all
+    assert model.result == FAIL and "latency" in model.detail
