@@ -120,8 +120,12 @@ class ControlStep:
         self.estimator.reset(y0)
         ref = build_reference(cfg, trajectory, y0)
         self.reference: Reference = _Shifted(ref, t0) if t0 else ref
-        # the ARC leads the valve on its feed-forward instead (rac_core/arc.py)
-        self.lag_ticks = 0 if controller == "arc" else cfg.predictor[gain_set].valve_lag_ticks
+        self.lag_ticks = cfg.predictor[gain_set].valve_lag_ticks
+        # the ARC works on the sample as it is and leads its own feed-forward by the latency
+        # its gains name (rac_core/arc.py): no prediction, no reference lead
+        self.predicts = controller != "arc"
+        if not self.predicts:
+            self.lag_ticks = 0
         # latency_s: where no timestamps say it (offline, lockstep), the command acts this long
         # after its sample (bench.timing.run_latency); the timeline then counts it in flight
         # as on the bus
@@ -180,8 +184,11 @@ class ControlStep:
         if late or repeat or step > dt:
             self._hold_until = t + self.hold_after_late_s
         self.controller.hold_adaptation = t < self._hold_until
-        xp, pp = self.predictor.predict(x, p, commands, *self._phys)
-        lead = len(commands) * dt
+        if self.predicts:
+            xp, pp = self.predictor.predict(x, p, commands, *self._phys)
+            lead = len(commands) * dt
+        else:
+            xp, pp, lead = x, p, 0.0
         ref_at = self.reference(t + lead)
         # eqs. (11) int(e_y) and (17) theta_hat integrate over time: Euler over the real step
         u = self.controller.update(ref_at, xp, pp, step)

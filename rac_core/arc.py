@@ -54,8 +54,10 @@ class ArcGains:
 
     k1 [1/s], ki [1/s^2]: the velocity-error filter H(s) = (k1 s + ki)/(s^2 + k1 s + ki).
     k2 [N*s/m], k3 [1/s]: the optional pressure loop z3 = PL - PLd (0: pure velocity source).
-    lead_s [s]: how far past the sample the feed-forward aims: half a tick (the ZOH) plus the
-        transport latency the gains were tuned for.
+    lead_s [s]: how far past the acting instant the feed-forward aims (half a tick: the ZOH).
+    latency_s [s]: the transport latency the gains are tuned for (sample to command acting,
+        bench.timing): the feed-forward aims lead_s + latency_s ahead, the spool model of the
+        regression applies each command that late.
     valve_lead: lead the feed-forward by the nominal valve's inverse. block_inversion: the
         block in series with the orifices in the flow inversion. precompression: Q_comp.
     orifice_floor: the least share of a side's drop the inversion leaves the orifice (the block
@@ -76,6 +78,7 @@ class ArcGains:
     k2: float = 0.0
     k3: float = 0.0
     lead_s: float = 0.5e-3
+    latency_s: float = 0.0
     valve_lead: bool = True
     block_inversion: bool = True
     precompression: bool = True
@@ -100,7 +103,7 @@ class ArcGains:
             raise ValueError(f"orifice_floor must be within (0, 1), got {self.orifice_floor}")
         if not 1 <= self.rls_every <= 50:
             raise ValueError(f"rls_every must be within 1..50, got {self.rls_every}")
-        for name in ("k2", "k3", "lead_s", "gamma_fc", "gamma_lag", "rls_min_opening"):
+        for name in ("k2", "k3", "lead_s", "latency_s", "gamma_fc", "gamma_lag", "rls_min_opening"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -244,7 +247,14 @@ class ArcController:
         wv = 2.0 * math.pi * prior.valve_hz
         self._lag0 = 2.0 * prior.valve_damping / wv if gains.valve_lead else 0.0  # 1/G_v(s)
         self._tau2 = 1.0 / (wv * wv) if gains.valve_lead else 0.0
-        self._valve = zoh_second_order(wv, prior.valve_damping, dt)  # spool model for the RLS
+        # the spool model for the RLS: a command acts latency_s = n*dt + r after its sample,
+        # so a tick holds the command n + 1 back for r, then the one n back (split ZOH)
+        n_lat, r = divmod(gains.latency_s, dt)
+        if dt - r < 1e-12 * dt:  # a whole number of ticks, up to rounding
+            n_lat, r = n_lat + 1, 0.0
+        self._n_lat = int(n_lat)
+        self._valve_r = zoh_second_order(wv, prior.valve_damping, r) if r > 0.0 else None
+        self._valve = zoh_second_order(wv, prior.valve_damping, dt - r)
         wf = 2.0 * math.pi * gains.rls_filter_hz
         self._filt = zoh_second_order(wf, 0.8, dt)  # one low-pass for every regressed signal
         self._reg = FlowRegression(prior, model.alpha)
@@ -269,6 +279,7 @@ class ArcController:
         self._sat = 0
         self.hold_adaptation = False
         self._xv = self._xvd = 0.0  # nominal spool model [V, V/s]
+        self._u_past = [0.0] * (self._n_lat + 1)  # the commands sent, newest last
         # low-passed (value, rate) of y, p1, p2 and the spool model; None until the first sample
         self._fy = self._fyd = self._f1 = self._f1d = self._f2 = self._f2d = 0.0
         self._fx = self._fxd = 0.0
@@ -301,7 +312,7 @@ class ArcController:
             self.int_e = lim if i_new > lim else (-lim if i_new < -lim else i_new)
         eps = g.k1 * e + g.ki * self.int_e
         # feed-forward flow from the reference, led by the valve and aimed lead_s ahead
-        h = g.lead_s
+        h = g.lead_s + g.latency_s
         t1, t2 = self.lag_h, self._tau2
         w_ff = vd + (h + t1) * ad + (0.5 * h * h + t1 * h + t2) * jd
         vol1 = self._v0 + s * yd
@@ -358,14 +369,26 @@ class ArcController:
                 lag = self.lag_h - g.gamma_lag * dt * eps * (hp + k1 / ki * hpd)
                 lo, hi = self.box.valve_lag
                 self.lag_h = lo if lag < lo else (hi if lag > hi else lag)
-        f11, f12, f21, f22, g1, g2 = self._valve  # the spool model moves on with this u
-        xv, xvd = self._xv, self._xvd
-        for _ in range(n):
-            xv, xvd = f11 * xv + f12 * xvd + g1 * u, f21 * xv + f22 * xvd + g2 * u
-        self._xv, self._xvd = xv, xvd
+        self._spool(u, n)
         self.eps = eps
         self.u = u
         return u
+
+    def _spool(self, u: float, n: int) -> None:
+        """Move the spool model on by n ticks, u sent now (acting latency_s after the sample)."""
+        past = self._u_past
+        f11, f12, f21, f22, g1, g2 = self._valve
+        xv, xvd = self._xv, self._xvd
+        vr = self._valve_r
+        for _ in range(n):
+            past.append(u)
+            u_old = past.pop(0)  # the command n_lat + 1 back: it acts until r into the tick
+            if vr is not None:
+                r11, r12, r21, r22, h1, h2 = vr
+                xv, xvd = r11 * xv + r12 * xvd + h1 * u_old, r21 * xv + r22 * xvd + h2 * u_old
+            ua = past[0]  # the one n_lat back acts for the rest of the tick
+            xv, xvd = f11 * xv + f12 * xvd + g1 * ua, f21 * xv + f22 * xvd + g2 * ua
+        self._xv, self._xvd = xv, xvd
 
     def _invert(self, q: float, y: float, p1: float, p2: float, ps: float, pt: float) -> float:
         """u for the load flow q: eqs. (3)-(4) with the block in series (module docstring)."""
