@@ -114,7 +114,7 @@ def run_offline(
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close(n)
-    pp = cfg.plant
+    pp = plant.params  # as the plant ran: after any --change
     truth = {"eta": pp.eta, "beta": pp.beta, "b": pp.b}
     extra = {
         "plant": spec.plant,
@@ -129,6 +129,7 @@ def run_offline(
         "wall_time_s": wall,
         "real_time_factor": spec.duration / wall if wall > 0 else float("inf"),
         "build": rac_native.describe(),
+        "controller_report": step.controller.report(),
     }
     return RunResult(log, truth, extra)
 

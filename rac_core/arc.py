@@ -46,6 +46,8 @@ from dataclasses import dataclass
 from rac_core.model import CylinderModel
 
 SQRT_FLOOR = 1.0e3  # [Pa] smallest orifice drop the inversion divides by (0.01 bar)
+IDENTIFIABLE_SE = 0.02  # eta, block: relative standard error at most this (10 % is 5 sigma)
+IDENTIFIABLE_TAU = 0.2  # Fc, lag: the gradient's time constant at most this share of the run
 
 
 @dataclass(frozen=True, slots=True)
@@ -286,6 +288,12 @@ class ArcController:
         self._fresh = True
         self._tick = 0
         self._th1 = self._th2 = 1.0  # RLS: a1/a1n, a2/a1n
+        # what the run excited (``report``): the flow regression's information sum(phi phi^T)
+        # and residuals, without forgetting; the gradients' sum of H[phi]^2 and ticks adapted
+        self._r11 = self._r12 = self._r22 = self._ssr = 0.0
+        self._n_reg = 0
+        self._hfc2 = self._hlag2 = 0.0
+        self._n_adapt = 0
         p0 = self.gains.rls_p0
         self._p11, self._p12, self._p22 = p0, 0.0, p0
         self._hfc = (0.0, 0.0)  # H[phi] states (value, rate) of the Fc and lag regressors
@@ -331,8 +339,8 @@ class ArcController:
             ev = v - vd
             ve = vd - eps
             dve = ad - g.k1 * ev - g.ki * e
-            pld = (m * dve + self.prior.b * v + self.fc_h * math.tanh(vd / g.sf_velocity)
-                   - g.k2 * (v - ve)) / s
+            sfd = math.tanh(vd / g.sf_velocity)
+            pld = (m * dve + self.prior.b * v + self.fc_h * sfd - g.k2 * (v - ve)) / s
             q -= c_h * g.k3 * ((p1 - p2) - pld)
         u = self._invert(q, y, p1, p2, ps, pt)
         umax = g.u_max
@@ -348,6 +356,7 @@ class ArcController:
             self._filter(y, p1, p2)
         self._tick += 1
         if g.adapt and not self.hold_adaptation:
+            self._n_adapt += 1
             if self._tick % self._every == 0:
                 self._adapt_flow(ps, pt)
             # gradients eps*H[phi], H(s) = (k1 s + ki)/(s^2 + k1 s + ki) the filter that eps
@@ -358,7 +367,9 @@ class ArcController:
                 hpd += dt * (ki * (phi_fc / s - hp) - k1 * hpd)
                 hp += dt * hpd
                 self._hfc = hp, hpd
-                fc = self.fc_h - g.gamma_fc * dt * eps * (hp + k1 / ki * hpd)
+                hphi = hp + k1 / ki * hpd
+                self._hfc2 += hphi * hphi
+                fc = self.fc_h - g.gamma_fc * dt * eps * hphi
                 lo, hi = self.box.coulomb
                 self.fc_h = lo if fc < lo else (hi if fc > hi else fc)
             if g.gamma_lag > 0.0:
@@ -366,7 +377,9 @@ class ArcController:
                 hpd += dt * (ki * (ad - hp) - k1 * hpd)
                 hp += dt * hpd
                 self._hlag = hp, hpd
-                lag = self.lag_h - g.gamma_lag * dt * eps * (hp + k1 / ki * hpd)
+                hphi = hp + k1 / ki * hpd
+                self._hlag2 += hphi * hphi
+                lag = self.lag_h - g.gamma_lag * dt * eps * hphi
                 lo, hi = self.box.valve_lag
                 self.lag_h = lo if lag < lo else (hi if lag > hi else lag)
         self._spool(u, n)
@@ -452,6 +465,11 @@ class ArcController:
             k1 /= den
             k2 /= den
             err = target - (th1 * f1 + th2 * f2)
+            self._r11 += f1 * f1
+            self._r12 += f1 * f2
+            self._r22 += f2 * f2
+            self._ssr += err * err
+            self._n_reg += 1
             th1 += k1 * err
             th2 += k2 * err
             p11, p12, p22 = ((p11 - k1 * (p11 * f1 + p12 * f2)) / lam,
@@ -471,6 +489,45 @@ class ArcController:
         self._p11, self._p12, self._p22 = p11, p12, p22
         self.eta_h = self.prior.eta * math.sqrt(th1)
         self.block_h = sc
+
+    def report(self) -> dict[str, float]:
+        """What the run made identifiable (1.0 yes, 0.0 no), with the figures behind it.
+
+        eta and the block scale: the flow regression's standard errors, cov = s^2*R^-1 with
+        R = sum(phi phi^T) and s^2 the residual variance, counted at the rate of independent
+        samples of its low-pass (2*rls_filter_hz, not the update rate: the residuals are
+        correlated); identifiable at a relative standard error <= IDENTIFIABLE_SE.
+        Coulomb friction and the valve lag (gradients): the time constant 1/(gamma*mean(H[phi]^2))
+        of the error's decay; identifiable when it is under IDENTIFIABLE_TAU of the run.
+        """
+        g = self.gains
+        out: dict[str, float] = {}
+        n = self._n_reg
+        th1, th2 = self._th1, self._th2
+        det = self._r11 * self._r22 - self._r12 * self._r12
+        if n > 2 and det > 0.0:
+            thin = min(1.0, 2.0 * g.rls_filter_hz * g.rls_every * self.dt)
+            s2 = self._ssr / (n - 2) / thin
+            v11, v22, v12 = s2 * self._r22 / det, s2 * self._r11 / det, -s2 * self._r12 / det
+            out["eta_rel_se"] = 0.5 * math.sqrt(v11) / th1  # eta ~ sqrt(theta1)
+            sc = th2 / th1  # block = theta2/theta1, delta method
+            var_sc = (v22 - 2.0 * sc * v12 + sc * sc * v11) / (th1 * th1)
+            out["block_se"] = math.sqrt(max(var_sc, 0.0))
+            out["eta_block_corr"] = v12 / math.sqrt(v11 * v22)
+        else:
+            out["eta_rel_se"] = out["block_se"] = math.inf
+            out["eta_block_corr"] = math.nan
+        out["identifiable_eta"] = float(out["eta_rel_se"] <= IDENTIFIABLE_SE)
+        # the block as a scale: its standard error against the data-sheet block (1.0)
+        out["identifiable_block"] = float(out["block_se"] <= IDENTIFIABLE_SE)
+        t_run = self._n_adapt * self.dt
+        for name, gamma, h2 in (("fc", g.gamma_fc, self._hfc2), ("lag", g.gamma_lag,
+                                                                  self._hlag2)):
+            mean = h2 / self._n_adapt if self._n_adapt else 0.0
+            tau = 1.0 / (gamma * mean) if gamma * mean > 0.0 else math.inf
+            out[f"{name}_time_constant_s"] = tau
+            out[f"identifiable_{name}"] = float(tau <= IDENTIFIABLE_TAU * t_run)
+        return out
 
     @property
     def disturbance(self) -> float:

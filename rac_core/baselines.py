@@ -199,6 +199,10 @@ class PidController:
         nan = math.nan
         return -self._e, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan
 
+    def report(self) -> dict[str, float]:
+        """Nothing of its own to report at the end of a run."""
+        return {}
+
     def bounds(self) -> dict[str, tuple[float, float]]:
         """No adapted estimate: empty."""
         return {}

@@ -48,6 +48,11 @@ class Controller(Protocol):
         """The values named by ``TELEMETRY``, in its order (nan where there is none)."""
         ...
 
+    def report(self) -> dict[str, float]:
+        """End-of-run figures of the controller's own (the ARC: what the run made
+        identifiable); empty for a controller that has none."""
+        ...
+
     def bounds(self) -> dict[str, tuple[float, float]]:
         """(lower, upper) of the projection box of each adapted estimate, keyed by its
         ``TELEMETRY`` name; empty for a controller that adapts nothing."""

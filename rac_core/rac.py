@@ -205,6 +205,10 @@ class RacController:
         nan = math.nan
         return self.sigma, th1, th2, th3, eta_h, beta_h, b_h, nan, nan, nan, nan
 
+    def report(self) -> dict[str, float]:
+        """Nothing of its own to report at the end of a run."""
+        return {}
+
     def bounds(self) -> dict[str, tuple[float, float]]:
         """The projection box [theta_min, theta_max] of each theta_hat (eq. 10)."""
         lo, hi = self.theta_bounds.lower, self.theta_bounds.upper

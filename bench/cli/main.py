@@ -6,10 +6,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench.cli import check, compare, ctl, demo, report, run, sim, simulate
+from bench.cli import check, compare, ctl, demo, report, robustness, run, sim, simulate
 from bench.errors import BenchError
 
-SUBCOMMANDS = (simulate, report, compare, sim, run, ctl, demo, check)
+SUBCOMMANDS = (simulate, report, compare, robustness, sim, run, ctl, demo, check)
 
 
 def build_parser() -> argparse.ArgumentParser:

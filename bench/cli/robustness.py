@@ -1,0 +1,109 @@
+"""`rac robustness`: every controller on the suite's plant cases; markdown table + figure."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from bench.config import load_config
+from bench.errors import ConfigError
+from bench.robustness import (
+    CASES,
+    CONTROLLERS,
+    Job,
+    case_by_name,
+    figure,
+    markdown,
+    run_suite,
+    target_misses,
+)
+from bench.timing import run_latency
+
+
+def add_subparser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "robustness",
+        help="every controller on the robustness suite's plant cases (virtual time)",
+        description="Runs each controller on each plant case at each latency (10 s of the "
+        "paper sine unless the case says otherwise, estimated state, data-sheet priors) and "
+        "prints one markdown table per latency; writes robustness.md, results.json and "
+        "robustness.png to --out.",
+    )
+    p.add_argument("--controllers", default=",".join(CONTROLLERS),
+                   help=f"comma-separated subset of {','.join(CONTROLLERS)} (default all)")
+    p.add_argument("--cases", default="all",
+                   help="comma-separated case names (default all; --list shows them)")
+    p.add_argument("--latencies", default="0,model,tick",
+                   help="comma-separated latencies: seconds, 'model' ([timing], 0.475 ms by "
+                   "default) or 'tick' (default 0,model,tick)")
+    p.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
+    p.add_argument("--out", metavar="DIR", default="runs/robustness")
+    p.add_argument("--list", action="store_true", help="list the cases and exit")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.list:
+        for c in CASES:
+            print(f"{c.name:20s} {c.what}")
+        return 0
+    controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
+    for c in controllers:
+        if c not in CONTROLLERS:
+            raise ConfigError(f"--controllers: {c!r} is not one of {', '.join(CONTROLLERS)}")
+    try:
+        cases = (list(CASES) if args.cases == "all"
+                 else [case_by_name(n.strip()) for n in args.cases.split(",") if n.strip()])
+    except KeyError as exc:
+        raise ConfigError(f"--cases: {exc.args[0]}") from None
+    cfg = load_config()
+    lats = []
+    for v in args.latencies.split(","):
+        v = v.strip()
+        try:
+            lats.append(run_latency(cfg, float(v)))
+        except ValueError:
+            lats.append(run_latency(cfg, v))
+    if args.jobs < 1:
+        raise ConfigError("--jobs must be >= 1")
+    total = len(cases) * len(controllers) * len(lats)
+    count = [0]
+
+    def progress(job: Job, out: dict[str, Any]) -> None:
+        count[0] += 1
+        sys.stderr.write(f"\r{count[0]}/{total} {job.case.name} {job.controller} "
+                         f"{job.latency * 1e3:.3g} ms: {out['rms_um']:.3g} um        ")
+        sys.stderr.flush()
+
+    results = run_suite(cases, controllers, lats, jobs=args.jobs, progress=progress)
+    sys.stderr.write("\n")
+    text = markdown(results, cases, controllers, lats)
+    misses = []
+    for lat in lats:
+        misses += [f"latency {lat * 1e3:.3g} ms: {m}" for m in target_misses(results, cases, lat)]
+    text += "\nTargets (docs/controller.md): " + ("all met." if not misses else
+                                                  "missed:\n- " + "\n- ".join(misses)) + "\n"
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "robustness.md").write_text(text, encoding="utf-8")
+    rows = [{"case": k[0], "controller": k[1], "latency_s": k[2], **_jsonable(v)}
+            for k, v in results.items()]
+    (out / "results.json").write_text(json.dumps(rows, indent=1), encoding="utf-8")
+    figure(results, cases, controllers, lats, str(out / "robustness.png"))
+    print(text)
+    print(f"-> {out}/robustness.md, {out}/results.json, {out}/robustness.png")
+    return 0
+
+
+def _jsonable(v: Any) -> Any:
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _jsonable(x) for k, x in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_jsonable(x) for x in v]
+    return v

@@ -1,0 +1,332 @@
+"""The robustness suite: every controller on a table of plant cases, in virtual time.
+
+Each case changes only the plant (``[plant]``, mid-run ``--change`` steps, or the reference):
+every controller keeps the data sheet as its prior. Each (case, controller, latency) is one
+offline run (``bench.offline.run_offline``, 10 s, seed 0, estimated state); the figure of merit
+is the second-half RMS of y_true - y_d. ``pid-tuned`` is the shipped PID re-tuned on that very
+plant and latency by a coordinate search (``tune_pid``): the best PID a user could tune there.
+The ARC runs with its gains' ``latency_s`` set to the run's latency (gains say what they were
+tuned for); the others with their shipped gains. `rac robustness` is the command.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from bench.config import BenchConfig, config_from_table, default_toml, merge_tables
+from bench.offline import RunSpec, run_offline
+
+CONTROLLERS = ("arc", "pid", "pid-tuned", "rac")
+Table = dict[str, Any]
+
+
+@dataclass(frozen=True)
+class Case:
+    """One plant case: config overrides, mid-run changes, the plant model and the reference."""
+
+    name: str
+    what: str
+    over: Table = field(default_factory=dict)
+    changes: tuple[tuple[float, str, float], ...] = ()
+    plant: str = "full"
+    trajectory: str | None = None
+
+
+def _plant(**kw: Any) -> Table:
+    return {"plant": kw}
+
+
+MOVES = [[0.04, 1.0, 0.5], [-0.04, 1.5, 0.5], [0.0, 0.8, 1.0], [0.06, 1.2, 0.7],
+         [-0.02, 1.0, 0.9], [0.02, 0.6, 1.3]]
+
+CASES: tuple[Case, ...] = (
+    Case("nominal", "the full plant as the data sheet says"),
+    Case("beta -30 %", "bulk modulus 1.19 GPa", _plant(beta=1.19e9)),
+    Case("beta +30 %", "bulk modulus 2.21 GPa", _plant(beta=2.21e9)),
+    Case("supply 50 bar", "pump setting 50 bar (measured)", _plant(supply_pressure=50e5)),
+    Case("supply 100 bar", "pump setting 100 bar (measured)", _plant(supply_pressure=100e5)),
+    Case("friction -30 %", "Coulomb 21 N, static 31.5 N",
+         _plant(friction={"coulomb": 21.0, "static": 31.5})),
+    Case("friction +30 %", "Coulomb 39 N, static 58.5 N",
+         _plant(friction={"coulomb": 39.0, "static": 58.5})),
+    Case("friction x2", "Coulomb 60 N, static 90 N",
+         _plant(friction={"coulomb": 60.0, "static": 90.0})),
+    Case("viscous -30 %", "b = 280 N*s/m", _plant(b=280.0)),
+    Case("viscous +30 %", "b = 520 N*s/m", _plant(b=520.0)),
+    Case("valve 100 Hz", "spool natural frequency 100 Hz",
+         _plant(valve={"natural_frequency_hz": 100.0})),
+    Case("valve 300 Hz", "spool natural frequency 300 Hz",
+         _plant(valve={"natural_frequency_hz": 300.0})),
+    Case("mass -30 %", "moving mass 11.9 kg", _plant(mass=11.9)),
+    Case("mass +30 %", "moving mass 22.1 kg", _plant(mass=22.1)),
+    Case("block 0.5x", "block resistance half the data sheet", _plant(block={"scale": 0.5})),
+    Case("block 2x", "block resistance twice the data sheet", _plant(block={"scale": 2.0})),
+    Case("tank 3 bar", "reservoir at 3 bar (measured)", _plant(tank_pressure=3e5)),
+    Case("tank line 3x", "return line resistance 6e8 Pa*s/m^3",
+         _plant(tank_line={"resistance": 6e8})),
+    Case("air at 5 s", "beta 1.7 -> 0.85 GPa at t = 5 s", changes=((5.0, "beta", 0.85e9),)),
+    Case("supply drop at 5 s", "pump setting 70 -> 50 bar at t = 5 s",
+         changes=((5.0, "supply_pressure", 50e5),)),
+    Case("control model", "the paper's eq. (1)-(4) plant: ideal valve, no block",
+         plant="control"),
+    Case("multisine", "multisine 0.5-16 Hz (|y| 50 mm, |v| 0.1 m/s, |a| 3 m/s^2)",
+         trajectory="multisine"),
+    Case("moves", "six point-to-point moves with dwells, up to 80 mm",
+         {"reference": {"params": {"point-to-point": {"moves": MOVES}}}},
+         trajectory="point-to-point"),
+    Case("fast sine", "0.01*sin(18 t): 0.18 m/s, about 7 V of the valve's 10",
+         {"reference": {"params": {"paper-sine": {"omega": 18.0}}}}),
+)
+
+
+def case_by_name(name: str) -> Case:
+    for c in CASES:
+        if c.name == name:
+            return c
+    raise KeyError(f"unknown case {name!r}; one of: {', '.join(c.name for c in CASES)}")
+
+
+def config_for(over: Table) -> BenchConfig:
+    return config_from_table(merge_tables(tomllib.loads(default_toml()), over), "robustness")
+
+
+@dataclass(frozen=True)
+class Job:
+    case: Case
+    controller: str
+    latency: float
+    duration: float = 10.0
+
+
+def _truth(cfg: BenchConfig, case: Case) -> dict[str, float]:
+    """The plant's values at the end of the run (after the case's changes)."""
+    p = cfg.plant
+    for _, name, value in case.changes:
+        p = p.with_value(name, value)
+    ideal = case.plant == "control"
+    return {
+        "eta": p.eta,
+        "block": 0.0 if ideal else p.block.scale,
+        "fc": p.friction.coulomb,
+        "lag": 0.0 if ideal else 2.0 * p.valve.damping / (2.0 * math.pi
+                                                           * p.valve.natural_frequency_hz),
+    }
+
+
+def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
+            extra: Table | None = None) -> dict[str, Any]:
+    """One closed-loop run: second-half RMS and max error [um], max |u| [V], estimates."""
+    over = merge_tables(case.over, extra or {})
+    gains = "control" if case.plant == "control" else "full"
+    if controller == "arc":
+        over = merge_tables(over, {"arc": {gains: {"latency_s": latency}}})
+    cfg = config_for(over)
+    spec = RunSpec(plant=case.plant, controller=controller, trajectory=case.trajectory,
+                   duration=duration, changes=case.changes, latency=latency, gains=gains)
+    try:
+        res = run_offline(cfg, spec)
+    except (ArithmeticError, ValueError) as exc:  # a diverged plant: the case is lost
+        return {"rms_um": math.inf, "max_um": math.inf, "max_u": math.nan, "error": str(exc)}
+    log = res.log.to_log()
+    t = log["t"]
+    half = t >= 0.5 * duration
+    e = log["y_true"][half] - log["y_d"][half]
+    out: dict[str, Any] = {
+        "rms_um": float(np.sqrt(np.mean(e * e))) * 1e6,
+        "max_um": float(np.max(np.abs(e))) * 1e6,
+        "max_u": float(np.max(np.abs(log["u"]))),
+    }
+    if not math.isfinite(out["rms_um"]):
+        out["rms_um"] = math.inf
+    if controller == "arc":
+        truth = _truth(cfg, case)
+        out["estimates"] = {
+            "eta": (float(log["eta_hat"][-1]), truth["eta"]),
+            "block": (float(log["block_hat"][-1]), truth["block"]),
+            "fc": (float(log["fc_hat"][-1]), truth["fc"]),
+            "lag": (float(log["lag_hat"][-1]), truth["lag"]),
+        }
+        out["report"] = res.extra["controller_report"]
+    return out
+
+
+#: The PID gains the tuner searches (multiplied), in the order it visits them.
+TUNED = ("kp", "ki", "ka", "kff_a", "block")
+SWEEPS = ((0.5, 0.75, 1.33, 2.0), (0.8, 1.25))  # multipliers per sweep: coarse, then fine
+
+
+def tune_pid(case: Case, latency: float, duration: float = 5.0) -> tuple[Table, float]:
+    """The shipped PID re-tuned on the case: coordinate-search sweeps over TUNED (each gain
+    multiplied by a sweep's steps, the best kept), judged by the second-half RMS of a
+    shorter run.
+    "block" scales the block resistances the feed-forward subtracts (a user can tune that
+    too). Returns the override table and the RMS it reached in the tuning run [um]."""
+    gains = "control" if case.plant == "control" else "full"
+    shipped = config_for(case.over).pid[gains]
+    base = {k: getattr(shipped, k) for k in ("kp", "ki", "ka", "kff_a")}
+    rl, rt = shipped.block_laminar, shipped.block_turbulent
+    factors = dict.fromkeys(TUNED, 1.0)
+
+    def table(f: dict[str, float]) -> Table:
+        g = {k: base[k] * f[k] for k in base}
+        g["block_laminar"], g["block_turbulent"] = rl * f["block"], rt * f["block"]
+        return {"pid": {gains: g}}
+
+    def cost(f: dict[str, float]) -> float:
+        return run_one(case, "pid", latency, duration, table(f))["rms_um"]
+
+    best = cost(factors)
+    for steps in SWEEPS:
+        for name in TUNED:
+            if name == "block" and rl == 0.0 and rt == 0.0:
+                continue
+            if base.get(name, 1.0) == 0.0:
+                continue
+            start = factors[name]
+            for step in steps:
+                trial = dict(factors, **{name: start * step})
+                c = cost(trial)
+                if c < best:
+                    best, factors = c, trial
+    return table(factors), best
+
+
+def _job(job: Job) -> tuple[Job, dict[str, Any]]:
+    if job.controller == "pid-tuned":
+        over, tuned_rms = tune_pid(job.case, job.latency)
+        out = run_one(job.case, "pid", job.latency, job.duration, over)
+        out["tuned"] = over["pid"]
+        out["tuning_rms_um"] = tuned_rms
+        return job, out
+    return job, run_one(job.case, job.controller, job.latency, job.duration)
+
+
+def run_suite(cases: Sequence[Case], controllers: Sequence[str], latencies: Sequence[float],
+              jobs: int = 2, duration: float = 10.0,
+              progress: Callable[[Job, dict[str, Any]], None] | None = None,
+              ) -> dict[tuple[str, str, float], dict[str, Any]]:
+    """Every (case, controller, latency), ``jobs`` processes at a time."""
+    todo = [Job(c, k, lat, duration) for lat in latencies for c in cases for k in controllers]
+    # the tuner's jobs are the long ones: start them first
+    todo.sort(key=lambda j: j.controller != "pid-tuned")
+    results: dict[tuple[str, str, float], dict[str, Any]] = {}
+
+    def done(job: Job, out: dict[str, Any]) -> None:
+        results[(job.case.name, job.controller, job.latency)] = out
+        if progress is not None:
+            progress(job, out)
+
+    if jobs <= 1:
+        for j in todo:
+            done(*_job(j))
+    else:
+        with ProcessPoolExecutor(jobs) as ex:
+            for j, out in ex.map(_job, todo):
+                done(j, out)
+    return results
+
+
+def _fmt(x: float) -> str:
+    if not math.isfinite(x):
+        return "diverged"
+    return f"{x:.3g}" if x < 1000 else f"{x:.0f}"
+
+
+def _est(pair: tuple[float, float], scale: float = 1.0, digits: int = 3) -> str:
+    hat, true = pair
+    return f"{hat * scale:.{digits}g}/{true * scale:.{digits}g}"
+
+
+def markdown(results: dict[tuple[str, str, float], dict[str, Any]], cases: Sequence[Case],
+             controllers: Sequence[str], latencies: Iterable[float]) -> str:
+    """One table per latency: RMS per controller, ratios, the ARC's max error, max |u| and
+    its final estimates against the plant's (eta [1e-7], block scale, Fc [N], lag [ms])."""
+    lines: list[str] = []
+    for lat in latencies:
+        lines.append(f"### Latency {lat * 1e3:.3g} ms (second-half RMS [um], 10 s)")
+        lines.append("")
+        head = ["case", *controllers]
+        if "arc" in controllers and "pid" in controllers:
+            head.append("arc/pid")
+        if "arc" in controllers and "pid-tuned" in controllers:
+            head.append("arc/tuned")
+        if "arc" in controllers:
+            head += ["arc max [um]", "arc max abs(u) [V]", "eta [1e-7]", "block", "Fc [N]",
+                     "lag [ms]"]
+        lines.append("| " + " | ".join(head) + " |")
+        lines.append("|" + "---|" * len(head))
+        for c in cases:
+            row = [c.name]
+            rms = {k: results[(c.name, k, lat)]["rms_um"] for k in controllers}
+            row += [_fmt(rms[k]) for k in controllers]
+            if "arc" in controllers and "pid" in controllers:
+                row.append(f"{rms['arc'] / rms['pid']:.2f}")
+            if "arc" in controllers and "pid-tuned" in controllers:
+                row.append(f"{rms['arc'] / rms['pid-tuned']:.2f}")
+            if "arc" in controllers:
+                a = results[(c.name, "arc", lat)]
+                row += [_fmt(a["max_um"]), f"{a['max_u']:.2f}"]
+                est = a.get("estimates")
+                if est:
+                    row += [_est(est["eta"], 1e7), _est(est["block"], 1.0, 2),
+                            _est(est["fc"], 1.0, 3), _est(est["lag"], 1e3, 2)]
+                else:
+                    row += ["", "", "", ""]
+            lines.append("| " + " | ".join(row) + " |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def target_misses(results: dict[tuple[str, str, float], dict[str, Any]],
+                  cases: Sequence[Case], latency: float) -> list[str]:
+    """Where the ARC misses docs/controller.md's targets at this latency (empty: none)."""
+    out: list[str] = []
+    for c in cases:
+        a = results.get((c.name, "arc", latency))
+        p = results.get((c.name, "pid", latency))
+        t = results.get((c.name, "pid-tuned", latency))
+        if a is None:
+            continue
+        limit = 0.6 if c.name == "nominal" else 2.0
+        if a["rms_um"] > limit:
+            out.append(f"{c.name}: arc {_fmt(a['rms_um'])} um > {limit} um")
+        if p is not None and a["rms_um"] > 0.5 * p["rms_um"]:
+            out.append(f"{c.name}: arc {_fmt(a['rms_um'])} um > 0.5 x pid {_fmt(p['rms_um'])}")
+        if t is not None and a["rms_um"] > t["rms_um"]:
+            out.append(f"{c.name}: arc {_fmt(a['rms_um'])} um > pid-tuned {_fmt(t['rms_um'])}")
+    return out
+
+
+def figure(results: dict[tuple[str, str, float], dict[str, Any]], cases: Sequence[Case],
+           controllers: Sequence[str], latencies: Sequence[float], path: str) -> None:
+    """Grouped bars of the second-half RMS (log scale), one panel per latency."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(len(latencies), 1, figsize=(13, 3.6 * len(latencies)),
+                             squeeze=False)
+    x = np.arange(len(cases))
+    w = 0.8 / len(controllers)
+    for ax, lat in zip(axes[:, 0], latencies, strict=True):
+        for i, k in enumerate(controllers):
+            vals = [results[(c.name, k, lat)]["rms_um"] for c in cases]
+            vals = [v if math.isfinite(v) else 1e4 for v in vals]
+            ax.bar(x + (i - (len(controllers) - 1) / 2) * w, vals, w, label=k)
+        ax.set_yscale("log")
+        ax.set_ylabel("2nd-half RMS [um]")
+        ax.set_title(f"latency {lat * 1e3:.3g} ms")
+        ax.set_xticks(x, [c.name for c in cases], rotation=35, ha="right", fontsize=8)
+        ax.grid(axis="y", which="both", alpha=0.3)
+        ax.legend(fontsize=8, ncol=len(controllers))
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
