@@ -72,6 +72,8 @@ class ArcGains:
         low-pass; rls_min_opening [V]: spool openings below this are not regressed (the
         critically centred valve near null); rls_p0: initial covariance (prior weight);
         rls_every: ticks per update (the regressed signals are low-passed far below 1 kHz).
+    rest_band [m]: while the reference rests (v_d = a_d = 0), int(e) holds inside this band:
+        integrating static friction's last micrometres gives stick-slip hunting.
     u_max [V]: command saturation. adapt: False fixes every estimate at its prior.
     """
 
@@ -89,10 +91,11 @@ class ArcGains:
     gamma_fc: float = 1.0e11
     gamma_lag: float = 1.0
     rls_time_s: float = 2.0
-    rls_filter_hz: float = 20.0
+    rls_filter_hz: float = 30.0
     rls_min_opening: float = 0.5
     rls_p0: float = 1.0
     rls_every: int = 4
+    rest_band: float = 1.5e-6
     u_max: float = 10.0
     adapt: bool = True
 
@@ -105,7 +108,8 @@ class ArcGains:
             raise ValueError(f"orifice_floor must be within (0, 1), got {self.orifice_floor}")
         if not 1 <= self.rls_every <= 50:
             raise ValueError(f"rls_every must be within 1..50, got {self.rls_every}")
-        for name in ("k2", "k3", "lead_s", "latency_s", "gamma_fc", "gamma_lag", "rls_min_opening"):
+        for name in ("k2", "k3", "lead_s", "latency_s", "rest_band", "gamma_fc", "gamma_lag",
+                     "rls_min_opening"):
             if not getattr(self, name) >= 0.0:
                 raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
@@ -160,8 +164,8 @@ class ArcBounds:
         if not self.disturbance > 0.0:
             raise ValueError("disturbance bound must be > 0")
         lo, hi = self.valve_lag
-        if not 0.0 <= lo < hi:
-            raise ValueError(f"valve_lag bounds need 0 <= low < high, got {lo, hi}")
+        if not -1e-3 <= lo < hi:  # below 0: less lead than the ZOH's half tick
+            raise ValueError(f"valve_lag bounds need -1 ms <= low < high, got {lo, hi}")
 
 
 def zoh_second_order(wn: float, zeta: float, dt: float) -> tuple[float, ...]:
@@ -284,7 +288,7 @@ class ArcController:
         self._u_past = [0.0] * (self._n_lat + 1)  # the commands sent, newest last
         # low-passed (value, rate) of y, p1, p2 and the spool model; None until the first sample
         self._fy = self._fyd = self._f1 = self._f1d = self._f2 = self._f2d = 0.0
-        self._fx = self._fxd = 0.0
+        self._fx = self._fxd = self._fs = self._fsd = self._ft = self._ftd = 0.0
         self._fresh = True
         self._tick = 0
         self._th1 = self._th2 = 1.0  # RLS: a1/a1n, a2/a1n
@@ -313,9 +317,12 @@ class ArcController:
         p1, p2, ps, pt = p
         s, m = self._s, self._m
         e = y - yd
-        # conditional integration (anti-windup), and the lumped-disturbance box
+        # conditional integration (anti-windup), the lumped-disturbance box, and no
+        # integrating inside rest_band while the reference rests (stick-slip hunting)
         i_new = self.int_e + e * dt
-        if not ((self._sat < 0 and e > 0.0) or (self._sat > 0 and e < 0.0)):
+        resting = (-1e-6 < vd < 1e-6 and -1e-4 < ad < 1e-4  # 1 um/s, 0.1 mm/s^2
+                   and -g.rest_band < e < g.rest_band)
+        if not ((self._sat < 0 and e > 0.0) or (self._sat > 0 and e < 0.0) or resting):
             lim = self._i_max
             self.int_e = lim if i_new > lim else (-lim if i_new < -lim else i_new)
         eps = g.k1 * e + g.ki * self.int_e
@@ -351,14 +358,14 @@ class ArcController:
         else:
             self._sat = 0
         n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), 10)
-        self._filter(y, p1, p2)
+        self._filter(y, p1, p2, ps, pt)
         for _ in range(n - 1):
-            self._filter(y, p1, p2)
+            self._filter(y, p1, p2, ps, pt)
         self._tick += 1
         if g.adapt and not self.hold_adaptation:
             self._n_adapt += 1
             if self._tick % self._every == 0:
-                self._adapt_flow(ps, pt)
+                self._adapt_flow()
             # gradients eps*H[phi], H(s) = (k1 s + ki)/(s^2 + k1 s + ki) the filter that eps
             # sees (semi-implicit Euler): Fc's velocity error per N is phi_fc/S, the lag's a_d
             k1, ki = g.k1, g.ki
@@ -418,10 +425,13 @@ class ArcController:
         f = ((c - y) * math.sqrt(d1) + (c + y) * math.sqrt(d2)) / (2.0 * c)  # eq. (9) weights
         return q / (self.eta_h * self._alpha * f)
 
-    def _filter(self, y: float, p1: float, p2: float) -> None:
-        """Advance the regression's low-pass on y, p1, p2 and the spool model (one tick)."""
+    def _filter(self, y: float, p1: float, p2: float, ps: float, pt: float) -> None:
+        """Advance the regression's low-pass on the measurements and the spool model (one
+        tick). Every regressed signal goes through it: the supply sags at twice the sine's
+        frequency, and unfiltered it would meet the others 2*zeta/wf (13 ms) early."""
         if self._fresh:  # first sample: start settled
             self._fy, self._f1, self._f2, self._fx = y, p1, p2, self._xv
+            self._fs, self._ft = ps, pt
             self._fresh = False
             return
         f11, f12, f21, f22, g1, g2 = self._filt
@@ -433,13 +443,15 @@ class ArcController:
         self._f2, self._f2d = f11 * a + f12 * b + g1 * p2, f21 * a + f22 * b + g2 * p2
         a, b, xv = self._fx, self._fxd, self._xv
         self._fx, self._fxd = f11 * a + f12 * b + g1 * xv, f21 * a + f22 * b + g2 * xv
+        a, b = self._fs, self._fsd
+        self._fs, self._fsd = f11 * a + f12 * b + g1 * ps, f21 * a + f22 * b + g2 * ps
+        a, b = self._ft, self._ftd
+        self._ft, self._ftd = f11 * a + f12 * b + g1 * pt, f21 * a + f22 * b + g2 * pt
 
-    def _adapt_flow(self, ps: float, pt: float) -> None:
-        """RLS on both valve paths, then eta_h, block_h projected into their boxes.
-
-        Supply and tank pressure enter unfiltered: they move far slower than the low-pass.
-        """
+    def _adapt_flow(self) -> None:
+        """RLS on both valve paths, then eta_h, block_h projected into their boxes."""
         yf, vf, p1, dp1, p2, dp2 = self._fy, self._fyd, self._f1, self._f1d, self._f2, self._f2d
+        ps, pt = self._fs, self._ft
         xs = self._fx
         g = self.gains
         if (xs if xs > 0.0 else -xs) < g.rls_min_opening:
