@@ -1,6 +1,6 @@
 """What the bus's timing does to the closed loop, in virtual time (deterministic, not a test).
 
-    .venv/bin/python benchmarks/delay_study.py
+    .venv/bin/python benchmarks/delay_study.py [--controllers rac,pid,arc]
 
 Emulates real time over the bus without a clock: the simulator publishes sample k at t_k and
 applies, over [t_k, t_k+1], the newest command that reached it by t_k; the controller answers
@@ -66,30 +66,32 @@ def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.parse_args()
+    ap.add_argument("--controllers", default="rac,pid,arc", help="comma-separated")
+    ctrls = ap.parse_args().controllers.split(",")
     cfg = load_config()
     print("| plant | gains | controller | late ticks | 2nd-half RMS [um] |")
     print("|---|---|---|---|---|")
     for plant, gains in (("control", "control"), ("full", "bench")):
-        for ctrl in ("rac", "pid"):
+        for ctrl in ctrls:
             for p in (0.0, 0.01, 0.05, 0.2):
                 print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | "
-                      f"{run(plant, gains, ctrl, p, cfg):.1f} |", flush=True)
+                      f"{run(plant, gains, ctrl, p, cfg):.2f} |", flush=True)
     for label, event in (("skipped ticks", "p_skip"), ("simulator stalls", "p_stall")):
         print()
         print(f"| plant | gains | controller | {label} | 2nd-half RMS [um] |")
         print("|---|---|---|---|---|")
         for plant, gains in (("control", "control"), ("full", "bench")):
-            for ctrl in ("rac", "pid"):
+            for ctrl in ctrls:
                 for p in (0.01, 0.02, 0.05):
                     rms = run(plant, gains, ctrl, 0.0, cfg, **{event: p})
-                    print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | {rms:.1f} |",
+                    print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | {rms:.2f} |",
                           flush=True)
-    print()
-    # the offline full-model set under the bus's extra tick
-    full = dataclasses.replace(cfg, rac={**cfg.rac, "bench": cfg.rac["full"]})
-    rms = run("full", "bench", "rac", 0.0, full)
-    print(f"| full | full (offline set) | rac | 0% | {rms:.1f} |")
+    if "rac" in ctrls:
+        print()
+        # the offline full-model set under the bus's extra tick
+        full = dataclasses.replace(cfg, rac={**cfg.rac, "bench": cfg.rac["full"]})
+        rms = run("full", "bench", "rac", 0.0, full)
+        print(f"| full | full (offline set) | rac | 0% | {rms:.1f} |")
 
 
 if __name__ == "__main__":

@@ -95,7 +95,7 @@ class ArcGains:
     rls_min_opening: float = 0.5
     rls_p0: float = 1.0
     rls_every: int = 4
-    rest_band: float = 1.5e-6
+    rest_band: float = 2.0e-6
     u_max: float = 10.0
     adapt: bool = True
 

@@ -35,13 +35,14 @@ from sim_bus.plant import make_plant
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
-        help="the paper's experiment in real time: simulator + controller on a virtual bus",
+        help="closed loop in real time: simulator + controller on a virtual bus",
     )
     p.add_argument("--duration", type=float, default=10.0, metavar="S")
     p.add_argument("--out", metavar="DIR", default="runs/demo")
-    p.add_argument("--plant", choices=PLANT_KINDS, default="control",
-                   help="simulated plant (default: the paper's control model)")
-    p.add_argument("--controller", choices=CONTROLLERS, default="rac")
+    p.add_argument("--plant", choices=PLANT_KINDS, default="full",
+                   help="simulated plant (default: the full model, the bench's stand-in; "
+                   "--plant control --controller rac is the paper's experiment)")
+    p.add_argument("--controller", choices=CONTROLLERS, default="arc")
     p.add_argument("--seed", type=int, default=0)
     add_config_arg(p)
     p.set_defaults(func=run)
