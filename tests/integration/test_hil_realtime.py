@@ -1,10 +1,11 @@
 """`rac sim` and `rac run` as separate processes in real time, 10 s over udp_multicast.
 
 Loose bounds only (the machines are shared and noisy): both run to the end, overruns are
-counted and reported, and the loop tracks within 50 um. Tracking is only judged when the
-machine kept the timing the loop is built for: at most 2% overruns on either side and, for
-the RAC, at most 1% late ticks (a tick whose command misses the simulator's next sample
-instant; the RAC tolerates about that many, the PID far more: benchmarks/delay_study.py).
+counted and reported, and the loop tracks within its bound (50 um on the control model; the
+ARC on the full model within 5 um). Tracking is only judged when the machine kept the timing
+the controller tolerates: at most 2% overruns on either side and at most the late ticks (a
+tick whose command misses the simulator's next sample instant) it rides through in
+benchmarks/delay_study.py: the RAC about 1%, the ARC 5% (0.9 um there), the PID far more.
 Otherwise, and when the supervisor stops the run for an overrun burst or stale feedback
 (docs/safety.md), the test says so and skips the tracking judgement instead of failing on a
 slow day (timing goals live in benchmarks/bench_loop.py).
@@ -28,12 +29,17 @@ BUS = ["--interface", "udp_multicast"]
 DURATION = 10.0
 
 
-@pytest.mark.parametrize("controller", ["rac", "pid"])
-def test_realtime_run_over_the_bus(tmp_path, controller) -> None:
+@pytest.mark.parametrize(("controller", "plant", "gains", "late_limit", "bound_um"), [
+    ("rac", "control", "control", 0.01, 50.0),
+    ("pid", "control", "control", 1.0, 50.0),
+    ("arc", "full", "bench", 0.05, 5.0),
+])
+def test_realtime_run_over_the_bus(tmp_path, controller, plant, gains, late_limit,
+                                   bound_um) -> None:
     log_dir = tmp_path / "rt"
     done = sim_and_run(
-        [*BUS, "--mode", "realtime", "--plant", "control"],
-        [*BUS, "--mode", "realtime", "--gains", "control", "--controller", controller,
+        [*BUS, "--mode", "realtime", "--plant", plant],
+        [*BUS, "--mode", "realtime", "--gains", gains, "--controller", controller,
          "--duration", str(DURATION), "--log", str(log_dir), "--no-report"],
         tmp_path,
         timeout=120.0,
@@ -54,11 +60,9 @@ def test_realtime_run_over_the_bus(tmp_path, controller) -> None:
         pytest.skip(f"machine could not hold 1 kHz ({timing}): the supervisor stopped the run "
                     f"({meta['fault']}: {meta.get('fault_message')}), as it must")
     assert done.returncode == 0, done.stdout + done.stderr
-    # the PID hardly notices late ticks (delay study: 0.8 um at 20%); the RAC does
-    late_limit = 0.01 if controller == "rac" else 1.0
     if meta["overruns"] > 0.02 * n or sim_overruns > 0.02 * n or _late_fraction(log) > late_limit:
         pytest.skip(f"machine could not hold 1 kHz ({timing}); tracking not judged")
-    assert summary(log)["rms_error_second_half_um"] <= 50.0, timing
+    assert summary(log)["rms_error_second_half_um"] <= bound_um, timing
 
 
 def _late_fraction(log) -> float:
