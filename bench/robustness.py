@@ -159,10 +159,10 @@ def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
 
 #: The PID gains the tuner searches (multiplied), in the order it visits them.
 TUNED = ("kp", "ki", "ka", "kff_a", "block")
-SWEEPS = ((0.5, 0.75, 1.33, 2.0), (0.8, 1.25))  # multipliers per sweep: coarse, then fine
+SWEEPS = ((0.5, 2.0), (0.7, 1.4))  # multipliers per sweep: coarse, then fine
 
 
-def tune_pid(case: Case, latency: float, duration: float = 5.0) -> tuple[Table, float]:
+def tune_pid(case: Case, latency: float, duration: float = 4.0) -> tuple[Table, float]:
     """The shipped PID re-tuned on the case: coordinate-search sweeps over TUNED (each gain
     multiplied by a sweep's steps, the best kept), judged by the second-half RMS of a
     shorter run.
