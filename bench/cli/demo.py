@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
 
     lat = sim.latency_stats()
     write_meta(out, cfg, opts, node, truth=cfg.plant,
-               extra={"valve_policy": sim.valve_policy, **lat})
+               extra={"plant": args.plant, "valve_policy": sim.valve_policy, **lat})
     s = report(out)
     print(
         f"{result.ticks} ticks, {result.overruns} overruns, {result.stale_ticks} stale; "
