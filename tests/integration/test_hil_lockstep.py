@@ -24,11 +24,11 @@ pytestmark = pytest.mark.integration
 BUS = ["--interface", "udp_multicast"]
 
 
-@pytest.mark.parametrize(("plant", "duration", "bound_um", "latency"),
-                         [("control", 10.0, 15.0, None), ("full", 3.0, None, None),
-                          ("full", 2.0, None, "model")])
+@pytest.mark.parametrize(("plant", "duration", "bound_um", "latency", "controller"),
+                         [("control", 10.0, 15.0, None, "rac"), ("full", 3.0, None, None, "rac"),
+                          ("full", 2.0, None, "model", "rac"), ("full", 2.0, None, None, "arc")])
 def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration, bound_um,
-                                                      latency):
+                                                      latency, controller):
     """Also at the timing model's latency ([timing], 475 us): each command acts that long
     after its sample, inside the tick, on both sides alike."""
     log_dir = tmp_path / "run"
@@ -36,7 +36,7 @@ def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration,
     done = sim_and_run(
         [*BUS, "--mode", "lockstep", "--plant", plant, "--seed", "0", *lat],
         [*BUS, "--mode", "lockstep", "--gains", plant, "--duration", str(duration),
-         "--log", str(log_dir), "--no-report", *lat],
+         "--controller", controller, "--log", str(log_dir), "--no-report", *lat],
         tmp_path,
     )
     assert done.returncode == 0, done.stdout + done.stderr
@@ -49,10 +49,13 @@ def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration,
     cfg = load_config()
     seconds = run_latency(cfg, latency) if latency else 0.0
     assert meta["extra"]["latency_s"] == seconds
-    off = run_offline(cfg, RunSpec(plant=plant, state="estimated", duration=duration,
-                                   bus_frames=True, latency=seconds)).log.to_log()
+    off = run_offline(cfg, RunSpec(plant=plant, controller=controller, state="estimated",
+                                   duration=duration, bus_frames=True,
+                                   latency=seconds)).log.to_log()
     assert len(bus) == len(off)
-    for col in ("y_d", "y", "p1", "p2", "u", "sigma", "theta1_hat"):
+    estimates = ("theta1_hat",) if controller == "rac" else ("eta_hat", "block_hat", "fc_hat",
+                                                             "lag_hat")
+    for col in ("y_d", "y", "p1", "p2", "u", "sigma", *estimates):
         scale = np.max(np.abs(off[col]))
         # equal to the log's printed precision (10 significant digits)
         assert np.max(np.abs(bus[col] - off[col])) <= 1e-8 * scale, col
