@@ -142,7 +142,9 @@ class TimingConfig:
     sensor_s: float = 0.0  # sample instant to its feedback frames queued
     compute_s: float = 100e-6  # controller: last feedback frame in to its command queued
     valve_policy: str = "on-arrival"  # or "next-cycle" (valve cycle synchronous with samples)
-    latency: float | str = 0.0  # [s], "model" (the sum above) or "tick"; 0: the paper's loop
+    # offline and lockstep: sample to command at the valve [s], "model" (the sum above) or
+    # "tick"; it acts then or at the next cycle (valve_policy). 0: the paper's loop
+    latency: float | str = 0.0
 
     def __post_init__(self) -> None:
         if self.stuffing not in STUFFING:

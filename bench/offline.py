@@ -17,7 +17,7 @@ from bench.control_step import CONTROLLERS, ControlStep
 from bench.errors import ConfigError
 from bench.logfile import LOG_COLUMNS, TickLog
 from dbc.codec import Codec
-from sim_bus.latency import DelayedCommand
+from sim_bus.latency import VALVE_POLICIES, DelayedCommand, applied_latency
 from sim_bus.params import PlantParams
 from sim_bus.plant import make_plant
 
@@ -37,7 +37,8 @@ class RunSpec:
     seed: int = 0
     bus_frames: bool = False  # pass samples and commands through the CAN frames' resolution
     changes: tuple[tuple[float, str, float], ...] = ()  # (t [s], plant parameter, value)
-    latency: float = 0.0  # [s] each command acts this long after its sample; 0: the paper's
+    latency: float = 0.0  # [s] each command reaches the valve this long after its sample
+    valve_policy: str = "on-arrival"  # ... and acts then, or at the next sample ("next-cycle")
     gains: str | None = None  # gain set (bench.config.GAIN_SETS); None: the plant's
 
     def __post_init__(self) -> None:
@@ -52,6 +53,9 @@ class RunSpec:
             raise ConfigError("duration must be > 0")
         if not 0.0 <= self.latency < 1.0:  # the tick's bound is run_offline's (it knows dt)
             raise ConfigError(f"latency must be >= 0 s and short, not {self.latency}")
+        if self.valve_policy not in VALVE_POLICIES:
+            raise ConfigError(f"valve_policy must be one of {VALVE_POLICIES}, "
+                              f"not {self.valve_policy!r}")
         if self.gains is not None and self.gains not in GAIN_SETS:
             raise ConfigError(f"gains must be one of {GAIN_SETS}, not {self.gains!r}")
         names = PlantParams.param_names()
@@ -83,7 +87,8 @@ def run_offline(
     step = ControlStep(cfg, spec.controller, gains, meas[0], spec.trajectory,
                        latency_s=spec.latency)
     try:
-        delay = DelayedCommand(spec.latency, dt)  # latency 0: plant.step(u, dt) exactly
+        acting = applied_latency(spec.latency, spec.valve_policy, dt)
+        delay = DelayedCommand(acting, dt)  # latency 0: plant.step(u, dt) exactly
     except ValueError as exc:
         raise ConfigError(str(exc)) from exc
     full_state = spec.state == "full"
@@ -121,6 +126,8 @@ def run_offline(
         "controller": spec.controller,
         "gains": gains,
         "latency_s": spec.latency,
+        "valve_policy": spec.valve_policy,
+        "latency_acting_s": acting,
         "state": spec.state,
         "trajectory": spec.trajectory or cfg.reference.trajectory,
         "duration_s": spec.duration,

@@ -3,7 +3,8 @@
 sample instant -> feedback frames queued (``sensor_s``) -> on the bus in arbitration order
 (``dbc.bus_time``) -> controller (``compute_s``) -> command frame on the bus -> the valve takes
 it (``valve_policy``: on arrival, or at its next cycle; ``sim_bus.latency``). ``run_latency``
-is what an offline run and the lockstep simulator apply (``[timing] latency``, ``--latency``).
+is when a run's commands reach the valve after their sample (``[timing] latency``,
+``--latency``: offline and lockstep), ``acting_latency`` when they act under the policy.
 """
 
 from __future__ import annotations
@@ -57,12 +58,12 @@ def loop_latency(cfg: BenchConfig, codec: Codec | None = None) -> LoopLatency:
 
 
 def run_latency(cfg: BenchConfig, value: float | str | None = None) -> float:
-    """The latency [s] a run applies: ``value`` (None: ``[timing] latency``) as seconds, the
-    timing model's applied latency ("model"), or one tick ("tick")."""
+    """Sample to command at the valve [s] in a run: ``value`` (None: ``[timing] latency``) as
+    seconds, the timing model's sum ("model"), or one tick ("tick")."""
     value = cfg.timing.latency if value is None else value
     dt = cfg.loop.dt
     if value == "model":
-        return loop_latency(cfg).applied_s
+        return loop_latency(cfg).arrival_s
     if value == "tick":
         return dt
     if isinstance(value, str):
@@ -70,3 +71,11 @@ def run_latency(cfg: BenchConfig, value: float | str | None = None) -> float:
     if not 0.0 <= value <= MAX_LATENCY_TICKS * dt:
         raise ConfigError(f"latency must be within 0..{MAX_LATENCY_TICKS} ticks, not {value} s")
     return float(value)
+
+
+def acting_latency(cfg: BenchConfig, arrival_s: float, policy: str | None = None) -> float:
+    """Sample to command acting [s]: ``arrival_s`` under ``policy`` (None: ``[timing]``)."""
+    try:
+        return applied_latency(arrival_s, policy or cfg.timing.valve_policy, cfg.loop.dt)
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc

@@ -10,7 +10,8 @@ latency; at latency 0 it is exactly ``plant.step(u, dt)``.
 
 ``valve_policy`` says when the valve takes a command that has arrived: ``on-arrival`` at once
 (an event-driven amplifier), ``next-cycle`` at its next cycle, taken here as synchronous with
-the sample instants (CANopen SYNC): the latency rounded up to whole ticks.
+the sample instants (CANopen SYNC): the arrival latency rounded up to whole ticks
+(``applied_latency``).
 """
 
 from __future__ import annotations

@@ -8,6 +8,7 @@ from typing import Any
 from bench.config import GAIN_SETS, LATENCY_NAMES, BenchConfig, BusConfig
 from bench.offline import CONTROLLERS, PLANTS, STATE_MODES
 from rac_core.trajectory import TRAJECTORIES
+from sim_bus.latency import VALVE_POLICIES
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
@@ -35,9 +36,12 @@ def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None
     p.add_argument("--gains", choices=GAIN_SETS, default=None,
                    help="gain set (default: the plant's; 'bench': the real-time set)")
     p.add_argument("--latency", type=parse_latency, default=None, metavar="S|model|tick",
-                   help="each command acts S seconds after its sample, inside the tick; "
+                   help="each command reaches the valve S seconds after its sample; "
                    "'model': the [timing] model's latency, 'tick': one tick (default: "
                    "[timing] latency, 0: the paper's loop)")
+    p.add_argument("--valve-policy", choices=VALVE_POLICIES, default=None,
+                   help="the command acts on arrival or at the valve's next cycle (the next "
+                   "sample instant; default: [timing] valve_policy)")
     add_config_arg(p)
 
 

@@ -81,8 +81,9 @@ def run(args: argparse.Namespace) -> int:
     s = report(out)
     print(
         f"{result.ticks} ticks, {result.overruns} overruns, {result.stale_ticks} stale; "
-        f"valve {sim.valve_policy}: command latency median {lat['latency_applied_s'] * 1e6:.0f}"
-        f" us (p99 {lat['latency_applied_p99_s'] * 1e6:.0f}); "
+        f"valve {sim.valve_policy}: commands at the valve {lat['latency_arrival_s'] * 1e6:.0f}"
+        f" us after their sample, acting {lat['latency_applied_s'] * 1e6:.0f} us (medians; "
+        f"p99 {lat['latency_applied_p99_s'] * 1e6:.0f}); "
         f"RMS error {s['rms_error_um']:.2f} um, second half {s['rms_error_second_half_um']:.2f}"
         f" um, max |u| {s['max_abs_u']:.2f} V; figures and summary in {out}/"
     )

@@ -63,8 +63,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_cpu_arg(p, "; in lockstep and with --no-rt too, affinity only")
     p.add_argument("--no-report", action="store_true", help="skip figures and summary")
     p.add_argument("--latency", type=parse_latency, default=None, metavar="S|model|tick",
-                   help="lockstep: the latency the simulator applies (as `rac sim --latency`; "
-                   "default: [timing] latency)")
+                   help="lockstep: when the simulator's valve gets each command (as `rac sim "
+                   "--latency`; default: [timing] latency); the predictor counts it in flight")
     p.set_defaults(func=run)
 
 

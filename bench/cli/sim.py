@@ -17,7 +17,7 @@ from bench.cli.common import add_config_arg, add_cpu_arg, bus_mapping, parse_lat
 from bench.config import PLANT_KINDS, load_config
 from bench.errors import ConfigError
 from bench.rt import describe, set_affinity
-from bench.timing import run_latency
+from bench.timing import acting_latency, run_latency
 from dbc.codec import Codec
 from sim_bus.faults import FAULT_NAMES, FaultInjector, FaultSpec, FaultSpecError, parse_fault
 from sim_bus.latency import VALVE_POLICIES
@@ -67,11 +67,12 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    "every fault takes at=S and duration=S, e.g. drop:p=0.05 or "
                    "freeze:sensor=position,at=2.0")
     p.add_argument("--latency", type=parse_latency, default=None, metavar="S|model|tick",
-                   help="lockstep: each command acts S after its sample, inside the tick "
+                   help="lockstep: each command reaches the valve S after its sample "
                    "('model': the [timing] model's, 'tick': one; default: [timing] latency)")
     p.add_argument("--valve-policy", choices=VALVE_POLICIES, default=None,
-                   help="realtime: the valve takes a command on arrival (the plant integrated "
-                   "to its receive time) or at its next cycle (default: [timing] valve_policy)")
+                   help="the valve takes a command on arrival (real time: the plant integrated "
+                   "to its receive time) or at its next cycle, the next sample instant "
+                   "(default: [timing] valve_policy)")
     add_cpu_arg(p)
     p.set_defaults(func=run)
 
@@ -142,8 +143,9 @@ def run(args: argparse.Namespace) -> int:
         print("rac sim: " + describe([set_affinity(args.cpu)]), file=sys.stderr, flush=True)
     plant = make_plant(args.plant, cfg.plant, seed=args.seed)
     codec = Codec.load(secoc_key=cfg.secoc.key_bytes)
-    latency = run_latency(cfg, args.latency) if args.mode == "lockstep" else 0.0
     policy = args.valve_policy or cfg.timing.valve_policy
+    latency = (acting_latency(cfg, run_latency(cfg, args.latency), policy)
+               if args.mode == "lockstep" else 0.0)
     stop = threading.Event()
     with stop_on_signals(stop):  # from before the banner until the bus is shut down
         mapping = bus_mapping(cfg.bus, args.interface, args.channel)
@@ -169,8 +171,8 @@ def run(args: argparse.Namespace) -> int:
                       file=sys.stderr, flush=True)
             print(f"rac sim: {args.plant} plant, {args.mode}, {where.interface} {where.channel}, "
                   f"dt {cfg.loop.dt * 1e3:g} ms, SecOC {'on' if codec.secured else 'off'}, "
-                  + (f"latency {latency * 1e6:.0f} us, " if args.mode == "lockstep"
-                     else f"valve {policy}, ") +
+                  + (f"command acting {latency * 1e6:.0f} us after its sample, "
+                     if args.mode == "lockstep" else f"valve {policy}, ") +
                   f"{rac_native.describe()}; "
                   "Ctrl-C to stop", file=sys.stderr, flush=True)
             with status_printer(node, sys.stderr):

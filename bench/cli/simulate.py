@@ -37,6 +37,7 @@ def spec_from_args(args: argparse.Namespace, cfg: BenchConfig,
         seed=args.seed,
         changes=tuple(args.change),
         latency=run_latency(cfg, args.latency),
+        valve_policy=args.valve_policy or cfg.timing.valve_policy,
         gains=args.gains,
     )
 
@@ -57,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
     summary = save_run(result, Path(args.out), plots=not args.no_plots)
     print(
         f"{spec.controller} on the {spec.plant} model ({spec.state} state, latency "
-        f"{spec.latency * 1e6:.0f} us), {spec.duration:g} s: "
+        f"{spec.latency * 1e6:.0f} us {spec.valve_policy}), {spec.duration:g} s: "
         f"RMS error {summary['rms_error_um']:.2f} um, second half "
         f"{summary['rms_error_second_half_um']:.2f} um, max |u| {summary['max_abs_u']:.2f} V, "
         f"{summary['real_time_factor']:.1f}x real time -> {args.out}"

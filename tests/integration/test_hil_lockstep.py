@@ -50,7 +50,8 @@ def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration,
     seconds = run_latency(cfg, latency) if latency else 0.0
     assert meta["extra"]["latency_s"] == seconds
     off = run_offline(cfg, RunSpec(plant=plant, state="estimated", duration=duration,
-                                   bus_frames=True, latency=seconds)).log.to_log()
+                                   bus_frames=True, latency=seconds,
+                                   valve_policy=cfg.timing.valve_policy)).log.to_log()
     assert len(bus) == len(off)
     for col in ("y_d", "y", "p1", "p2", "u", "sigma", "theta1_hat"):
         scale = np.max(np.abs(off[col]))

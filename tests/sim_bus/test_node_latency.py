@@ -12,7 +12,7 @@ import pytest
 from vbus import open_virtual
 
 from bench.config import load_config
-from bench.timing import run_latency
+from bench.timing import acting_latency, run_latency
 from dbc.codec import Codec
 from sim_bus.latency import DelayedCommand
 from sim_bus.node import SimNode
@@ -73,7 +73,8 @@ def test_lockstep_applies_the_configured_latency_as_offline(channel, policy, exp
     cfg = load_config()
     cfg = dataclasses.replace(cfg, timing=dataclasses.replace(
         cfg.timing, latency="model", valve_policy=policy))
-    latency = run_latency(cfg)
+    assert run_latency(cfg) == pytest.approx(475e-6)  # at the valve
+    latency = acting_latency(cfg, run_latency(cfg))
     assert latency == pytest.approx(expected)
     positions, node = lockstep_run(channel, latency, COMMANDS)
     want, truth = offline(COMMANDS, latency)
