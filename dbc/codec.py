@@ -577,6 +577,17 @@ def _cantools_decode(message: Message, data: bytes) -> dict[str, Any]:
 _new_tuple = tuple.__new__
 
 
+def counter_status(counter: int, last: int, max_delta: int) -> Status:
+    """The alive-counter check of E2E Profile 1: OK when ``counter`` is 1..``max_delta``
+    ahead of ``last``, COUNTER_REPEAT when equal, COUNTER_JUMP beyond."""
+    delta = e2e.counter_delta(counter, last)
+    if delta == 0:
+        return Status.COUNTER_REPEAT
+    if delta > max_delta:
+        return Status.COUNTER_JUMP
+    return Status.OK
+
+
 class Receiver:
     """Receiving side: checks ID, length, CRC, counter, MAC and ranges; never raises.
 
@@ -689,12 +700,8 @@ class Receiver:
         # with a key, a frame with a MAC has its freshness checked instead (secured frame:
         # above; sync: by adopt); after a failed MAC there is nothing to check
         by_counter = status is Status.OK and not (spec.mac_index >= 0 and self._key is not None)
-        if by_counter and last is not None:
-            delta = e2e.counter_delta(counter, last)
-            if delta == 0:
-                status = Status.COUNTER_REPEAT
-            elif delta > spec.max_delta:
-                status = Status.COUNTER_JUMP  # resynchronise on it, as E2E Profile 1 does
+        if by_counter and last is not None:  # a COUNTER_JUMP resynchronises, as in Profile 1
+            status = counter_status(counter, last, spec.max_delta)
         if status is not Status.AUTH_ERROR:
             self._last[frame_id] = counter
         if status is Status.OK:

@@ -5,11 +5,12 @@ A ``FaultInjector`` holds a list of ``FaultSpec`` (parsed from ``NAME[:KEY=VALUE
 at four points: ``update`` at the start of each tick (windows, plant-parameter faults),
 ``feedback`` on the sample about to be published (freeze, spike), ``publish`` at the start of
 each publication (delayed frames due, flood, unknown IDs, rogue and replayed commands) and
-``send`` for
-every frame (drop, corrupt, truncate, duplicate,
-delay, stop). Every fault has a window ``at`` .. ``at + duration`` of simulated time, counted in
-whole ticks. Random choices come from one ``random.Random`` per fault, seeded from the
-injector's seed, the fault's index and its name: a run in virtual time repeats exactly.
+``send`` for every frame (drop, corrupt, truncate, duplicate, delay, stop). What it uses of the
+node is ``FaultPort``: its codec, dt and plant, the expected ``fb_counter``, the last accepted
+command counter, ``transmit`` (a frame past the faults) and ``set_param``. Every fault has a
+window ``at`` .. ``at + duration`` of simulated time, counted in whole ticks. Random choices
+come from one ``random.Random`` per fault, seeded from the injector's seed, the fault's index
+and its name: a run in virtual time repeats exactly.
 
 Frames are built only by ``dbc/codec.py``. Corrupt and truncate alter a *copy* of the bytes of a
 codec-built frame, and flood / unknown send raw bytes on IDs the DBC does not define: that is
@@ -24,14 +25,12 @@ import random
 from collections import deque
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any
+from typing import Any, Protocol
 
 import can
 
 from dbc.codec import Codec
-
-if TYPE_CHECKING:
-    from sim_bus.node import SimNode
+from sim_bus.plant import Plant
 
 FLOOD_MAX_PER_TICK = 16  # a 1 ms tick at 1 Mbit/s carries at most ~7 8-byte frames
 FEEDBACK = ("POS_FB", "PRES_FB", "PRES_TANK_FB")
@@ -231,6 +230,28 @@ class _Active:
         self.count = 0  # frames or samples affected
 
 
+class FaultPort(Protocol):
+    """What the injector uses of the node it stands in front of (``SimNode`` is one)."""
+
+    codec: Codec
+    dt: float
+    plant: Plant
+    expected_fb: int  # fb_counter the next command must carry (-1: none yet)
+
+    @property
+    def accepted_counter(self) -> int:
+        """Alive counter of the last accepted VALVE_CMD (-1: none yet)."""
+        ...
+
+    def transmit(self, msg: can.Message) -> None:
+        """Put one frame on the bus, past the faults."""
+        ...
+
+    def set_param(self, name: str, value: float) -> None:
+        """Change one plant parameter (and its SIM_STATUS fault flag)."""
+        ...
+
+
 class FaultInjector:
     """Seeded fault injection for one ``SimNode``; give it as ``SimNode(..., faults=...)``.
 
@@ -243,7 +264,8 @@ class FaultInjector:
         self.specs = [s if isinstance(s, FaultSpec) else parse_fault(s) for s in specs]
         self.seed = seed
         self.rogue_bus = rogue_bus
-        self.node: SimNode | None = None
+        self.node: FaultPort | None = None
+        self._valve_id = -1
         self.faults: list[_Active] = []
         self.crashed = False
         self.flags: frozenset[str] = frozenset()
@@ -262,10 +284,11 @@ class FaultInjector:
         self.rogue_sent = 0
 
     # -- binding ------------------------------------------------------------------------------
-    def bind(self, node: SimNode) -> None:
+    def bind(self, node: FaultPort) -> None:
         """Attach to ``node`` (done by SimNode); checks what needs the node's codec and dt."""
         self.node = node
         codec: Codec = node.codec
+        self._valve_id = codec.frame("VALVE_CMD").frame_id
         self.faults = []
         for i, spec in enumerate(self.specs):
             ids: frozenset[int] = frozenset()
@@ -321,23 +344,23 @@ class FaultInjector:
         assert node is not None
         self._n += 1
         if self._record_len:
-            self._record(node)
+            self._record()
         if self.crashed:
             return
         if self._delayed:
             n = self._n
             while self._delayed and self._delayed[0][0] <= n:
-                node._transmit(self._delayed.popleft()[1])
+                node.transmit(self._delayed.popleft()[1])
         for f in self._timed_active:
             name = f.name
             if name == "flood":
                 for _ in range(f.p["n"]):
                     # junk on an undefined, high-priority ID: a fault, not a codec frame
-                    node._transmit(can.Message(arbitration_id=f.p["id"], is_extended_id=False,
+                    node.transmit(can.Message(arbitration_id=f.p["id"], is_extended_id=False,
                                                data=f.rng.randbytes(8)))
                     f.count += 1
             elif name == "unknown" and (k - f.start) % f.p["every"] == 0:
-                node._transmit(can.Message(arbitration_id=f.p["id"], is_extended_id=False,
+                node.transmit(can.Message(arbitration_id=f.p["id"], is_extended_id=False,
                                            data=f.rng.randbytes(8)))
                 f.count += 1
             elif name == "rogue" and (k - f.start) % f.p["every"] == 0:
@@ -369,8 +392,9 @@ class FaultInjector:
         while bus.recv(0.0) is not None:  # its receive queue is never read otherwise
             pass
         ahead = f.p["ahead"]
-        if ahead and node._cmd_counter >= 0:  # aligned just ahead of the accepted stream
-            codec.set_next_counter("VALVE_CMD", (node._cmd_counter + ahead) % 16)
+        last = node.accepted_counter
+        if ahead and last >= 0:  # aligned just ahead of the accepted stream
+            codec.set_next_counter("VALVE_CMD", (last + ahead) % 16)
         try:
             bus.send(codec.encode_valve_command(f.p["u"], fb_counter=fb))
         except can.CanError:
@@ -378,11 +402,11 @@ class FaultInjector:
         f.count += 1
         self.rogue_sent += 1
 
-    def _record(self, node: SimNode) -> None:
+    def _record(self) -> None:
         """Replay: keep the newest VALVE_CMDs seen on the rogue bus handle (drained here)."""
         bus = self.rogue_bus
         assert bus is not None
-        valve_id = node._valve_id
+        valve_id = self._valve_id
         while (msg := bus.recv(0.0)) is not None:
             if msg.arbitration_id == valve_id:
                 self._recorded.append(msg)
@@ -435,7 +459,7 @@ class FaultInjector:
             self.swallowed += 1
             return
         if not self._send_active and not self._delayed:
-            node._transmit(msg)
+            node.transmit(msg)
             return
         fid = msg.arbitration_id
         out = [msg]
@@ -463,7 +487,7 @@ class FaultInjector:
             self._delayed.extend((self._last_release, m) for m in out)
             return
         for m in out:
-            node._transmit(m)
+            node.transmit(m)
 
     # -- reporting ----------------------------------------------------------------------------
     def active(self) -> list[str]:

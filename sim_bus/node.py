@@ -64,7 +64,16 @@ import can
 
 from bench.bus import drain, lockstep_spin, recv_foreign
 from bench.rate import FixedRate
-from dbc.codec import Codec, Decoded, PlantModel, SensorStatus, SimMode, Status, ValveMode
+from dbc.codec import (
+    Codec,
+    Decoded,
+    PlantModel,
+    SensorStatus,
+    SimMode,
+    Status,
+    ValveMode,
+    counter_status,
+)
 from sim_bus.faults import FaultInjector
 from sim_bus.latency import VALVE_POLICIES, DelayedCommand, ValvePolicy
 from sim_bus.plant import Plant
@@ -206,7 +215,6 @@ class SimNode:
         self._changed: dict[str, float] = {}
         self._param_flags: set[str | None] = set()
         valve = codec.frame("VALVE_CMD")
-        self._valve_id = valve.frame_id
         self._cmd_max_delta = valve.max_delta
         self._cmd_limits = valve.limits
         self._cmd_counter = -1  # alive counter of the last accepted VALVE_CMD (-1: none yet)
@@ -267,6 +275,11 @@ class SimNode:
     def sim_time(self) -> float:
         """Simulated time of the sample being published [s]."""
         return self.k * self.dt
+
+    @property
+    def accepted_counter(self) -> int:
+        """Alive counter of the last accepted VALVE_CMD (-1: none yet; ``FaultPort``)."""
+        return self._cmd_counter
 
     @property
     def commands_rejected_total(self) -> int:
@@ -448,12 +461,12 @@ class SimNode:
         if status not in _COUNTER_CHECKED:
             return status  # CRC, length, range or finiteness: the codec's verdict
         last = self._cmd_counter
-        if last >= 0:
-            delta = (r.counter - last) % 16
-            if not 1 <= delta <= self._cmd_max_delta:
+        if last >= 0:  # the receiver's check, against the last *accepted* command
+            verdict = counter_status(r.counter, last, self._cmd_max_delta)
+            if verdict is not Status.OK:
                 if status is not Status.OK or self._cmd_rejected_in_row < RESYNC_AFTER:
                     self._cmd_rejected_in_row += 1
-                    return Status.COUNTER_REPEAT if delta == 0 else Status.COUNTER_JUMP
+                    return verdict
             elif status is not Status.OK:  # continues our stream after a foreign frame
                 for key, lo, hi in self._cmd_limits:  # the codec skipped its range check
                     if not lo <= r.signals[key] <= hi:
@@ -467,10 +480,10 @@ class SimNode:
         if self.faults is not None:
             self.faults.send(msg)
         else:
-            self._transmit(msg)
+            self.transmit(msg)
 
-    def _transmit(self, msg: can.Message) -> None:
-        """Put one frame on the bus (the fault injector's way out too)."""
+    def transmit(self, msg: can.Message) -> None:
+        """Put one frame on the bus, past the fault injector (its way out: ``FaultPort``)."""
         try:
             self.bus.send(msg)
         except can.CanError:

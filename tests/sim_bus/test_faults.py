@@ -419,3 +419,37 @@ def test_frames_after_a_delay_window_queue_behind_the_held_ones() -> None:
     assert len(pos) == 60 and all(r.ok for r in pos)  # every frame, in order
     assert [len(t) for t in per_tick(side, "POS_FB")][8:17] == [1, 1, 0, 0, 0, 0, 0, 1, 1]
     assert inj is not None and inj.stats()["fault_delayed_pending"] == 0
+
+
+def test_the_injector_works_through_its_port_alone() -> None:
+    """FaultPort is all the injector uses of a node: a stand-in without SimNode's insides."""
+    import can
+
+    class Port:
+        def __init__(self) -> None:
+            self.codec = Codec.load()
+            self.dt = 1e-3
+            self.plant = make_plant("full")
+            self.expected_fb = -1
+            self.accepted_counter = 5
+            self.sent: list[can.Message] = []
+            self.params: dict[str, float] = {}
+
+        def transmit(self, msg: can.Message) -> None:
+            self.sent.append(msg)
+
+        def set_param(self, name: str, value: float) -> None:
+            self.params[name] = value
+
+    port = Port()
+    faults = FaultInjector(["drop:p=1.0,frame=POS_FB", "supply:fraction=0.5,at=0.002"])
+    faults.bind(port)
+    pos, pres = port.codec.encode_position(0.01), port.codec.encode_pressures(3e6, 3e6, 7e6)
+    for k in range(3):
+        faults.update(k)
+        faults.publish(k)
+        faults.send(pos)
+        faults.send(pres)
+    assert port.sent == [pres] * 3  # every POS_FB dropped, the rest through transmit
+    assert port.params == {"supply_pressure": 0.5 * port.plant.params.supply_pressure}
+    assert faults.stats()["fault_drop"] == 3
