@@ -32,21 +32,9 @@ the DBC has the CONTROLLER send to the SIMULATOR, and only with status ``OK`` fr
 dropped. ``enable = 0`` and ``mode`` FAILSAFE put the spool to its fail-safe position, HOLD to
 null: both 0 V here (the plant's valve has no fail-safe offset).
 
-VALVE_CMD source rule (one controller, one alive-counter stream): a command is accepted only if
-its counter continues the last *accepted* command (delta 1..E2EMaxDeltaCounter), so a second
-sender on the same ID (``sim_bus.faults`` "rogue") is rejected as COUNTER_REPEAT/JUMP while the
-controller's frames keep acting. After a real loss the node resynchronises on a new stream only
-when the codec's Receiver sees it continue itself (status OK) after ``RESYNC_AFTER`` counter
-rejections in a row. Limit: a second stream running 1..max-delta counts just ahead of the
-controller's, or one sending while the controller is silent, cannot be told apart by counters.
-
-SecOC (a codec with a key, ``[secoc]`` in the config; docs/can.md "Source authentication")
-closes that gap: the codec's Receiver passes a VALVE_CMD only when its MAC verifies with the
-freshness value rebuilt from the last authenticated one (else ``AUTH_ERROR``, counted in
-``rejected_*`` like every rejection; ``NO_FRESHNESS`` before any sync). A verified SECOC_SYNC
-is adopted as the sender's new session only at start (no session yet) or while idle (no valid
-command for ``valve_watchdog_s``: the valve is already at 0 V), and only above the last
-authenticated freshness value; periodic syncs of the running session change nothing.
+Which commands and SecOC syncs the valve takes (one alive-counter stream, sessions adopted
+only at start or while idle): ``sim_bus.command_gate``. SIM_STATUS fault flags:
+``sim_bus.fault_flags``.
 
 ``faults``: an optional ``sim_bus.faults.FaultInjector`` between the node and its bus.
 """
@@ -64,16 +52,9 @@ import can
 
 from bench.bus import drain, lockstep_spin, recv_foreign
 from bench.rate import FixedRate
-from dbc.codec import (
-    Codec,
-    Decoded,
-    PlantModel,
-    SensorStatus,
-    SimMode,
-    Status,
-    ValveMode,
-    counter_status,
-)
+from dbc.codec import Codec, PlantModel, SensorStatus, SimMode, Status, ValveMode
+from sim_bus.command_gate import CommandGate
+from sim_bus.fault_flags import FAULT_FLAGS, ParamFlags
 from sim_bus.faults import FaultInjector
 from sim_bus.latency import VALVE_POLICIES, DelayedCommand, ValvePolicy
 from sim_bus.plant import Plant
@@ -85,32 +66,6 @@ CONTROLLER = "CONTROLLER"
 NULL_COMMAND = 0.0  # HOLD: spool to null [V]
 FAILSAFE_COMMAND = 0.0  # enable = 0 or FAILSAFE: the fail-safe spool position [V]
 POLL_S = 0.05  # lockstep: longest blocking receive, so a stop request is seen this fast [s]
-RESYNC_AFTER = 2  # VALVE_CMD counter rejections in a row before a new stream may take over
-
-#: Which SIM_STATUS fault flag a changed parameter raises (exact names, or prefixes ending
-#: in "." or "_").
-FAULT_FLAGS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("fault_supply", ("supply_pressure", "supply_line.")),
-    ("fault_beta", ("beta",)),
-    ("fault_friction", ("b", "friction.")),
-    ("fault_block", ("block.",)),
-    ("fault_pos_sensor", ("sensors.position_",)),
-    ("fault_pres_sensor", ("sensors.pressure_",)),
-    ("fault_valve", ("valve.", "eta")),
-    ("fault_bus", ()),
-)
-
-
-_COUNTER_CHECKED = frozenset({Status.OK, Status.COUNTER_REPEAT, Status.COUNTER_JUMP})
-
-
-def fault_flag(name: str) -> str | None:
-    """The SIM_STATUS fault flag a change of parameter ``name`` raises, or None."""
-    for flag, patterns in FAULT_FLAGS:
-        for p in patterns:
-            if name == p or (p[-1] in "._" and name.startswith(p)):
-                return flag
-    return None
 
 
 class SimNode:
@@ -205,21 +160,13 @@ class SimNode:
             **{flag: 0 for flag, _ in FAULT_FLAGS},
             "sim_time": 0.0,
         }
-        self._rx = codec.receiver()
+        self.gate = CommandGate(codec)  # VALVE_CMD and SECOC_SYNC; decodes every frame
         self._ring: deque[tuple[float, float, float, float, float]] = deque(
             maxlen=self.delay_ticks + 1)
         self._lock = threading.Lock()  # plant access: the loop vs set_param from other threads
         self._stop = threading.Event()
-        params = getattr(plant, "params", None)
-        self._initial_params = params
-        self._changed: dict[str, float] = {}
-        self._param_flags: set[str | None] = set()
-        valve = codec.frame("VALVE_CMD")
-        self._cmd_max_delta = valve.max_delta
-        self._cmd_limits = valve.limits
-        self._cmd_counter = -1  # alive counter of the last accepted VALVE_CMD (-1: none yet)
-        self._cmd_rejected_in_row = 0
-        self.secured = self._rx.secured
+        self._params = ParamFlags(getattr(plant, "params", None))
+        self.secured = self.gate.secured
 
         self.k = 0  # ticks stepped; the sample being published is k
         self.command = 0.0  # valve command applied over the last step [V]
@@ -245,12 +192,8 @@ class SimNode:
         self.max_command_age_ticks = -1
 
         self.commands_ok = 0
-        self.commands_rejected: dict[Status, int] = {}
         self.commands_stale = 0  # lockstep: valid, but fb_counter of an older POS_FB
         self.ctrl_status_rejected = 0
-        self.syncs_adopted = 0  # SecOC: verified SECOC_SYNC taken as a new session
-        self.syncs_refused = 0  # verified, idle, but not above the last freshness (a replay)
-        self.syncs_rejected = 0  # SECOC_SYNC failing CRC, counter or MAC
         self.frames_ignored = 0  # foreign frames not for us: telemetry, unknown or rogue IDs
         self.watchdog_trips = 0
         self.overruns = 0
@@ -279,7 +222,24 @@ class SimNode:
     @property
     def accepted_counter(self) -> int:
         """Alive counter of the last accepted VALVE_CMD (-1: none yet; ``FaultPort``)."""
-        return self._cmd_counter
+        return self.gate.accepted_counter
+
+    @property
+    def commands_rejected(self) -> dict[Status, int]:
+        """VALVE_CMD rejections by status (``CommandGate``)."""
+        return self.gate.rejected
+
+    @property
+    def syncs_adopted(self) -> int:
+        return self.gate.syncs_adopted
+
+    @property
+    def syncs_refused(self) -> int:
+        return self.gate.syncs_refused
+
+    @property
+    def syncs_rejected(self) -> int:
+        return self.gate.syncs_rejected
 
     @property
     def commands_rejected_total(self) -> int:
@@ -357,22 +317,13 @@ class SimNode:
         """
         with self._lock:
             self.plant.set_param(name, value)
-        initial = None
-        if self._initial_params is not None:
-            initial = self._initial_params.get(name)
-        if initial is not None and value == initial:
-            self._changed.pop(name, None)
-        else:
-            self._changed[name] = value
-        self._param_flags = flags = {fault_flag(n) for n in self._changed}
-        extra = self.faults.flags if self.faults is not None else frozenset()
-        for flag, _ in FAULT_FLAGS:
-            self._status[flag] = int(flag in flags or flag in extra)
+        self._params.set(name, value)
+        self._params.write(self._status, self.faults.flags if self.faults is not None else ())
 
     @property
     def changed_params(self) -> dict[str, float]:
         """Parameters set away from their initial values."""
-        return dict(self._changed)
+        return dict(self._params.changed)
 
     # -- receiving ------------------------------------------------------------------------
     def handle_frame(self, msg: can.Message) -> bool:
@@ -385,11 +336,9 @@ class SimNode:
         if msg.arbitration_id not in self._accepted:
             self.frames_ignored += 1
             return False
-        r = self._rx.decode(msg)
+        r = self.gate.decode(msg)
         if r.name == "VALVE_CMD":
-            status = self._command_status(r)
-            if status is not Status.OK:
-                self.commands_rejected[status] = self.commands_rejected.get(status, 0) + 1
+            if not self.gate.command(r):
                 return False
             s = r.signals
             fb = int(s["fb_counter"])
@@ -413,7 +362,7 @@ class SimNode:
                     self.max_command_age_ticks = self.command_age_ticks
             return True
         if r.name == "SECOC_SYNC":
-            self._sync(r)
+            self.gate.sync(r, self._idle(self._now))
         elif r.name == "CTRL_STATUS" and r.status is Status.OK:
             self.controller_state = int(r.signals["state"])
         elif r.name == "CTRL_STATUS":
@@ -438,42 +387,6 @@ class SimNode:
             # on-arrival it acts when it arrives (within the tick being integrated); next
             # cycle at this tick
             self.applied_latencies.append((t if self.on_arrival else now) - t_sample)
-
-    def _sync(self, r: Decoded) -> None:
-        """A SECOC_SYNC: adopt it as a new session at start or while idle (module docstring)."""
-        if not self.secured:
-            return
-        if r.status is not Status.OK:
-            self.syncs_rejected += 1
-            return
-        if self._rx.fv is not None and not self._idle(self._now):
-            return  # the running session's periodic sync, or another sender's: ignored
-        if self._rx.adopt(int(r.signals["fv_high"])):
-            self.syncs_adopted += 1
-            self._cmd_counter = -1  # the new session's first command starts the stream
-            self._cmd_rejected_in_row = 0
-        else:
-            self.syncs_refused += 1
-
-    def _command_status(self, r: Decoded) -> Status:
-        """The source rule on a decoded VALVE_CMD (module docstring); OK to use it."""
-        status = r.status
-        if status not in _COUNTER_CHECKED:
-            return status  # CRC, length, range or finiteness: the codec's verdict
-        last = self._cmd_counter
-        if last >= 0:  # the receiver's check, against the last *accepted* command
-            verdict = counter_status(r.counter, last, self._cmd_max_delta)
-            if verdict is not Status.OK:
-                if status is not Status.OK or self._cmd_rejected_in_row < RESYNC_AFTER:
-                    self._cmd_rejected_in_row += 1
-                    return verdict
-            elif status is not Status.OK:  # continues our stream after a foreign frame
-                for key, lo, hi in self._cmd_limits:  # the codec skipped its range check
-                    if not lo <= r.signals[key] <= hi:
-                        return Status.OUT_OF_RANGE
-        self._cmd_counter = r.counter
-        self._cmd_rejected_in_row = 0
-        return Status.OK
 
     # -- sending --------------------------------------------------------------------------
     def _send(self, msg: can.Message) -> None:
@@ -511,8 +424,7 @@ class SimNode:
             faults.publish(k)
         if resend or k % self._status_every == 0:
             if faults is not None:
-                for flag, _ in FAULT_FLAGS:
-                    self._status[flag] = int(flag in self._param_flags or flag in faults.flags)
+                self._params.write(self._status, faults.flags)
             self._status["sim_time"] = k * self.dt
             self._send(self.codec.encode("SIM_STATUS", self._status, saturate=True))
         if k % self._tank_every == 0:

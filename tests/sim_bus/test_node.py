@@ -31,7 +31,8 @@ from bench.cli.main import main
 from bench.config import BusConfig
 from bench.rate import VirtualClock
 from dbc.codec import Codec, Decoded, PlantModel, SensorStatus, Status, ValveMode
-from sim_bus.node import SimNode, fault_flag
+from sim_bus.fault_flags import fault_flag
+from sim_bus.node import SimNode
 from sim_bus.params import ParamError
 from sim_bus.plant import make_plant
 
