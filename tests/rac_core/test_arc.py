@@ -19,9 +19,9 @@ DT = 1.0e-3
 
 
 def bare_gains(**kw: object) -> ArcGains:
-    """The law alone: no lead, no block, no pre-compression, no adaptation."""
+    """The law alone: no lead, no block, no pre-compression, no adaptation, no rest band."""
     base = dict(valve_lead=False, block_inversion=False, precompression=False, adapt=False,
-                lead_s=0.0)
+                lead_s=0.0, rest_band=0.0)
     base.update(kw)
     return ArcGains(**base)  # type: ignore[arg-type]
 
