@@ -101,7 +101,7 @@ class LoopConfig:
     rate_hz: float = 1000.0
     safe_command: float = 0.0
     bus_latency_s: float = 50e-6  # frame transit, sender to receiver (predictor timeline)
-    # lockstep: busy-poll the bus this long before a blocking receive (bench.bus.recv_foreign)
+    # lockstep: busy-poll the bus this long before a blocking receive (canbus.receive.recv_foreign)
     lockstep_spin_s: float = 0.002
 
     def __post_init__(self) -> None:

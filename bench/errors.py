@@ -1,13 +1,5 @@
-"""The bench's exception hierarchy: one base, so the CLI can tell our errors from bugs."""
+"""The bench's errors: the project's hierarchy (``canbus.errors``), one base for the CLI."""
 
+from canbus.errors import BenchError, BusError, ConfigError
 
-class BenchError(Exception):
-    """Base of every error the bench raises on purpose."""
-
-
-class ConfigError(BenchError):
-    """A configuration file or value is wrong; the message names the key."""
-
-
-class BusError(BenchError):
-    """The CAN interface cannot be opened or has failed."""
+__all__ = ["BenchError", "BusError", "ConfigError"]

@@ -26,15 +26,17 @@ from pathlib import Path
 
 import can
 
-from bench.bus import BUS_ERRORS, AdaptiveSpin, drain, lockstep_spin, recv_foreign
 from bench.config import BenchConfig
 from bench.control_step import ControlStep
 from bench.errors import BenchError, BusError
 from bench.logfile import CONTROLLER_COLUMNS, TICK_COLUMNS
 from bench.logwriter import LogWriter
-from bench.rate import FixedRate
 from bench.supervisor import Supervisor
-from dbc.codec import Codec, ControllerState, Decoded, FaultCode, Status
+from canbus.rate import FixedRate
+from canbus.receive import BUS_ERRORS, drain, recv_foreign
+from canbus.spin import AdaptiveSpin, lockstep_spin
+from dbc.codec import Codec, Decoded
+from dbc.enums import ControllerState, FaultCode, Status
 from rac_core.controller import TELEMETRY
 
 TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state", "fault")
@@ -107,6 +109,7 @@ class ControllerNode:
         codec: Codec | None = None,
         clock: Callable[[], float] = time.perf_counter,
         sleep: Callable[[float], None] = time.sleep,
+        wall: Callable[[], float] = time.time,
         status: Callable[[str], None] | None = None,
         trace: Callable[[can.Message], None] | None = None,
         peer: Callable[[float], None] | None = None,
@@ -120,6 +123,7 @@ class ControllerNode:
         self.own_ids = self.codec.ids_sent_by("CONTROLLER")
         self.clock = clock
         self.sleep = sleep
+        self.wall = wall  # the base of frames' receive timestamps (canbus.clock)
         self.status = status
         self.trace = trace
         self.peer = peer  # rac demo: the simulator node's tick, run on this loop's clock
@@ -141,7 +145,7 @@ class ControllerNode:
         self.pt = cfg.plant.tank_pressure  # PRES_TANK_FB is slow; until it comes, the nominal
         self.pos_counter = 0
         self.t_pos = self.t_pres = -math.inf
-        self.pos_stamp = math.nan  # receive timestamp of the newest POS_FB (time.time() base)
+        self.pos_stamp = math.nan  # receive timestamp of the newest POS_FB (``wall`` base)
         self.fb_age = math.nan  # age of the newest POS_FB at the tick [s] (logged)
         self.sim_time: float | None = None
         self._pos_fresh = False
@@ -241,7 +245,7 @@ class ControllerNode:
             self.sup.bus_error("send", exc)
             return
         if self.trace is not None:
-            msg.timestamp = time.time()
+            msg.timestamp = self.wall()
             self.trace(msg)
 
     def _send_command(self, u: float) -> None:
@@ -328,7 +332,7 @@ class ControllerNode:
             p = (self.p1, self.p2, self.ps, self.pt)
             if self.opts.mode == "realtime":  # which commands are in flight: timestamps
                 lat = self.cfg.loop.bus_latency_s
-                u = self.step(t, self.y, p, t_sample=self.pos_stamp - lat, t_now=time.time(),
+                u = self.step(t, self.y, p, t_sample=self.pos_stamp - lat, t_now=self.wall(),
                               repeat=repeat)
             else:
                 u = self.step(t, self.y, p, repeat=repeat)
@@ -432,7 +436,7 @@ class ControllerNode:
             if self.result.tx_errors == errors:
                 sent = True
                 break
-            time.sleep(self.dt)
+            self.sleep(self.dt)
         if not sent:  # the valve did not get the safe command: that is a FAULT, and loud
             sup.trip(self._k, t, FaultCode.INTERNAL, "final safe command not sent")
         else:
@@ -461,7 +465,7 @@ class ControllerNode:
             self._drain()
             if self.opts.sync_to_feedback and not self._new_sample():
                 self._await_sample(rate.deadline() - self.opts.sync_wait_margin_s)
-            self.fb_age = time.time() - self.pos_stamp  # by the frame's receive timestamp
+            self.fb_age = self.wall() - self.pos_stamp  # by the frame's receive timestamp
             if self.opts.sync_to_feedback:
                 self._phase_lock(rate)
             self._tick(k, rate.lateness)
@@ -475,7 +479,7 @@ class ControllerNode:
             if self.peer is not None:
                 self.peer(self.clock())
             self._drain()
-            self.fb_age = time.time() - self.pos_stamp
+            self.fb_age = self.wall() - self.pos_stamp
             self._phase_lock(rate)
             self._send_valve(self.cfg.loop.safe_command, False)
         rate.start = rate.deadline()  # the next deadline is control tick 0

@@ -3,7 +3,7 @@
 No I/O and no clock of its own: the loop calls it each tick with the tick index, the time and
 what it saw (new valid feedback, the values, bad frames, overruns, the control output), so a
 test drives it exactly as the loop does. States and fault codes are those of ``CTRL_STATUS``
-(``dbc.codec.ControllerState``, ``FaultCode``)::
+(``dbc.enums.ControllerState``, ``FaultCode``)::
 
     INIT --feedback valid, supply up--> READY --arm()--> ARMED --feedback valid--> RUNNING
     READY --supply low--> INIT
@@ -27,7 +27,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
-from dbc.codec import ControllerState, FaultCode, OperatorRequest, Status
+from dbc.enums import ControllerState, FaultCode, OperatorRequest, Status
 
 S = ControllerState
 F = FaultCode

@@ -54,9 +54,9 @@ class _MemoryBus(can.BusABC):
 
 def bench_tick(n: int = 5000, backend: str = "virtual") -> list[float]:
     """drain + decode + validate + estimate + control + encode + send, per tick [us]."""
-    from bench.bus import open_bus
     from bench.config import load_config
     from bench.loop import ControllerNode, LoopOptions
+    from canbus.factory import open_bus
     from dbc.codec import Codec
 
     cfg = load_config()
@@ -101,7 +101,7 @@ def report_tick(n: int = 5000) -> None:
 
 def bench_roundtrip(n: int = 5000) -> None:
     """A frame out and its answer back, two threads on the virtual bus."""
-    from bench.bus import open_bus
+    from canbus.factory import open_bus
     from dbc.codec import Codec
 
     codec = Codec.load()
@@ -236,8 +236,10 @@ def _ping_pong(role: str, ticks: int, frames_out: int, spin_s: float = 0.0,
     to ``spin_s`` first with the nodes' back-off; ``pin`` puts each side on the CPU its node
     gets in ``_pair``.
     """
-    from bench.bus import AdaptiveSpin, open_bus, recv_foreign
     from bench.rt import describe, set_affinity
+    from canbus.factory import open_bus
+    from canbus.receive import recv_foreign
+    from canbus.spin import AdaptiveSpin
 
     if pin:
         step = set_affinity([SIM_CPU if role == "sim" else CTL_CPU])

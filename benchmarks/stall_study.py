@@ -23,12 +23,11 @@ import types
 import can
 import can.interfaces.virtual
 
-import bench.loop
 from bench.config import load_config
 from bench.logfile import read_csv
 from bench.loop import ControllerNode, LoopOptions
-from bench.rate import VirtualClock
 from bench.report import summary
+from canbus.clock import VirtualClock
 from dbc.codec import Codec
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
@@ -41,7 +40,6 @@ def run(p_overrun: float, p_stall: float, seed: int = 1, controller: str = "rac"
     wall = types.SimpleNamespace(time=clock, sleep=time.sleep, perf_counter=time.perf_counter,
                                  monotonic=time.monotonic)
     can.interfaces.virtual.time = wall  # frame stamps on the virtual clock
-    bench.loop.time = wall
     cfg = load_config()
     channel = f"stall-study-{p_overrun}-{p_stall}-{seed}"
     buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True) for _ in range(2)]
@@ -68,7 +66,7 @@ def run(p_overrun: float, p_stall: float, seed: int = 1, controller: str = "rac"
     opts = LoopOptions(duration_s=seconds, controller=controller, gain_set="control",
                        sync_to_feedback=False, spin_s=0.0)
     node = ControllerNode(buses[1], cfg, opts, tempfile.mkdtemp(), clock=clock, sleep=sleep,
-                          peer=peer)
+                          wall=clock, peer=peer)
     tick = node._tick
 
     def counted_tick(k: int, late: float) -> None:

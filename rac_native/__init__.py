@@ -14,12 +14,8 @@ benchmarks' native runs). Unset: native when it is there and fresh.
 
 from __future__ import annotations
 
-import hashlib
-import importlib.util
-import json
 import os
 import sys
-import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,6 +32,7 @@ MODULES = (
     "sim_bus.control_model",
     "sim_bus.full_model",
     "sim_bus.sensors",
+    "dbc.enums",
     "dbc.codec",
     "dbc.e2e",
     "dbc.secoc",
@@ -63,6 +60,8 @@ def source_path(module: str, root: Path = ROOT) -> Path:
 
 def source_hashes(modules: tuple[str, ...] = MODULES, root: Path = ROOT) -> dict[str, str]:
     """sha256 of each module's source file."""
+    import hashlib
+
     return {m: hashlib.sha256(source_path(m, root).read_bytes()).hexdigest() for m in modules}
 
 
@@ -75,6 +74,8 @@ def check(build_dir: Path = BUILD_DIR, root: Path = ROOT,
     path = build_dir / MANIFEST
     if not path.is_file():
         return NativeState(False, "pure Python (no native build: `make native`)", build_dir)
+    import json  # only where a build exists: no build, no cost beyond one stat
+
     try:
         manifest = json.loads(path.read_text())
         built = manifest["modules"]
@@ -118,6 +119,8 @@ def state() -> NativeState:
             if os.environ.get(ENV) == "1":
                 raise ImportError(f"{ENV}=1 but {s.reason}")
             if s.warn:
+                import warnings
+
                 warnings.warn(s.reason, RuntimeWarning, stacklevel=3)
         _state = s
     return _state
@@ -127,6 +130,8 @@ def _load_group(build_dir: Path) -> None:
     """Import mypyc's shared library (a top-level module the compiled modules import) from
     ``build_dir`` without putting it on sys.path: its package folders there hold no
     ``__init__``, and on sys.path they would shadow the real packages as namespaces."""
+    import importlib.util
+
     name = f"{GROUP}__mypyc"
     if name in sys.modules:
         return

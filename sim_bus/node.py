@@ -61,9 +61,11 @@ from typing import Literal
 
 import can
 
-from bench.bus import drain, lockstep_spin, recv_foreign
-from bench.rate import FixedRate
-from dbc.codec import Codec, Decoded, PlantModel, SensorStatus, SimMode, Status, ValveMode
+from canbus.rate import FixedRate
+from canbus.receive import drain, recv_foreign
+from canbus.spin import lockstep_spin
+from dbc.codec import Codec, Decoded
+from dbc.enums import PlantModel, SensorStatus, SimMode, Status, ValveMode
 from sim_bus.faults import FaultInjector
 from sim_bus.plant import Plant
 

@@ -5,11 +5,11 @@ from __future__ import annotations
 import argparse
 import contextlib
 
-from bench.bus import open_bus
 from bench.cli.common import add_bus_args, add_config_arg, bus_settings
 from bench.config import load_config
 from bench.errors import BusError
 from bench.preflight import FAIL, WARN, Check, frame_rates, realtime_rights, socketcan_link
+from canbus.factory import open_bus
 from dbc.codec import Codec
 
 

@@ -20,11 +20,13 @@ from collections.abc import Callable
 
 import can
 
-from bench.bus import BUS_ERRORS, open_bus, recv_foreign, resolve
 from bench.cli.common import add_bus_args, add_config_arg, bus_settings
 from bench.config import load_config
 from bench.errors import BusError
-from dbc.codec import Codec, ControllerState, FaultCode, OperatorRequest
+from canbus.factory import open_bus, resolve
+from canbus.receive import BUS_ERRORS, recv_foreign
+from dbc.codec import Codec
+from dbc.enums import ControllerState, FaultCode, OperatorRequest
 
 NODE = "OPERATOR"
 SYNC_FRAMES = 2  # NONE frames before the request: the receiver resynchronises its counter

@@ -21,7 +21,6 @@ import sys
 from pathlib import Path
 
 import rac_native
-from bench.bus import open_bus
 from bench.cli.common import add_bus_args, add_config_arg, add_cpu_arg, bus_settings
 from bench.config import GAIN_SETS, BenchConfig, load_config
 from bench.control_step import CONTROLLERS
@@ -30,7 +29,8 @@ from bench.loop import MODES, ControllerNode, LoopOptions, print_status
 from bench.report import report
 from bench.rt import NoGc, describe, set_affinity, setup_realtime
 from bench.trace import CanTrace
-from dbc.codec import ControllerState, FaultCode
+from canbus.factory import open_bus
+from dbc.enums import ControllerState, FaultCode
 from rac_core.trajectory import TRAJECTORIES
 
 

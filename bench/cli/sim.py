@@ -12,11 +12,11 @@ from collections.abc import Iterator
 from typing import Any, TextIO
 
 import rac_native
-from bench.bus import open_bus, resolve
 from bench.cli.common import add_config_arg, add_cpu_arg, bus_mapping
 from bench.config import PLANT_KINDS, load_config
 from bench.errors import ConfigError
 from bench.rt import describe, set_affinity
+from canbus.factory import open_bus, resolve
 from dbc.codec import Codec
 from sim_bus.faults import FAULT_NAMES, FaultInjector, FaultSpec, FaultSpecError, parse_fault
 from sim_bus.node import MODES, SimNode

@@ -18,9 +18,10 @@ from bench.cli.run import EXIT_FAULT, EXIT_OK, EXIT_SAFE, exit_code
 from bench.config import load_config
 from bench.logfile import read_csv
 from bench.loop import ControllerNode, LoopOptions
-from bench.rate import VirtualClock
 from bench.supervisor import Supervisor, SupervisorConfig
-from dbc.codec import Codec, ControllerState, FaultCode, OperatorRequest, Status
+from canbus.clock import VirtualClock
+from dbc.codec import Codec
+from dbc.enums import ControllerState, FaultCode, OperatorRequest, Status
 
 S, F, R = ControllerState, FaultCode, OperatorRequest
 CFG = SupervisorConfig()

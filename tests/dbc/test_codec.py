@@ -11,16 +11,8 @@ import cantools
 import pytest
 
 from dbc import e2e
-from dbc.codec import (
-    DEFAULT_DBC,
-    Codec,
-    ControllerState,
-    DatabaseError,
-    EncodeError,
-    FrameSpec,
-    Status,
-    ValveMode,
-)
+from dbc.codec import DEFAULT_DBC, Codec, DatabaseError, EncodeError, FrameSpec
+from dbc.enums import ControllerState, Status, ValveMode
 
 DBC_TEXT = DEFAULT_DBC.read_text()
 

@@ -7,7 +7,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from dbc import e2e
-from dbc.codec import Codec, Decoded, Status
+from dbc.codec import Codec, Decoded
+from dbc.enums import Status
 
 CODEC = Codec.load()
 KNOWN_IDS = sorted(CODEC.by_id)

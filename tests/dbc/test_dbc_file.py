@@ -7,7 +7,8 @@ import itertools
 import cantools
 import pytest
 
-from dbc.codec import DEFAULT_DBC, ENUM_SIGNALS, Codec
+from dbc.codec import DEFAULT_DBC, Codec
+from dbc.enums import ENUM_SIGNALS
 
 DB = cantools.database.load_file(str(DEFAULT_DBC), database_format="dbc", strict=True)
 MESSAGES = sorted(DB.messages, key=lambda m: m.frame_id)

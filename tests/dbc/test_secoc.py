@@ -8,7 +8,8 @@ import can
 import pytest
 
 from dbc import secoc
-from dbc.codec import Codec, EncodeError, Status
+from dbc.codec import Codec, EncodeError
+from dbc.enums import Status
 
 KEY = bytes(range(16))
 OTHER_KEY = bytes(range(1, 17))

@@ -21,8 +21,9 @@ from vclock import virtual_wall_clock
 from bench.config import BenchConfig, load_config
 from bench.logfile import read_csv
 from bench.loop import ControllerNode, LoopOptions
-from bench.rate import VirtualClock
-from dbc.codec import Codec, ControllerState, FaultCode, Status
+from canbus.clock import VirtualClock
+from dbc.codec import Codec
+from dbc.enums import ControllerState, FaultCode, Status
 from sim_bus.faults import FaultInjector
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
@@ -70,6 +71,7 @@ def _run(tmp_path, monkeypatch, spec: str | None, cfg: BenchConfig | None = None
     opts = LoopOptions(duration_s=duration, controller=controller, gain_set=gain_set,
                        sync_to_feedback=False, spin_s=0.0)
     node = ControllerNode(ctl_bus, cfg, opts, tmp_path / "run", clock=vc, sleep=vc.sleep,
+                          wall=vc,
                           peer=sim.realtime_tick, event=lambda line: None, trace=trace)
     try:
         result = node.run()

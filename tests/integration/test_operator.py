@@ -16,15 +16,16 @@ import numpy as np
 import pytest
 from vclock import virtual_wall_clock
 
-from bench.bus import open_bus
 from bench.cli import ctl
 from bench.cli.main import main
 from bench.cli.run import EXIT_OK, exit_code, with_arm_mode
 from bench.config import load_config
 from bench.logfile import read_csv
 from bench.loop import ControllerNode, LoopOptions
-from bench.rate import VirtualClock
-from dbc.codec import Codec, ControllerState, FaultCode, OperatorRequest
+from canbus.clock import VirtualClock
+from canbus.factory import open_bus
+from dbc.codec import Codec
+from dbc.enums import ControllerState, FaultCode, OperatorRequest
 from sim_bus.faults import FaultInjector
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
@@ -57,6 +58,7 @@ def _run(tmp_path, monkeypatch, duration: float, script: dict[int, Callable[[str
             script.pop(k)(channel)
 
     node = ControllerNode(ctl_bus, cfg, opts, tmp_path / "run", clock=vc, sleep=vc.sleep,
+                          wall=vc,
                           peer=peer, event=events.append)
     try:
         result = node.run()

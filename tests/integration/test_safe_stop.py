@@ -18,7 +18,8 @@ from hil import REPO, rac
 from netns import run_in_netns
 
 from bench.logfile import read_csv
-from dbc.codec import Codec, FaultCode
+from dbc.codec import Codec
+from dbc.enums import FaultCode
 
 pytestmark = pytest.mark.integration
 

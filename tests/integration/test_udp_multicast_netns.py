@@ -32,8 +32,10 @@ def command(k: int, n: int) -> float:
 
 
 def _controller(n: int) -> dict[str, object]:
-    from bench.bus import open_bus, recv_foreign
-    from dbc.codec import Codec, ControllerState
+    from canbus.factory import open_bus
+    from canbus.receive import recv_foreign
+    from dbc.codec import Codec
+    from dbc.enums import ControllerState
 
     codec = Codec.load()
     rx = codec.receiver()
@@ -82,7 +84,8 @@ def _controller(n: int) -> dict[str, object]:
 
 
 def _valve(n: int) -> dict[str, object]:
-    from bench.bus import open_bus, recv_foreign
+    from canbus.factory import open_bus
+    from canbus.receive import recv_foreign
     from dbc.codec import Codec
 
     codec = Codec.load()

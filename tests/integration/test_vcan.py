@@ -18,10 +18,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.bus import open_bus
 from bench.config import load_config
 from bench.logfile import read_csv
 from bench.offline import RunSpec, run_offline
+from canbus.factory import open_bus
 
 pytestmark = pytest.mark.integration
 REPO = Path(__file__).resolve().parents[2]

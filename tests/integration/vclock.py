@@ -1,11 +1,11 @@
-"""Virtual time for in-process runs on python-can's `virtual` bus, wall clock included.
+"""Virtual time for in-process runs on python-can's `virtual` bus, frame stamps included.
 
-``bench.rate.VirtualClock`` drives the loop's ticks, but two wall-clock readings remain: the
-`virtual` bus stamps every frame with ``time.time()`` and the loop compares that stamp with
-its own ``time.time()`` to find the commands in flight (the predictor's horizon). Under load
-the gap between the two grows past a tick and the control changes (seen: the RAC chattering
-at +-10 V in one run and tracking to 35 um in the next). Pointing both at the virtual clock
-makes such a run repeat exactly.
+``canbus.clock.VirtualClock`` drives the loop's ticks (``clock``, ``sleep``) and its wall clock
+(``wall``), but the `virtual` bus stamps every frame with python-can's own ``time.time()``, and
+the loop compares that stamp with its wall clock to find the commands in flight (the
+predictor's horizon). Under load the gap between the two grows past a tick and the control
+changes (seen: the RAC chattering at +-10 V in one run and tracking to 35 um in the next).
+Pointing the stamps at the virtual clock too makes such a run repeat exactly.
 """
 
 from __future__ import annotations
@@ -16,13 +16,12 @@ import types
 import can.interfaces.virtual
 import pytest
 
-import bench.loop
-from bench.rate import VirtualClock
+from canbus.clock import VirtualClock
 
 
 def virtual_wall_clock(monkeypatch: pytest.MonkeyPatch, clock: VirtualClock) -> None:
-    """Frame receive stamps and the loop's ``time.time()`` read ``clock`` (test scope)."""
+    """Frame receive stamps of python-can's `virtual` bus read ``clock`` (test scope); the
+    loop takes the same clock as ``wall=clock``."""
     fake = types.SimpleNamespace(time=clock, sleep=time.sleep, perf_counter=time.perf_counter,
                                  monotonic=time.monotonic)
     monkeypatch.setattr(can.interfaces.virtual, "time", fake)
-    monkeypatch.setattr(bench.loop, "time", fake)

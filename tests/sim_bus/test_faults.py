@@ -14,10 +14,11 @@ from typing import Any
 import pytest
 from vbus import open_virtual
 
-from bench.bus import drain
 from bench.cli.main import main
-from bench.rate import VirtualClock
-from dbc.codec import Codec, Decoded, Status
+from canbus.clock import VirtualClock
+from canbus.receive import drain
+from dbc.codec import Codec, Decoded
+from dbc.enums import Status
 from sim_bus.faults import (
     FLOOD_MAX_PER_TICK,
     FaultInjector,

@@ -25,12 +25,13 @@ import can
 import pytest
 from vbus import open_virtual
 
-from bench.bus import drain
 from bench.cli.common import bus_mapping
 from bench.cli.main import main
 from bench.config import BusConfig
-from bench.rate import VirtualClock
-from dbc.codec import Codec, Decoded, PlantModel, SensorStatus, Status, ValveMode
+from canbus.clock import VirtualClock
+from canbus.receive import drain
+from dbc.codec import Codec, Decoded
+from dbc.enums import PlantModel, SensorStatus, Status, ValveMode
 from sim_bus.node import SimNode, fault_flag
 from sim_bus.params import ParamError
 from sim_bus.plant import make_plant

@@ -12,7 +12,8 @@ import uuid
 import pytest
 from vbus import open_virtual
 
-from dbc.codec import Codec, Status
+from dbc.codec import Codec
+from dbc.enums import Status
 from sim_bus.faults import FaultInjector
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant

@@ -2,7 +2,8 @@
 
 import pytest
 
-from bench.rate import FixedRate, VirtualClock
+from canbus.clock import VirtualClock
+from canbus.rate import FixedRate
 
 
 def test_deadlines_do_not_drift_with_late_wakeups() -> None:

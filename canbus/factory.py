@@ -1,30 +1,22 @@
-"""Bus factory: a ``can.BusABC`` from one plain config, and reading without one's own echoes.
+"""Bus factory: a ``can.BusABC`` from one plain config, checked.
 
 The config is ``bench.config.BusConfig`` (interface, channel, bitrate, options) or a mapping
 with those keys. The bus is built with ``can.Bus(..., ignore_config=True)``: never from
 ``~/.canrc`` or the environment. The rest of the code sees only ``can.BusABC``.
-``udp_multicast`` echoes every frame to its sender (SocketCAN does not), so a node drops the
-IDs it sends itself: ``Codec.ids_sent_by(node)`` gives them, ``drain`` and ``recv_foreign``
-skip them. Do not use ``bus.set_filters`` for that on ``udp_multicast``: its filters run in
-Python inside ``recv``, and a filtered frame makes ``recv(0)`` return ``None`` while more
-frames are waiting, which ends a draining loop early.
+``udp_multicast`` is refused where its group could leave this host.
 """
 
 from __future__ import annotations
 
 import ipaddress
-import os
 import socket
-import time
-from collections.abc import Collection, Mapping
+from collections.abc import Mapping
 from typing import Any, NamedTuple, Protocol
 
 import can
 
-from bench.errors import BusError, ConfigError
+from canbus.errors import BusError, ConfigError
 
-#: what python-can raises when sending or receiving fails (bus-off, full queue, link down)
-BUS_ERRORS = (can.CanError, OSError)
 DEFAULT_BITRATE = 1_000_000
 DEFAULT_UDP_GROUP = "239.74.163.2"  # IPv4: the IPv6 default delivers nothing on loopback
 DEFAULT_UDP_PORT = 43113
@@ -167,110 +159,3 @@ def open_bus(
         raise BusOpenError(
             f"cannot open CAN interface {cfg.interface!r} on channel {cfg.channel!r}: {exc}"
         ) from exc
-
-
-class AdaptiveSpin:
-    """How long the next lockstep receive busy-polls: ``spin_s`` while spinning pays, none for
-    a while after spins that ran out.
-
-    A spin that ends without its frame (the peer took longer: it had no CPU, perhaps because
-    this process was spinning on it) skips the next ``backoff`` receives, doubling up to
-    ``MAX_BACKOFF`` while spins keep missing; a spin that sees its frame halves it. With each
-    process on a CPU of its own the peer answers within the spin and nothing is skipped;
-    beside other busy work spinning stops after a few misses instead of starving the peer
-    (measured: 6x slower unpinned beside one busy process with a fixed spin).
-    """
-
-    MAX_BACKOFF = 1024
-
-    def __init__(self, spin_s: float) -> None:
-        if not spin_s >= 0.0:
-            raise ValueError(f"spin_s must be >= 0, not {spin_s}")
-        self.spin_s = spin_s
-        self.backoff = 0  # receives skipped after the next miss / 2
-        self.hits = 0
-        self.misses = 0
-        self._skip = 0  # receives left to skip
-
-    def budget(self) -> float:
-        """How long the next receive may spin [s] (0: block at once)."""
-        if self._skip > 0:
-            self._skip -= 1
-            return 0.0
-        return self.spin_s
-
-    def record(self, hit: bool) -> None:
-        """What the last spin did: its frame came (hit), or the spin ran out."""
-        if hit:
-            self.hits += 1
-            self.backoff //= 2
-        else:
-            self.misses += 1
-            self.backoff = min(max(1, 2 * self.backoff), self.MAX_BACKOFF)
-            self._skip = self.backoff
-
-
-def lockstep_spin(spin_s: float) -> AdaptiveSpin:
-    """The spin of a lockstep node: ``spin_s`` when this process is pinned to some of the
-    machine's CPUs (``--cpu``, taskset), else none. Unpinned, beside other busy work, a
-    spinning node takes the CPU its peer needs to answer: measured 1.2-1.6x slower with the
-    back-off, 6x with a fixed spin (docs/benchmarks.md); two nodes as threads of one process
-    would fight over the GIL the same way."""
-    try:
-        pinned = len(os.sched_getaffinity(0)) < (os.cpu_count() or 1)
-    except (AttributeError, OSError):
-        pinned = False
-    return AdaptiveSpin(spin_s if pinned else 0.0)
-
-
-def recv_foreign(
-    bus: can.BusABC, own_ids: Collection[int], timeout: float | None,
-    spin: AdaptiveSpin | None = None,
-) -> can.Message | None:
-    """Next frame not sent by this node, or None after ``timeout`` [s] (0: only if queued).
-
-    With ``spin``, first busy-polls ``bus.recv(0.0)`` for as long as ``spin.budget()`` says
-    (never past ``timeout``), then the blocking receive takes the rest of the time; ``spin``
-    is told whether the poll caught the frame. A blocking receive sleeps in the
-    kernel (``select``) and the wake-up when the frame comes costs 20-40 us on the VMs this
-    was measured on; polling sees the frame as soon as it is queued, at the cost of a CPU
-    kept busy while waiting. It pays off in lockstep, where the peer answers within one
-    tick's work (100-140 us a side): each tick hands over twice; best with each process on a
-    CPU of its own (docs/benchmarks.md). Not for a fixed-rate loop, whose waits are timed by
-    its clock, nor for two nodes as threads of one process (the spinning one competes for
-    the GIL that the other needs to answer).
-    """
-    start = time.monotonic()
-    deadline = None if timeout is None else start + timeout
-    if spin is not None and (budget := spin.budget()) > 0.0:
-        spin_end = start + budget if deadline is None else min(start + budget, deadline)
-        recv = bus.recv
-        while True:
-            msg = recv(0.0)
-            if msg is None:
-                if time.monotonic() >= spin_end:
-                    break
-            elif msg.arbitration_id not in own_ids:
-                spin.record(True)
-                return msg
-        spin.record(False)
-        if deadline is not None and spin_end >= deadline:
-            return None  # the spin took the whole timeout
-    while True:
-        remaining = None if deadline is None else max(0.0, deadline - time.monotonic())
-        msg = bus.recv(remaining)
-        if msg is None or msg.arbitration_id not in own_ids:
-            return msg
-
-
-def drain(bus: can.BusABC, own_ids: Collection[int], limit: int = 256) -> list[can.Message]:
-    """Every queued frame not sent by this node (at most ``limit``), without blocking."""
-    out: list[can.Message] = []
-    recv = bus.recv
-    for _ in range(limit):
-        msg = recv(0.0)
-        if msg is None:
-            break
-        if msg.arbitration_id not in own_ids:
-            out.append(msg)
-    return out

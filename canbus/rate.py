@@ -68,20 +68,3 @@ class FixedRate:
         due_tick = self.tick
         self.tick += 1
         return due_tick
-
-
-class VirtualClock:
-    """A clock that only moves when told to: sleep() advances it. For deterministic tests."""
-
-    def __init__(self, t0: float = 0.0) -> None:
-        self.t = t0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def sleep(self, seconds: float) -> None:
-        if seconds > 0.0:
-            self.t += seconds
-
-    def advance(self, seconds: float) -> None:
-        self.t += seconds
