@@ -1,4 +1,4 @@
-"""One control tick, the same offline and on the bus: estimate, reference, control law, log row.
+"""One control tick, the same offline and on the bus: estimate, reference, control law, record.
 
 Building the pieces from the config lives here too, so `rac simulate` and `rac run` cannot
 drift apart.
@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import dataclasses
 import math
+from collections import deque
 from collections.abc import Callable
 
 from bench.config import BenchConfig
 from bench.errors import ConfigError
+from bench.tick_record import TickRecord
 from rac_core.baselines import PidController
 from rac_core.controller import TELEMETRY, Controller
 from rac_core.estimator import StateEstimator
@@ -84,10 +86,9 @@ MAX_STEP_TICKS = 10
 class ControlStep:
     """Estimator + reference + controller for one run; call once per tick.
 
-    ``__call__`` returns the valve command and leaves the tick's log values
-    (``TICK_COLUMNS`` then ``CONTROLLER_COLUMNS``) in ``row``: reference, estimate (or truth),
-    pressures and the controller's telemetry at the sample time; the law itself works on the
-    predicted state (predictor).
+    ``__call__`` returns the valve command and leaves the tick's ``TickRecord`` in
+    ``record``: reference, estimate (or truth), pressures and the controller's telemetry at
+    the sample time; the law itself works on the predicted state (predictor).
     ``t0``: when the run starts (the reference's time origin; the loop's time goes on).
 
     Time is the tick's t, not a count of calls: after n skipped ticks (an overrun: no call)
@@ -122,7 +123,10 @@ class ControlStep:
         # the predictor runs on the data-sheet values: fed the adapting estimates, it and the
         # adaptation chase each other (seen: theta to its lower bounds within seconds)
         self._phys = (cfg.nominal.eta, cfg.nominal.beta, cfg.nominal.b)
-        self.row: tuple[float, ...] = ()
+        self.record = TickRecord(t0, *(math.nan,) * 11, (math.nan,) * len(TELEMETRY))
+        # the reference at the instants the law already used (t + lead): the log's reference
+        # at t when a tick's t is one of them, evaluated once (the reference is pure in t)
+        self._ahead: deque[tuple[float, tuple[float, float, float, float]]] = deque()
         self._t_call: float | None = None  # t of the previous call
         self._t_sample = -math.inf  # t of the call that brought the newest sample
 
@@ -167,11 +171,11 @@ class ControlStep:
         if late or repeat or step > dt:
             self._hold_until = t + self.hold_after_late_s
         self.controller.hold_adaptation = t < self._hold_until
-        xp, pp = self.predictor.predict(x, p, commands, *self._phys)
+        x_pred, p_pred = self.predictor.predict(x, p, commands, *self._phys)
         lead = len(commands) * dt
         ref_at = self.reference(t + lead)
         # eqs. (11) int(e_y) and (17) theta_hat integrate over time: Euler over the real step
-        u = self.controller.update(ref_at, xp, pp, step)
+        u = self.controller.update(ref_at, x_pred, p_pred, step)
         self.timeline.sent(t_now, u)
         telemetry = self.controller.telemetry()
         b_h = telemetry[_B_H]
@@ -179,11 +183,23 @@ class ControlStep:
             self.estimator.set_damping(b_h)
         # the log pairs the reference and the state at the sample time t (not the predicted
         # instant the law worked on), so y - y_d is the tracking error at t
-        ref = self.reference(t) if lead else ref_at
-        self.row = (
-            t, ref[0], x[0], ref[1], x[1], ref[2], x[2], u, p[0], p[1], p[2], p[3], *telemetry,
-        )
+        if lead:
+            ref = self._reference_at(t)
+            self._ahead.append((t + lead, ref_at))
+        else:
+            ref = ref_at
+        self.record = TickRecord(t, ref[0], x[0], ref[1], x[1], ref[2], x[2], u,
+                                 p[0], p[1], p[2], p[3], telemetry)
         return u
+
+    def _reference_at(self, t: float) -> tuple[float, float, float, float]:
+        """The reference at t: kept from an earlier tick that evaluated it at exactly t."""
+        ahead = self._ahead
+        while ahead and ahead[0][0] < t:
+            ahead.popleft()
+        if ahead and ahead[0][0] == t:
+            return ahead[0][1]
+        return self.reference(t)
 
     def _elapsed(self, t: float) -> float:
         """Time since the previous call [s]: whole ticks, at least one, at most MAX_STEP_TICKS."""

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.tick_record import TickRecord
 from rac_core.controller import TELEMETRY
 
 
@@ -30,10 +31,8 @@ def log_name(telemetry: str) -> str:
 
 
 #: What the loop knows at a tick: time, reference and state (what the controller used),
-#: command, pressures.
-TICK_COLUMNS: tuple[str, ...] = (
-    "t", "y_d", "y", "v_d", "v", "a_d", "a", "u", "p1", "p2", "ps", "pt",
-)  # fmt: skip
+#: command, pressures (``TickRecord``'s fields but its telemetry).
+TICK_COLUMNS: tuple[str, ...] = TickRecord._fields[:-1]
 #: The controller's telemetry (``rac_core.controller.TELEMETRY``, in its order).
 CONTROLLER_COLUMNS: tuple[str, ...] = tuple(log_name(n) for n in TELEMETRY)
 #: The plant's true state: offline runs only.

@@ -29,9 +29,11 @@ import can
 from bench.config import BenchConfig
 from bench.control_step import ControlStep
 from bench.errors import BenchError, BusError
+from bench.feedback import Feedback
 from bench.logfile import CONTROLLER_COLUMNS, TICK_COLUMNS
 from bench.logwriter import LogWriter
 from bench.supervisor import Supervisor
+from bench.tick_record import TickRecord
 from canbus.rate import FixedRate
 from canbus.receive import BUS_ERRORS, drain, recv_foreign
 from canbus.spin import AdaptiveSpin, lockstep_spin
@@ -46,8 +48,8 @@ OPERATOR_RESYNC = frozenset({Status.COUNTER_REPEAT, Status.COUNTER_JUMP})
 BUS_LOG_COLUMNS = (*TICK_COLUMNS, *CONTROLLER_COLUMNS, *TIMING_COLUMNS)
 MODES = ("realtime", "lockstep")
 _THETAS = ("th1", "th2", "th3")
-_N_TICK = len(TICK_COLUMNS)
-_SIGMA, _TH1, _ETA_H = (_N_TICK + TELEMETRY.index(n) for n in ("sigma", "th1", "eta_h"))
+_SIGMA, _TH1, _ETA_H, _BETA_H, _B_H = (TELEMETRY.index(n) for n in
+                                       ("sigma", "th1", "eta_h", "beta_h", "b_h"))
 _NAN_TELEMETRY = (math.nan,) * len(TELEMETRY)
 
 
@@ -139,13 +141,8 @@ class ControllerNode:
         self._n_trans = self._n_warn = 0  # transitions and warnings handed to event
         self.closing = False  # set once the run's final sequence has started
         self._k = 0  # index of the current (last) tick
-        self._got_pos = self._got_pres = False  # new valid POS_FB/PRES_FB since the last tick
-        # newest valid feedback: values and arrival time (our clock)
-        self.y = self.p1 = self.p2 = self.ps = math.nan
-        self.pt = cfg.plant.tank_pressure  # PRES_TANK_FB is slow; until it comes, the nominal
-        self.pos_counter = 0
-        self.t_pos = self.t_pres = -math.inf
-        self.pos_stamp = math.nan  # receive timestamp of the newest POS_FB (``wall`` base)
+        # newest valid feedback; PRES_TANK_FB is slow: until it comes, the nominal tank pressure
+        self.fb = Feedback(pt=cfg.plant.tank_pressure)
         self.fb_age = math.nan  # age of the newest POS_FB at the tick [s] (logged)
         self.sim_time: float | None = None
         self._pos_fresh = False
@@ -188,19 +185,21 @@ class ControllerNode:
             if s["status"]:
                 self.sup.sensor_status(name, s["status"])
                 return
-            self.y = s["position"]
-            self.pos_counter = r.counter
-            self.t_pos = now
-            self._pos_fresh = self._got_pos = True
+            fb = self.fb
+            fb.y = s["position"]
+            fb.pos_counter = r.counter
+            fb.t_pos = now
+            fb.new_pos = self._pos_fresh = True
         elif name == "PRES_FB":
             if s["status"]:
                 self.sup.sensor_status(name, s["status"])
                 return
-            self.p1, self.p2, self.ps = s["p1"], s["p2"], s["ps"]
-            self.t_pres = now
-            self._got_pres = True
+            fb = self.fb
+            fb.p1, fb.p2, fb.ps = s["p1"], s["p2"], s["ps"]
+            fb.t_pres = now
+            fb.new_pres = True
         elif name == "PRES_TANK_FB":
-            self.pt = s["pt"]
+            self.fb.pt = s["pt"]
         elif name == "OPERATOR_CMD":
             self.sup.operator(s["request"])
         elif name == "SIM_STATUS":
@@ -224,7 +223,7 @@ class ControllerNode:
         r = self.rx.decode(msg)
         self._take(r, now)
         if self._pos_fresh:
-            self.pos_stamp = msg.timestamp
+            self.fb.pos_stamp = msg.timestamp
         return r
 
     def _drain(self) -> None:
@@ -259,7 +258,7 @@ class ControllerNode:
                 self._sync_left = self._sync_every
                 self._send(codec.encode_secoc_sync())
             self._sync_left -= 1
-        self._send(codec.encode_valve_command(u, enable=enable, fb_counter=self.pos_counter))
+        self._send(codec.encode_valve_command(u, enable=enable, fb_counter=self.fb.pos_counter))
 
     def _send_status(self) -> None:
         self._send(self.codec.encode("CTRL_STATUS", {
@@ -281,7 +280,7 @@ class ControllerNode:
         self._n_trans, self._n_warn = nt, nw
         return changed
 
-    def _send_slow(self, k: int, e_y: float) -> None:
+    def _send_slow(self, k: int, rec: TickRecord) -> None:
         """CTRL_STATUS and telemetry on their decimations (CTRL_STATUS also on a change)."""
         p = self._periods
         enc = self.codec.encode
@@ -289,17 +288,17 @@ class ControllerNode:
             self._send_status()
         if self.step is None:
             return
-        row = self.step.row
-        sigma, th1, th2, th3 = row[_SIGMA:_TH1 + 3]
+        tel = rec.telemetry
+        sigma, th1, th2, th3 = tel[_SIGMA], tel[_TH1], tel[_TH1 + 1], tel[_TH1 + 2]
         if k % p["CTRL_TELEM_TRACK"] == 1 % p["CTRL_TELEM_TRACK"]:
-            self._send(enc("CTRL_TELEM_TRACK", {"tracking_error": _finite(e_y),
+            self._send(enc("CTRL_TELEM_TRACK", {"tracking_error": _finite(rec.y - rec.y_d),
                                                 "sigma": _finite(sigma)}, saturate=True))
         if th2 > 0.0 and k % p["CTRL_TELEM_THETA"] == 2 % p["CTRL_TELEM_THETA"]:
             self._send(enc("CTRL_TELEM_THETA", {"theta1_hat": th1, "theta2_hat": th2,
                                                 "theta3_hat": th3}, saturate=True))
         if th2 > 0.0 and k % p["CTRL_TELEM_PHYS"] == 3 % p["CTRL_TELEM_PHYS"]:
-            self._send(enc("CTRL_TELEM_PHYS", {"eta_hat": row[_ETA_H], "beta_hat": row[_ETA_H + 1],
-                                               "b_hat": row[_ETA_H + 2]}, saturate=True))
+            self._send(enc("CTRL_TELEM_PHYS", {"eta_hat": tel[_ETA_H], "beta_hat": tel[_BETA_H],
+                                               "b_hat": tel[_B_H]}, saturate=True))
 
     # -- one tick ----------------------------------------------------------------------------
 
@@ -308,16 +307,15 @@ class ControllerNode:
         t = k * self.dt
         self._k = k
         sup = self.sup
-        new_pos, new_pres = self._got_pos, self._got_pres
-        self._got_pos = self._got_pres = False
-        if not (new_pos and new_pres):
+        fb = self.fb
+        if not (fb.new_pos and fb.new_pres):
             self.result.stale_ticks += 1
-        control = sup.tick(k, t, new_pos, new_pres, self.y, self.p1, self.p2, self.ps,
-                           self.result.overruns)
+        control = sup.tick(k, t, fb, self.result.overruns)
+        fb.new_pos = fb.new_pres = False
         if control and self._run_no != sup.runs:  # a new run: fresh estimates, reference
             self._run_no = sup.runs
             self.step = ControlStep(
-                self.cfg, self.opts.controller, self.opts.gain_set, self.y, self.opts.trajectory,
+                self.cfg, self.opts.controller, self.opts.gain_set, fb.y, self.opts.trajectory,
                 realtime=self.opts.mode == "realtime", t0=t,
             )
             bounds = self.step.controller.bounds()
@@ -326,34 +324,36 @@ class ControllerNode:
                                     tuple(bounds[n][1] for n in _THETAS))
         if control and self.step is not None:
             # an old sample (position or pressures) is not measured again, nor adapted on
-            repeat = self.pos_counter == self._used_counter or self.t_pres < self._t_pres_used
-            self._used_counter = self.pos_counter
-            self._t_pres_used = self.t_pres
-            p = (self.p1, self.p2, self.ps, self.pt)
+            repeat = fb.pos_counter == self._used_counter or fb.t_pres < self._t_pres_used
+            self._used_counter = fb.pos_counter
+            self._t_pres_used = fb.t_pres
+            p = fb.pressures
             if self.opts.mode == "realtime":  # which commands are in flight: timestamps
                 lat = self.cfg.loop.bus_latency_s
-                u = self.step(t, self.y, p, t_sample=self.pos_stamp - lat, t_now=self.wall(),
+                u = self.step(t, fb.y, p, t_sample=fb.pos_stamp - lat, t_now=self.wall(),
                               repeat=repeat)
             else:
-                u = self.step(t, self.y, p, repeat=repeat)
-            row = self.step.row
-            u_ok = sup.command(k, t, u, row[2] - row[1], row[_TH1], row[_TH1 + 1], row[_TH1 + 2])
+                u = self.step(t, fb.y, p, repeat=repeat)
+            rec = self.step.record
+            tel = rec.telemetry
+            u_ok = sup.command(k, t, u, rec.y - rec.y_d, tel[_TH1], tel[_TH1 + 1], tel[_TH1 + 2])
             if u_ok != u:  # tripped on this tick's output: log what was sent
                 u = u_ok
-                row = (*row[:7], u, *row[8:])
+                rec = rec._replace(u=u)
         else:
             u = sup.safe_command
             nan = math.nan
             yd, vd, ad = self.step.reference(t)[:3] if self.step is not None else (nan,) * 3
-            row = (t, yd, self.y, vd, nan, ad, nan, u, self.p1, self.p2, self.ps, self.pt,
-                   *_NAN_TELEMETRY)
+            rec = TickRecord(t, yd, fb.y, vd, nan, ad, nan, u, fb.p1, fb.p2, fb.ps, fb.pt,
+                             _NAN_TELEMETRY)
         self.u = u
         self._send_command(u)
         if sup.state is ControllerState.STOPPING and not self.closing:  # an operator STOP
             sup.stopped(k, t)
-        self._send_slow(k, row[2] - row[1])
+        self._send_slow(k, rec)
         compute = self.clock() - t0
-        self.writer.append((*row, late, compute, self.fb_age, float(sup.state), float(sup.fault)))
+        self.writer.append((*rec.row(), late, compute, self.fb_age, float(sup.state),
+                            float(sup.fault)))
         self.result.ticks += 1
 
     # -- the two ways to run -----------------------------------------------------------------
@@ -369,7 +369,7 @@ class ControllerNode:
                 raise BusError(f"CAN receive failed before the start: {exc}") from exc
             if msg is not None:
                 self._on_frame(msg, self.clock())
-            if self.t_pos > -math.inf and self.t_pres > -math.inf:
+            if self.fb.t_pos > -math.inf and self.fb.t_pres > -math.inf:
                 return
         raise BenchError(
             f"no valid POS_FB and PRES_FB within {self.opts.start_timeout_s:g} s: "
@@ -465,7 +465,7 @@ class ControllerNode:
             self._drain()
             if self.opts.sync_to_feedback and not self._new_sample():
                 self._await_sample(rate.deadline() - self.opts.sync_wait_margin_s)
-            self.fb_age = self.wall() - self.pos_stamp  # by the frame's receive timestamp
+            self.fb_age = self.wall() - self.fb.pos_stamp  # by the frame's receive timestamp
             if self.opts.sync_to_feedback:
                 self._phase_lock(rate)
             self._tick(k, rate.lateness)
@@ -479,16 +479,15 @@ class ControllerNode:
             if self.peer is not None:
                 self.peer(self.clock())
             self._drain()
-            self.fb_age = self.wall() - self.pos_stamp
+            self.fb_age = self.wall() - self.fb.pos_stamp
             self._phase_lock(rate)
             self._send_valve(self.cfg.loop.safe_command, False)
-        rate.start = rate.deadline()  # the next deadline is control tick 0
-        rate.tick = 0
-        rate.overruns = 0
+        rate.restart()  # the next deadline is control tick 0
 
     def _new_sample(self) -> bool:
         """POS_FB and PRES_FB of a sample not used yet are in."""
-        return self.pos_counter != self._used_counter and self.t_pres >= self.t_pos - 5e-4
+        fb = self.fb
+        return fb.pos_counter != self._used_counter and fb.t_pres >= fb.t_pos - 5e-4
 
     def _await_sample(self, until: float) -> None:
         """A late sample: wait for it (until the next deadline's margin) rather than control
@@ -548,7 +547,7 @@ class ControllerNode:
                     if t_first is None:
                         t_first = pending
                     # virtual time: the feedback is as fresh as the simulator's tick
-                    self.t_pos = self.t_pres = self.clock()
+                    self.fb.t_pos = self.fb.t_pres = self.clock()
                     self._tick(round((pending - t_first) / dt), 0.0)
                     last_time = pending
                     k += 1
@@ -584,10 +583,11 @@ class ControllerNode:
     def status_line(self) -> str:
         r = self.result
         sup = self.sup
+        fb = self.fb
         why = f"  [{sup.fault.name}] {sup.message}" if sup.fault else ""
         return (
-            f"t {self.result.ticks * self.dt:7.2f} s  {sup.state.name:<8} y {1e3 * self.y:8.3f} mm"
-            f"  p1 {self.p1 / 1e5:6.1f} p2 {self.p2 / 1e5:6.1f} bar  u {self.u:+6.2f} V"
+            f"t {self.result.ticks * self.dt:7.2f} s  {sup.state.name:<8} y {1e3 * fb.y:8.3f} mm"
+            f"  p1 {fb.p1 / 1e5:6.1f} p2 {fb.p2 / 1e5:6.1f} bar  u {self.u:+6.2f} V"
             f"  overruns {r.overruns}  rx bad {sum(r.rx_bad.values())}{why}"
         )
 

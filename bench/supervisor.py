@@ -1,8 +1,8 @@
 """The controller's supervisor: a deterministic state machine, fed times and observations.
 
 No I/O and no clock of its own: the loop calls it each tick with the tick index, the time and
-what it saw (new valid feedback, the values, bad frames, overruns, the control output), so a
-test drives it exactly as the loop does. States and fault codes are those of ``CTRL_STATUS``
+what it saw (its ``Feedback``, bad frames, overruns, the control output), so a test drives it
+exactly as the loop does. States and fault codes are those of ``CTRL_STATUS``
 (``dbc.enums.ControllerState``, ``FaultCode``)::
 
     INIT --feedback valid, supply up--> READY --arm()--> ARMED --feedback valid--> RUNNING
@@ -27,6 +27,7 @@ import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
+from bench.feedback import Feedback
 from dbc.enums import ControllerState, FaultCode, OperatorRequest, Status
 
 S = ControllerState
@@ -282,14 +283,16 @@ class Supervisor:
         n = self.cfg.stale_ticks
         return self._since_pos < n and self._since_pres < n
 
-    def tick(self, tick: int, t: float, new_pos: bool, new_pres: bool, y: float,
-             p1: float, p2: float, ps: float, overruns: int = 0) -> bool:
+    def tick(self, tick: int, t: float, fb: Feedback, overruns: int = 0) -> bool:
         """Start of a tick, before the control step: feedback checks and the state walk.
 
-        ``new_pos``/``new_pres``: a new valid POS_FB/PRES_FB came since the last tick;
-        ``overruns``: the loop's total so far. Returns True when the loop may control.
+        ``fb``: the newest valid feedback (``fb.new_pos``/``fb.new_pres``: a new valid
+        POS_FB/PRES_FB came since the last tick); ``overruns``: the loop's total so far.
+        Returns True when the loop may control.
         """
         c = self.cfg
+        new_pos, new_pres, y = fb.new_pos, fb.new_pres, fb.y
+        p1, p2, ps = fb.p1, fb.p2, fb.ps
         if new_pos:
             self._since_pos = 0
             self._have_pos = True

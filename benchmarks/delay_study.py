@@ -59,7 +59,7 @@ def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None
         t_s, ym_s, p_s = sample
         u = step(t, ym_s, p_s, t_sample=t_s, t_now=t_now, repeat=stall)
         sent = [*sent[-15:], (t_now + lat, u)]
-        err.append(y_true - step.row[1])
+        err.append(y_true - step.record.y_d)
     e = np.array(err[len(err) // 2:])
     return float(1e6 * np.sqrt(np.mean(e**2)))
 

@@ -43,6 +43,12 @@ class FixedRate:
         """Move the deadline grid (phase-locking to a sensor's sample instants)."""
         self.start += seconds
 
+    def restart(self) -> None:
+        """Count from here: the next deadline becomes tick 0, with no overruns so far."""
+        self.start = self.deadline()
+        self.tick = 0
+        self.overruns = 0
+
     def deadline(self, tick: int | None = None) -> float:
         return self.start + (self.tick if tick is None else tick) * self.period
 

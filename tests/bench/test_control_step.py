@@ -30,9 +30,9 @@ def _follow(ticks: list[int], controller: str = "pid", repeats: frozenset[int] =
 def test_skipped_ticks_are_one_longer_step_for_the_estimator() -> None:
     every = list(range(300))
     with_gaps = [k for k in every if k < 200 or k % 5 == 0]  # 4 of 5 ticks skipped at the end
-    assert _follow(every).row[4] == pytest.approx(V, rel=0.02)
+    assert _follow(every).record.v == pytest.approx(V, rel=0.02)
     # stepped by one tick per call, the estimator saw this ramp five times faster (0.1 m/s)
-    assert _follow(with_gaps).row[4] == pytest.approx(V, rel=0.02)
+    assert _follow(with_gaps).record.v == pytest.approx(V, rel=0.02)
 
 
 def test_the_step_is_capped() -> None:
@@ -48,8 +48,8 @@ def test_a_repeated_sample_is_predicted_over_and_keeps_the_velocity() -> None:
     ticks = list(range(300))
     fresh = _follow(ticks)
     stalled = _follow(ticks, repeats=frozenset({150, 299}))
-    assert stalled.row[4] == pytest.approx(V, rel=0.02)  # measured again, v_hat fell to ~0.01
-    assert stalled.row[2] == pytest.approx(fresh.row[2], abs=0.1e-6)  # y_hat predicted to t
+    assert stalled.record.v == pytest.approx(V, rel=0.02)  # measured again, v_hat fell to ~0.01
+    assert stalled.record.y == pytest.approx(fresh.record.y, abs=0.1e-6)  # y_hat predicted to t
 
 
 def test_integral_steps_over_the_skipped_time() -> None:
@@ -60,7 +60,7 @@ def test_integral_steps_over_the_skipped_time() -> None:
     for k in ticks:
         before = step.controller.int_e
         step(k * DT, 1e-5, P)
-    e_y = step.row[2] - step.row[1]
+    e_y = step.record.y - step.record.y_d
     assert step.controller.int_e - before == pytest.approx(e_y * 4 * DT, rel=1e-9)
 
 

@@ -16,6 +16,7 @@ import pytest
 
 from bench.cli.run import EXIT_FAULT, EXIT_OK, EXIT_SAFE, exit_code
 from bench.config import load_config
+from bench.feedback import Feedback
 from bench.logfile import read_csv
 from bench.loop import ControllerNode, LoopOptions
 from bench.supervisor import Supervisor, SupervisorConfig
@@ -29,9 +30,15 @@ SAFE_U = -0.25  # a non-zero safe command, to tell it from a computed one
 Y, P1, P2, PS = 0.0, 35e5, 35e5, 70e5
 
 
+def fb(new_pos: bool = True, new_pres: bool = True, y: float = Y, p1: float = P1,
+       p2: float = P2, ps: float = PS) -> Feedback:
+    """The loop's feedback at a tick: plausible values, both frames new, unless told."""
+    return Feedback(y, p1, p2, ps, new_pos=new_pos, new_pres=new_pres)
+
+
 def running(cfg: SupervisorConfig = CFG) -> Supervisor:
     sup = Supervisor(cfg, SAFE_U)
-    assert sup.tick(0, 0.0, True, True, Y, P1, P2, PS)
+    assert sup.tick(0, 0.0, fb(True, True))
     assert sup.state is S.RUNNING
     return sup
 
@@ -40,15 +47,16 @@ def feed(sup: Supervisor, k0: int, n: int, **kw: Any) -> list[bool]:
     """n ticks from k0 with fresh, plausible feedback unless kw overrides it."""
     args = {"new_pos": True, "new_pres": True, "y": Y, "p1": P1, "p2": P2, "ps": PS,
             "overruns": 0} | kw
-    return [sup.tick(k, k * 1e-3, **args) for k in range(k0, k0 + n)]
+    overruns = args.pop("overruns")
+    return [sup.tick(k, k * 1e-3, Feedback(**args), overruns) for k in range(k0, k0 + n)]
 
 
 def test_start_walks_init_ready_armed_running_in_one_tick_when_auto_armed() -> None:
     sup = Supervisor(CFG, SAFE_U)
-    assert not sup.tick(0, 0.0, False, False, math.nan, math.nan, math.nan, math.nan)
+    assert not sup.tick(0, 0.0, fb(False, False, math.nan, math.nan, math.nan, math.nan))
     assert sup.state is S.INIT and sup.transitions == []
-    assert not sup.tick(1, 1e-3, True, False, Y, math.nan, math.nan, math.nan)  # no PRES_FB yet
-    assert sup.tick(2, 2e-3, False, True, Y, P1, P2, PS)
+    assert not sup.tick(1, 1e-3, fb(True, False, Y, math.nan, math.nan, math.nan))  # no PRES_FB yet
+    assert sup.tick(2, 2e-3, fb(False, True))
     assert [(tr.frm, tr.to) for tr in sup.transitions] == [
         (S.INIT, S.READY), (S.READY, S.ARMED), (S.ARMED, S.RUNNING)]
     assert all(tr.tick == 2 and tr.fault is F.NONE for tr in sup.transitions)
@@ -304,7 +312,7 @@ def test_a_position_frozen_under_a_driven_valve_latches_sensor_fault() -> None:
     n = CFG.freeze_ticks + CFG.freeze_lag_ticks
     ok = []
     for k in range(1, n + 1):
-        ok.append(sup.tick(k, k * 1e-3, True, True, Y, P1, P2, PS))
+        ok.append(sup.tick(k, k * 1e-3, fb(True, True)))
         if ok[-1]:
             sup.command(k, k * 1e-3, 2.0, 0.0)
     assert ok == [True] * (n - 1) + [False]  # on the (freeze + lag)-th repeated sample
@@ -317,7 +325,7 @@ def test_commands_too_recent_to_have_moved_the_piston_do_not_count() -> None:
     first_big = 3 * CFG.freeze_ticks
     trip = None
     for k in range(1, first_big + 50):
-        if not sup.tick(k, k * 1e-3, True, True, Y, P1, P2, PS):
+        if not sup.tick(k, k * 1e-3, fb(True, True)):
             trip = k
             break
         sup.command(k, k * 1e-3, 0.0 if k < first_big else 10.0, 0.0)
@@ -330,7 +338,7 @@ def test_a_still_position_under_a_small_command_or_a_moving_one_never_trips(movi
     sup = running()
     for k in range(1, 3000):
         y = Y + 1e-6 * (k % 2) if moving else Y
-        assert sup.tick(k, k * 1e-3, True, True, y, P1, P2, PS)
+        assert sup.tick(k, k * 1e-3, fb(True, True, y))
         sup.command(k, k * 1e-3, 5.0 if moving else 0.9 * CFG.freeze_u_min, 0.0)
     assert sup.state is S.RUNNING
 
@@ -363,7 +371,7 @@ def test_gaps_in_the_feedback_burst_to_rx_jitter() -> None:
     sup = running()
     trip = None
     for k in range(1, 1000):  # every other tick without a new sample
-        if not sup.tick(k, k * 1e-3, k % 2 == 0, True, Y, P1, P2, PS):
+        if not sup.tick(k, k * 1e-3, fb(k % 2 == 0, True)):
             trip = k
             break
     assert trip == 2 * CFG.rx_miss_burst - 1  # the 50th miss, 99 ticks in (window 200)
@@ -373,12 +381,12 @@ def test_gaps_in_the_feedback_burst_to_rx_jitter() -> None:
 def test_gaps_before_arming_are_not_jitter() -> None:
     sup = Supervisor(SupervisorConfig(auto_arm=False))
     for k in range(1000):  # READY, waiting for an operator ARM, every other tick a gap
-        sup.tick(k, k * 1e-3, k % 2 == 0, True, Y, P1, P2, PS)
+        sup.tick(k, k * 1e-3, fb(k % 2 == 0, True))
     assert sup.state is S.READY and sup.fault is F.NONE
     sup.operator(R.ARM)
     trip = None
     for k in range(1000, 2000):  # the same gaps once it runs: RX_JITTER
-        ok = sup.tick(k, k * 1e-3, k % 2 == 0, True, Y + 1e-6 * k, P1, P2, PS)
+        ok = sup.tick(k, k * 1e-3, fb(k % 2 == 0, True, Y + 1e-6 * k))
         if not ok and sup.state is S.FAULT:
             trip = k
             break
@@ -388,7 +396,7 @@ def test_gaps_before_arming_are_not_jitter() -> None:
 def test_sparse_gaps_and_one_long_gap_are_not_jitter() -> None:
     sup = running()
     for k in range(1, 5000):  # one tick in five without a new sample: 20 % < 25 %
-        assert sup.tick(k, k * 1e-3, k % 5 != 0, True, Y, P1, P2, PS)
+        assert sup.tick(k, k * 1e-3, fb(k % 5 != 0, True))
     feed(sup, 5000, 60, new_pos=False)  # a long gap is stale feedback, counted once as such
     assert sup.state is S.SAFE and sup.fault is F.RX_TIMEOUT
 

@@ -40,3 +40,15 @@ def test_shift_moves_the_grid() -> None:
 def test_period_must_be_positive() -> None:
     with pytest.raises(ValueError):
         FixedRate(0.0)
+
+
+def test_restart_counts_from_the_next_deadline() -> None:
+    clock = VirtualClock()
+    rate = FixedRate(1e-3, clock=clock, sleep=clock.sleep, spin_s=0.0)
+    rate.wait()
+    clock.advance(2.5e-3)
+    assert rate.wait() == 2 and rate.overruns == 1
+    rate.restart()
+    assert (rate.tick, rate.overruns) == (0, 0)
+    assert rate.wait() == 0
+    assert clock() == pytest.approx(3e-3)  # the deadline that was next: still on the grid
