@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint bench clean native test-native
+.PHONY: demo test test-slow lint bench clean native test-native
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -30,9 +30,14 @@ test-native: native
 demo: $(STAMP)
 	$(BIN)/rac demo
 
+# Everything but the slow tests (the 60 s soak, the codec equivalence sweep): under 2 minutes.
 test: $(STAMP)
 	$(BIN)/ruff check .
-	RAC_NATIVE=0 $(BIN)/python -m pytest -q
+	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m "not slow"
+
+# The slow tests alone (CI runs both).
+test-slow: $(STAMP)
+	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m slow
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

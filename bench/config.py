@@ -27,7 +27,6 @@ from sim_bus.faults import FaultSpec
 from sim_bus.faults import from_config as faults_from_config
 from sim_bus.params import PlantParams
 
-PLANT_KINDS = ("full", "control")
 # Gain sets: one per plant for the paper's sampled loop (offline, lockstep), and "bench" for
 # real time over the bus (the real bench, or `rac sim` in real time): a command then acts a
 # tick later, and the offline full-model set does not survive that (docs/tuning.md).

@@ -18,9 +18,8 @@ from bench.errors import ConfigError
 from bench.logfile import LOG_COLUMNS, TickLog
 from dbc.codec import Codec
 from sim_bus.params import PlantParams
-from sim_bus.plant import make_plant
+from sim_bus.plant import PLANT_KINDS, make_plant
 
-PLANTS = ("full", "control")
 STATE_MODES = ("full", "estimated")
 
 
@@ -39,7 +38,7 @@ class RunSpec:
 
     def __post_init__(self) -> None:
         for name, allowed in (
-            ("plant", PLANTS),
+            ("plant", PLANT_KINDS),
             ("controller", CONTROLLERS),
             ("state", STATE_MODES),
         ):

@@ -95,7 +95,7 @@ class FrameSpec:
     pack: Callable[..., int] | None  # payload -> the frame's integer (Layout.compile_pack)
     unpack: Callable[..., tuple[Any, ...]] | None  # bytes -> (signals, raw E2E, in range)
     counter_shift: int  # the counter's bit in the frame's integer (frames with a layout)
-    crc: Callable[[Any], int]  # e2e.frame_crc of this frame, generated (frame_crc_function)
+    crc: Callable[[Any], int]  # the frame's E2E CRC, generated (e2e.frame_crc_function)
     payload: tuple[str, ...]  # the signals a caller supplies (all but crc and counter)
     crc_start: int  # CRC register after the data ID bytes
     crc_index: int  # byte holding the CRC

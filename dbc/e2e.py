@@ -49,15 +49,10 @@ def data_id_start(data_id: int) -> int:
     return crc8_update(INIT, bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)))
 
 
-def frame_crc(start: int, data: bytes | bytearray, crc_index: int) -> int:
-    """E2E CRC of a frame: from ``start`` over ``data`` without the byte at ``crc_index``."""
-    crc = crc8_update(start, data[:crc_index])
-    return crc8_update(crc, data[crc_index + 1 :]) ^ XOROUT
-
-
 def frame_crc_function(start: int, length: int, crc_index: int) -> Callable[[Any], int]:
-    """``frame_crc(start, data, crc_index)`` for frames of ``length`` bytes, as one generated
-    expression (table lookups nested byte by byte, no slices, no loop): the codec's hot path."""
+    """The E2E CRC of frames of ``length`` bytes: from ``start`` (``data_id_start``) over every
+    byte but the one at ``crc_index``, as one generated expression (table lookups nested byte
+    by byte, no slices, no loop): the codec's hot path."""
     expr = str(start)
     for i in range(length):
         if i != crc_index:

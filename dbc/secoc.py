@@ -35,18 +35,10 @@ def check_key(key: object) -> bytes:
     return bytes(key)
 
 
-def mac(key: bytes, data_id: int, fv: int, payload: bytes | bytearray, nbytes: int = 3) -> int:
-    """Truncated MAC (``nbytes`` bytes, as an unsigned int) of one frame."""
-    h = hashlib.blake2s(key=key, digest_size=nbytes)
-    h.update(bytes((data_id & 0xFF, (data_id >> 8) & 0xFF)))
-    h.update(fv.to_bytes(FV_BYTES, "big"))
-    h.update(payload)
-    return int.from_bytes(h.digest(), "big")
-
-
 class Mac:
-    """``mac`` for one key and data ID, with the keyed state and the ID bytes hashed once
-    (a copy per frame: cheaper than keying BLAKE2s anew)."""
+    """The truncated MAC (``nbytes`` bytes, as an unsigned int) of one key and data ID's frames,
+    with the keyed state and the ID bytes hashed once (a copy per frame: cheaper than keying
+    BLAKE2s anew)."""
 
     __slots__ = ("_base", "nbytes")
 
@@ -60,12 +52,6 @@ class Mac:
         h = self._base.copy()
         h.update(fv.to_bytes(FV_BYTES, "big") + payload)
         return int.from_bytes(h.digest(), "big")
-
-
-def verify(key: bytes, data_id: int, fv: int, payload: bytes | bytearray, tag: int,
-           nbytes: int = 3) -> bool:
-    """True when ``tag`` is the MAC of the frame with freshness ``fv``."""
-    return mac(key, data_id, fv, payload, nbytes) == tag
 
 
 def next_fv(last: int, counter: int) -> int:

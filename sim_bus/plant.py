@@ -44,6 +44,10 @@ class Plant(Protocol):
     def set_param(self, name: str, value: float) -> None: ...
 
 
+#: The plant models ``make_plant`` builds.
+PLANT_KINDS = ("full", "control")
+
+
 def make_plant(kind: Literal["full", "control"] = "full", params: PlantParams | None = None,
                seed: int = 0, substeps: int | None = None) -> PlantBase:
     """Build a plant: 'full' (full nonlinear model) or 'control' (the paper's model, eqs. 1-4).

@@ -6,8 +6,9 @@ import argparse
 from typing import Any
 
 from bench.config import BenchConfig, BusConfig
-from bench.offline import CONTROLLERS, PLANTS, STATE_MODES
+from bench.offline import CONTROLLERS, STATE_MODES
 from rac_core.trajectory import TRAJECTORIES
+from sim_bus.plant import PLANT_KINDS
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
@@ -16,7 +17,8 @@ def add_config_arg(p: argparse.ArgumentParser) -> None:
 
 def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None:
     """Options that choose an offline closed-loop run."""
-    p.add_argument("--plant", choices=PLANTS, default="full", help="plant model (default full)")
+    p.add_argument("--plant", choices=PLANT_KINDS, default="full",
+                   help="plant model (default full)")
     if controller:
         p.add_argument("--controller", choices=CONTROLLERS, default="rac")
     p.add_argument(

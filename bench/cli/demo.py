@@ -19,7 +19,7 @@ from pathlib import Path
 
 import rac_native
 from bench.cli.common import add_config_arg
-from bench.config import PLANT_KINDS, load_config
+from bench.config import load_config
 from bench.control_step import CONTROLLERS
 from bench.loop import ControllerNode, LoopOptions, print_status
 from bench.report import report
@@ -27,7 +27,7 @@ from bench.rt import NoGc
 from canbus.factory import open_bus
 from dbc.codec import Codec
 from sim_bus.node import SimNode
-from sim_bus.plant import make_plant
+from sim_bus.plant import PLANT_KINDS, make_plant
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:

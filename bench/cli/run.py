@@ -58,7 +58,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-EXIT_OK, EXIT_ERROR, EXIT_FAULT, EXIT_SAFE, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 4, 5, 130, 143
+EXIT_OK, EXIT_FAULT, EXIT_SAFE, EXIT_SIGINT, EXIT_SIGTERM = 0, 4, 5, 130, 143
 ARM_MODES = ("auto", "operator")
 _signalled: list[int] = []
 _node: list[ControllerNode] = []
@@ -132,8 +132,8 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         result = node.result
         code = EXIT_SIGTERM if signal.SIGTERM in _signalled else EXIT_SIGINT
-    except BenchError:
-        result, code = node.result, EXIT_ERROR
+    except BenchError:  # main() prints it and exits 2
+        result = node.result
         raise
     finally:
         for sig, handler in old.items():  # the report after the run stays interruptible

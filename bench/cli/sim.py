@@ -13,14 +13,14 @@ from typing import Any, TextIO
 
 import rac_native
 from bench.cli.common import add_config_arg, add_cpu_arg, bus_mapping
-from bench.config import PLANT_KINDS, load_config
+from bench.config import load_config
 from bench.errors import ConfigError
 from bench.rt import describe, set_affinity
 from canbus.factory import open_bus, resolve
 from dbc.codec import Codec
 from sim_bus.faults import FAULT_NAMES, FaultInjector, FaultSpec, FaultSpecError, parse_fault
 from sim_bus.node import MODES, SimNode
-from sim_bus.plant import make_plant
+from sim_bus.plant import PLANT_KINDS, make_plant
 
 STATUS_PERIOD_TTY_S = 0.2  # the '\r' status line on a terminal (~5 Hz)
 STATUS_PERIOD_LOG_S = 5.0  # one full line every so often when stderr is a file or a pipe

@@ -10,9 +10,9 @@ import can
 import cantools
 import pytest
 
-from dbc import e2e
 from dbc.codec import DEFAULT_DBC, Codec, DatabaseError, EncodeError, FrameSpec
 from dbc.enums import ControllerState, Status, ValveMode
+from tests.support.e2e import reference_frame_crc
 
 DBC_TEXT = DEFAULT_DBC.read_text()
 
@@ -273,7 +273,7 @@ def test_ieee_float_signals_not_finite_and_refused_on_encode() -> None:
     # a NaN with a valid CRC, as a faulty node would send it (cantools' range check lets NaN by)
     spec = codec.frame("F32")
     values = {"crc": 0, "counter": 1, "value": math.nan}
-    values["crc"] = e2e.frame_crc(spec.crc_start, spec.message.encode(values), spec.crc_index)
+    values["crc"] = reference_frame_crc(spec.data_id, spec.message.encode(values), spec.crc_index)
     msg = can.Message(arbitration_id=100, is_extended_id=False, data=spec.message.encode(values))
     assert rx.decode(msg).status is Status.NOT_FINITE
 

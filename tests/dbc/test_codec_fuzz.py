@@ -6,9 +6,9 @@ import can
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc import e2e
 from dbc.codec import Codec, Decoded
 from dbc.enums import Status
+from tests.support.e2e import reference_frame_crc
 
 CODEC = Codec.load()
 KNOWN_IDS = sorted(CODEC.by_id)
@@ -60,7 +60,7 @@ def test_random_payload_of_the_right_length_passes_only_with_its_crc(
     result = CODEC.receiver().decode(
         can.Message(arbitration_id=frame_id, is_extended_id=False, data=payload)
     )
-    crc_ok = payload[spec.crc_index] == e2e.frame_crc(spec.crc_start, payload, spec.crc_index)
+    crc_ok = payload[spec.crc_index] == reference_frame_crc(spec.data_id, payload, spec.crc_index)
     assert (result.status is not Status.CRC_ERROR) == crc_ok
     if crc_ok:
         assert result.status in (Status.OK, Status.OUT_OF_RANGE)

@@ -50,15 +50,15 @@ def test_frame_crc_is_the_crc_of_data_id_and_payload_without_the_crc_byte() -> N
     data_id = 0x1234
     frame = bytes([0xAA, 0x05, 0x10, 0x20, 0x30])
     expected = e2e.crc8_sae_j1850(bytes([0x34, 0x12]) + frame[1:])
-    assert e2e.frame_crc(e2e.data_id_start(data_id), frame, 0) == expected
+    assert e2e.frame_crc_function(e2e.data_id_start(data_id), 5, 0)(frame) == expected
     expected_mid = e2e.crc8_sae_j1850(bytes([0x34, 0x12]) + frame[:2] + frame[3:])
-    assert e2e.frame_crc(e2e.data_id_start(data_id), frame, 2) == expected_mid
+    assert e2e.frame_crc_function(e2e.data_id_start(data_id), 5, 2)(frame) == expected_mid
 
 
 def test_data_id_changes_the_crc() -> None:
     frame = bytes(8)
-    assert e2e.frame_crc(e2e.data_id_start(0x1010), frame, 0) != e2e.frame_crc(
-        e2e.data_id_start(0x1020), frame, 0
+    assert e2e.frame_crc_function(e2e.data_id_start(0x1010), 8, 0)(frame) != (
+        e2e.frame_crc_function(e2e.data_id_start(0x1020), 8, 0)(frame)
     )
 
 

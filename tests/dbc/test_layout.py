@@ -10,9 +10,9 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc import e2e
 from dbc.codec import DEFAULT_DBC, Codec, EncodeError
 from dbc.layout import Layout, LayoutError
+from tests.support.e2e import reference_frame_crc
 
 DB = cantools.database.load_file(str(DEFAULT_DBC), database_format="dbc", strict=True)
 MESSAGES = sorted(DB.messages, key=lambda m: m.frame_id)
@@ -37,6 +37,7 @@ def test_every_frame_of_the_dbc_has_a_layout() -> None:
     assert all(Codec.load().frames[m.name].layout is not None for m in MESSAGES)
 
 
+@pytest.mark.slow  # the equivalence sweep: `make test-slow`
 @pytest.mark.parametrize("message", MESSAGES, ids=[m.name for m in MESSAGES])
 @PROPS
 @given(data=st.data())
@@ -48,6 +49,7 @@ def test_encode_is_byte_identical_to_cantools(message, data) -> None:
     assert layout.encode(values, check=False) == expected
 
 
+@pytest.mark.slow  # the equivalence sweep: `make test-slow`
 @pytest.mark.parametrize("message", MESSAGES, ids=[m.name for m in MESSAGES])
 @PROPS
 @given(data=st.data())
@@ -159,6 +161,7 @@ def wide_values(draw: st.DrawFn, spec) -> dict:
     return out
 
 
+@pytest.mark.slow  # the equivalence sweep: `make test-slow`
 @pytest.mark.parametrize("message", MESSAGES, ids=[m.name for m in MESSAGES])
 @PROPS
 @given(data=st.data())
@@ -176,6 +179,7 @@ def test_unpack_is_decode_with_scaled_signals_as_float(message, data) -> None:
         assert type(si[name]) is (int if identity else float), name
 
 
+@pytest.mark.slow  # the equivalence sweep: `make test-slow`
 @pytest.mark.parametrize("name", sorted(FAST.frames))
 @FUSED
 @given(data=st.data(), saturate=st.booleans())
@@ -193,6 +197,7 @@ def test_fused_encode_is_the_checked_encode(name: str, data, saturate: bool) -> 
     assert fast.next_counter(name) == slow.next_counter(name)
 
 
+@pytest.mark.slow  # the equivalence sweep: `make test-slow`
 @pytest.mark.parametrize("name", sorted(FAST.frames))
 @FUSED
 @given(data=st.data())
@@ -201,7 +206,7 @@ def test_fused_decode_is_the_checked_decode(name: str, data) -> None:
     raw = data.draw(st.binary(min_size=spec.length, max_size=spec.length))
     if data.draw(st.booleans()):  # a valid CRC half of the time
         raw = bytearray(raw)
-        raw[spec.crc_index] = e2e.frame_crc(spec.crc_start, raw, spec.crc_index)
+        raw[spec.crc_index] = reference_frame_crc(spec.data_id, raw, spec.crc_index)
     msg = can.Message(arbitration_id=spec.frame_id, is_extended_id=False, data=raw)
     got, expected = FAST.receiver().decode(msg), SLOW.receiver().decode(msg)
     assert got == expected

@@ -18,18 +18,18 @@ PAYLOAD = bytes([1, 2, 3, 4])
 
 def test_mac_known_answer_and_its_input_layout() -> None:
     """data ID low byte first, FV as 8 big-endian bytes, then the payload bytes."""
-    tag = secoc.mac(KEY, 0x1010, 0x0123456789ABCDEF, PAYLOAD)
+    tag = secoc.Mac(KEY, 0x1010)(0x0123456789ABCDEF, PAYLOAD)
     assert tag == 0x179142
     h = hashlib.blake2s(key=KEY, digest_size=3)
     h.update(bytes([0x10, 0x10]) + bytes.fromhex("0123456789abcdef") + PAYLOAD)
     assert tag == int.from_bytes(h.digest(), "big")
-    assert secoc.mac(KEY, 0x1081, 0x10, PAYLOAD + b"\x05", 2) == 23088
+    assert secoc.Mac(KEY, 0x1081, 2)(0x10, PAYLOAD + b"\x05") == 23088
 
 
 @pytest.mark.parametrize("change", ["payload", "key", "fv", "data_id"])
 def test_mac_fails_on_tamper_wrong_key_wrong_freshness(change: str) -> None:
     fv, data_id, key, payload = 1000, 0x1010, KEY, PAYLOAD
-    tag = secoc.mac(key, data_id, fv, payload)
+    tag = secoc.Mac(key, data_id)(fv, payload)
     if change == "payload":
         payload = bytes([1, 2, 3, 5])
     elif change == "key":
@@ -38,8 +38,8 @@ def test_mac_fails_on_tamper_wrong_key_wrong_freshness(change: str) -> None:
         fv += 16  # same low 4 bits: the alive counter alone cannot tell
     else:
         data_id = 0x1020
-    assert not secoc.verify(key, data_id, fv, payload, tag)
-    assert secoc.verify(KEY, 0x1010, 1000, PAYLOAD, tag)
+    assert secoc.Mac(key, data_id)(fv, payload) != tag
+    assert secoc.Mac(KEY, 0x1010)(1000, PAYLOAD) == tag
 
 
 def test_freshness_reconstruction_from_the_low_bits() -> None:

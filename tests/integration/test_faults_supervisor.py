@@ -16,7 +16,6 @@ import uuid
 import can
 import numpy as np
 import pytest
-from vclock import virtual_wall_clock
 
 from bench.config import BenchConfig, load_config
 from bench.logfile import read_csv
@@ -27,6 +26,7 @@ from dbc.enums import ControllerState, FaultCode, Status
 from sim_bus.faults import FaultInjector
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
+from tests.support.vclock import virtual_wall_clock
 
 S, F = ControllerState, FaultCode
 AT = 0.2  # [s] when the fault starts

@@ -11,12 +11,12 @@ import json
 
 import numpy as np
 import pytest
-from hil import sim_and_run
 
 from bench.config import load_config
 from bench.logfile import read_csv
 from bench.offline import RunSpec, run_offline
 from bench.report import summary
+from tests.support.hil import sim_and_run
 
 pytestmark = pytest.mark.integration
 

@@ -17,10 +17,10 @@ import re
 
 import numpy as np
 import pytest
-from hil import sim_and_run
 
 from bench.logfile import read_csv
 from bench.report import summary
+from tests.support.hil import sim_and_run
 
 pytestmark = [pytest.mark.integration, pytest.mark.realtime]
 

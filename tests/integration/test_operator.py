@@ -14,7 +14,6 @@ from collections.abc import Callable
 import can
 import numpy as np
 import pytest
-from vclock import virtual_wall_clock
 
 from bench.cli import ctl
 from bench.cli.main import main
@@ -29,6 +28,7 @@ from dbc.enums import ControllerState, FaultCode, OperatorRequest
 from sim_bus.faults import FaultInjector
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
+from tests.support.vclock import virtual_wall_clock
 
 S, F, R = ControllerState, FaultCode, OperatorRequest
 

@@ -14,12 +14,12 @@ import shlex
 
 import can
 import pytest
-from hil import REPO, rac
-from netns import run_in_netns
 
 from bench.logfile import read_csv
 from dbc.codec import Codec
 from dbc.enums import FaultCode
+from tests.support.hil import REPO, rac
+from tests.support.netns import run_in_netns
 
 pytestmark = pytest.mark.integration
 

@@ -12,9 +12,10 @@ import sys
 from pathlib import Path
 
 import pytest
-from netns import require_netns
 
-pytestmark = [pytest.mark.integration, pytest.mark.realtime]
+from tests.support.netns import require_netns
+
+pytestmark = [pytest.mark.integration, pytest.mark.realtime, pytest.mark.slow]
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
 
@@ -26,6 +27,9 @@ def test_sixty_seconds_in_real_time_without_memory_growth(tmp_path) -> None:
     r = soak(60.0, tmp_path, controller="pid")
     print(r)
     assert r["ticks"] + r["overruns"] == 60_000  # ran to its end
-    assert r["exit_code"] in (0, 4, 5)  # 4, 5: the supervisor stopped a run it had to
     assert r["rss_samples"] >= 50
     assert r["rss_growth_during_loop_mib"] < 2.0
+    if r["exit_code"] in (4, 5) and r["fault"] in ("OVERRUN", "RX_TIMEOUT", "RX_JITTER"):
+        pytest.skip(f"machine could not hold 1 kHz ({r['overruns']} overruns of 60000): the "
+                    f"supervisor stopped the run ({r['fault']}), as it must; memory checked")
+    assert r["exit_code"] == 0, r

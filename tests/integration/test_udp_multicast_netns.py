@@ -18,7 +18,8 @@ from collections import Counter
 from pathlib import Path
 
 import pytest
-from netns import run_in_netns
+
+from tests.support.netns import run_in_netns
 
 N = 200
 REPO = Path(__file__).resolve().parents[2]

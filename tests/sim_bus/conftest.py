@@ -3,7 +3,8 @@
 from collections.abc import Iterator
 
 import pytest
-from vbus import close_all
+
+from tests.support.vbus import close_all
 
 
 @pytest.fixture(autouse=True)

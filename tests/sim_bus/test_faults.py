@@ -12,7 +12,6 @@ import uuid
 from typing import Any
 
 import pytest
-from vbus import open_virtual
 
 from bench.cli.main import main
 from canbus.clock import VirtualClock
@@ -29,6 +28,7 @@ from sim_bus.faults import (
 )
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
+from tests.support.vbus import open_virtual
 
 DT = 1e-3
 

@@ -23,7 +23,6 @@ from typing import Any
 
 import can
 import pytest
-from vbus import open_virtual
 
 from bench.cli.common import bus_mapping
 from bench.cli.main import main
@@ -35,6 +34,7 @@ from dbc.enums import PlantModel, SensorStatus, Status, ValveMode
 from sim_bus.node import SimNode, fault_flag
 from sim_bus.params import ParamError
 from sim_bus.plant import make_plant
+from tests.support.vbus import open_virtual
 
 DT = 1e-3
 POS_TOL = 0.5e-7 + 1e-12  # half the POS_FB step (0.1 um)

@@ -10,13 +10,13 @@ from __future__ import annotations
 import uuid
 
 import pytest
-from vbus import open_virtual
 
 from dbc.codec import Codec
 from dbc.enums import Status
 from sim_bus.faults import FaultInjector
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
+from tests.support.vbus import open_virtual
 
 DT = 1e-3
 KEY = bytes(range(16))

@@ -6,7 +6,7 @@ import shlex
 import sys
 from pathlib import Path
 
-from netns import run_in_netns
+from tests.support.netns import run_in_netns
 
 REPO = Path(__file__).resolve().parents[2]
 
