@@ -30,7 +30,6 @@ from sim_bus.faults import from_config as faults_from_config
 from sim_bus.latency import VALVE_POLICIES
 from sim_bus.params import PlantParams
 
-PLANT_KINDS = ("full", "control")
 # Gain sets: one per plant for the paper's sampled loop (offline, lockstep), and "bench" for
 # real time over the bus (the real bench, or `rac sim` in real time): a command then acts a
 # tick later, and the offline full-model set does not survive that (docs/tuning.md).
@@ -119,7 +118,7 @@ class LoopConfig:
     rate_hz: float = 1000.0
     safe_command: float = 0.0
     bus_latency_s: float = 50e-6  # frame transit, sender to receiver (predictor timeline)
-    # lockstep: busy-poll the bus this long before a blocking receive (bench.bus.recv_foreign)
+    # lockstep: busy-poll the bus this long before a blocking receive (canbus.receive.recv_foreign)
     lockstep_spin_s: float = 0.002
 
     def __post_init__(self) -> None:

@@ -19,9 +19,8 @@ from bench.logfile import LOG_COLUMNS, TickLog
 from dbc.codec import Codec
 from sim_bus.latency import VALVE_POLICIES, DelayedCommand, applied_latency
 from sim_bus.params import PlantParams
-from sim_bus.plant import make_plant
+from sim_bus.plant import PLANT_KINDS, make_plant
 
-PLANTS = ("full", "control")
 STATE_MODES = ("full", "estimated")
 
 
@@ -43,7 +42,7 @@ class RunSpec:
 
     def __post_init__(self) -> None:
         for name, allowed in (
-            ("plant", PLANTS),
+            ("plant", PLANT_KINDS),
             ("controller", CONTROLLERS),
             ("state", STATE_MODES),
         ):
@@ -112,7 +111,7 @@ def run_offline(
             u = step(k * dt, ym, (tr.p1, tr.p2, tr.ps, tr.pt), (tr.y, tr.v, tr.a))
         else:
             u = step(k * dt, ym, (p1m, p2m, psm, ptm))
-        append((*step.row, tr.y, tr.v, tr.a))
+        append((*step.record.row(), tr.y, tr.v, tr.a))
         delay.step(plant, u if frames is None else frames.command(u))
         if bar is not None and (k & 1023) == 0:
             bar.update(k)

@@ -50,9 +50,11 @@ from typing import Literal
 
 import can
 
-from bench.bus import drain, lockstep_spin, recv_foreign
-from bench.rate import FixedRate
-from dbc.codec import Codec, PlantModel, SensorStatus, SimMode, Status, ValveMode
+from canbus.rate import FixedRate
+from canbus.receive import drain, recv_foreign
+from canbus.spin import lockstep_spin
+from dbc.codec import Codec
+from dbc.enums import PlantModel, SensorStatus, SimMode, Status, ValveMode
 from sim_bus.command_gate import CommandGate
 from sim_bus.fault_flags import FAULT_FLAGS, ParamFlags
 from sim_bus.faults import FaultInjector
@@ -72,11 +74,11 @@ class SimNode:
     """The plant on the bus; ``run()`` it, or drive ``realtime_tick`` / ``lockstep_tick``.
 
     clock() -> s and sleep(s) drive the real-time ticker, the watchdog, the lockstep re-send
-    deadline and the frame rates; spin_s is the ticker's final busy-wait (``bench.rate``). For
-    realtime tests inject ``bench.rate.VirtualClock`` with ``spin_s=0`` (a virtual clock does
+    deadline and the frame rates; spin_s is the ticker's final busy-wait (``canbus.rate``). For
+    realtime tests inject ``canbus.clock.VirtualClock`` with ``spin_s=0`` (a virtual clock does
     not move while spinning). The lockstep wait for the command busy-polls the bus for up to
     ``lockstep_spin_s`` while that pays, and only in a process pinned to a CPU
-    (``bench.bus.lockstep_spin``; 0, the default, never: a controller thread in the same
+    (``canbus.spin.lockstep_spin``; 0, the default, never: a controller thread in the same
     process needs the GIL to answer), then blocks in ``bus.recv``, at most ``POLL_S`` at a
     time.
     Counters are plain attributes; ``stats()`` returns them all.

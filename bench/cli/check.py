@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 
-from bench.bus import open_bus
 from bench.cli.common import add_bus_args, add_config_arg, bus_settings
 from bench.config import load_config
 from bench.errors import BusError
@@ -18,6 +17,7 @@ from bench.preflight import (
     realtime_rights,
     socketcan_link,
 )
+from canbus.factory import open_bus
 from dbc.codec import Codec
 
 

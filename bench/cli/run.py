@@ -21,7 +21,6 @@ import sys
 from pathlib import Path
 
 import rac_native
-from bench.bus import open_bus
 from bench.cli.common import (
     add_bus_args,
     add_config_arg,
@@ -37,7 +36,8 @@ from bench.report import report
 from bench.rt import NoGc, describe, set_affinity, setup_realtime
 from bench.timing import run_latency
 from bench.trace import CanTrace
-from dbc.codec import ControllerState, FaultCode
+from canbus.factory import open_bus
+from dbc.enums import ControllerState, FaultCode
 from rac_core.trajectory import TRAJECTORIES
 
 
@@ -68,7 +68,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-EXIT_OK, EXIT_ERROR, EXIT_FAULT, EXIT_SAFE, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 4, 5, 130, 143
+EXIT_OK, EXIT_FAULT, EXIT_SAFE, EXIT_SIGINT, EXIT_SIGTERM = 0, 4, 5, 130, 143
 ARM_MODES = ("auto", "operator")
 _signalled: list[int] = []
 _node: list[ControllerNode] = []
@@ -143,8 +143,8 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         result = node.result
         code = EXIT_SIGTERM if signal.SIGTERM in _signalled else EXIT_SIGINT
-    except BenchError:
-        result, code = node.result, EXIT_ERROR
+    except BenchError:  # main() prints it and exits 2
+        result = node.result
         raise
     finally:
         for sig, handler in old.items():  # the report after the run stays interruptible

@@ -9,7 +9,6 @@ import time
 import uuid
 
 import pytest
-from vbus import open_virtual
 
 from bench.config import load_config
 from bench.timing import acting_latency, run_latency
@@ -17,6 +16,7 @@ from dbc.codec import Codec
 from sim_bus.latency import DelayedCommand
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
+from tests.support.vbus import open_virtual
 
 DT = 1e-3
 POS_TOL = 0.5e-7 + 1e-12  # half the POS_FB step

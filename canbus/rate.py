@@ -43,6 +43,12 @@ class FixedRate:
         """Move the deadline grid (phase-locking to a sensor's sample instants)."""
         self.start += seconds
 
+    def restart(self) -> None:
+        """Count from here: the next deadline becomes tick 0, with no overruns so far."""
+        self.start = self.deadline()
+        self.tick = 0
+        self.overruns = 0
+
     def deadline(self, tick: int | None = None) -> float:
         return self.start + (self.tick if tick is None else tick) * self.period
 
@@ -68,20 +74,3 @@ class FixedRate:
         due_tick = self.tick
         self.tick += 1
         return due_tick
-
-
-class VirtualClock:
-    """A clock that only moves when told to: sleep() advances it. For deterministic tests."""
-
-    def __init__(self, t0: float = 0.0) -> None:
-        self.t = t0
-
-    def __call__(self) -> float:
-        return self.t
-
-    def sleep(self, seconds: float) -> None:
-        if seconds > 0.0:
-            self.t += seconds
-
-    def advance(self, seconds: float) -> None:
-        self.t += seconds
