@@ -16,6 +16,7 @@ from importlib import resources
 from pathlib import Path
 from typing import Any
 
+from bench.config_ranges import check_ranges
 from bench.errors import ConfigError
 from bench.supervisor import SupervisorConfig
 from dbc import secoc
@@ -220,6 +221,10 @@ def load_config(path: str | Path | None = None) -> BenchConfig:
             user = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError as exc:
             raise ConfigError(f"config file not found: {p}") from exc
+        except UnicodeDecodeError as exc:
+            raise ConfigError(f"{p}: not a text file (not UTF-8 at byte {exc.start})") from exc
+        except OSError as exc:
+            raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from exc
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
         table = merge_tables(table, user)
@@ -262,7 +267,9 @@ def config_from_table(table: dict[str, Any], source: str = "<table>") -> BenchCo
         built["faults"] = tuple(faults_from_config(faults))
     except (ValueError, TypeError) as exc:  # FaultSpecError names the fault and the key
         raise ConfigError(f"[[faults]]: {exc}") from exc
-    return BenchConfig(source=source, **built)
+    cfg = BenchConfig(source=source, **built)
+    check_ranges(cfg, source)
+    return cfg
 
 
 def build_dataclass(cls: type, table: Any, where: str) -> Any:

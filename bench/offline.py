@@ -6,6 +6,7 @@ as the machine allows, and is deterministic for a given config and seed.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -13,6 +14,7 @@ from typing import Any
 
 import rac_native
 from bench.config import BenchConfig
+from bench.config_ranges import RANGES
 from bench.control_step import CONTROLLERS, ControlStep
 from bench.errors import ConfigError
 from bench.logfile import LOG_COLUMNS, TickLog
@@ -47,10 +49,23 @@ class RunSpec:
                 raise ConfigError(f"{name} must be one of {allowed}, not {getattr(self, name)!r}")
         if not self.duration > 0.0:
             raise ConfigError("duration must be > 0")
+        if not math.isfinite(self.duration):
+            raise ConfigError("duration must be finite")
         names = PlantParams.param_names()
-        for _, name, _ in self.changes:  # fail before anything runs, not at time t
+        for t, name, value in self.changes:  # fail before anything runs, not at time t
             if name not in names:
                 raise ConfigError(f"--change: unknown plant parameter {name!r}; one of {names}")
+            if not 0.0 <= t < self.duration:  # NaN too
+                raise ConfigError(f"--change {t:g}:{name}={value:g}: the time must be within "
+                                  f"the run, 0 <= t < {self.duration:g} s")
+            try:  # the value's range: the parameter's own check (> 0, finite, ...)
+                PlantParams().with_value(name, value)
+            except ValueError as exc:
+                raise ConfigError(f"--change {t:g}:{name}={value:g}: {exc}") from None
+            lo, hi, unit = RANGES.get(f"plant.{name}", (-math.inf, math.inf, ""))
+            if not lo <= value <= hi:
+                raise ConfigError(f"--change {t:g}:{name}={value:g}: outside {lo:g}..{hi:g} "
+                                  f"{unit}")
 
 
 @dataclass
