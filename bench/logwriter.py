@@ -4,11 +4,15 @@ The loop appends rows to a preallocated :class:`TickLog` (no allocation, ~0.5 us
 writer thread copies the rows recorded so far to ``log.bin`` every ``flush_s`` as raw float64
 (one ``tofile``, no per-row Python), so a killed process leaves a log complete to its last
 flush. ``close()`` flushes the rest and writes ``log.csv`` (the offline format plus timing
-columns); :func:`read_bin` recovers a log from ``log.bin`` alone.
+columns, through a temporary file: whole or absent); :func:`read_bin` recovers a log from
+``log.bin`` alone. A write that fails (a full disk, an I/O error) stops the writing: ``error``
+says why, ``log.bin`` keeps every byte that got to disk (a torn last row is dropped on
+reading), and the loop stops safe on it (``FaultCode.LOG_WRITE``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import threading
@@ -32,8 +36,11 @@ class LogWriter:
         self.append = self.log.append  # the hot-path call
         self.flush_s = flush_s
         (self.dir / "log.columns.json").write_text(json.dumps(list(columns)) + "\n")
-        self._file = open(self.dir / "log.bin", "wb")  # noqa: SIM115 - closed in close()
+        # unbuffered: a short write on a full disk shows, and what was written is on disk
+        self._file = open(self.dir / "log.bin", "wb", buffering=0)  # noqa: SIM115 - close()
         self._written = 0
+        self.error: str | None = None  # why writing stopped (None: it did not)
+        self.bytes_written = 0
         self._stop = threading.Event()
         self._lock = threading.Lock()
         self._thread = threading.Thread(target=self._run, name="log-writer", daemon=True)
@@ -49,24 +56,51 @@ class LogWriter:
             if self._file.closed:
                 return self._written
             n = len(self.log)
-            if n > self._written:
-                self.log.array()[self._written : n].tofile(self._file)
-                self._file.flush()
-                os.fsync(self._file.fileno())
+            if n > self._written and self.error is None:
+                try:
+                    self._write(memoryview(self.log.array()[self._written : n]).cast("B"))
+                    os.fsync(self._file.fileno())
+                except OSError as exc:
+                    self._fail(f"log.bin: {exc.strerror or exc} after {self.rows_on_disk} rows")
+                    return self._written
                 self._written = n
             return self._written
 
-    def close(self, csv: bool = True) -> Path:
-        """Stop the thread, flush everything, write log.csv; return its path."""
+    def _write(self, data: memoryview) -> None:
+        while data:
+            n = self._file.write(data)
+            if not n:  # a short write of nothing: the disk is full
+                raise OSError(28, os.strerror(28))
+            self.bytes_written += n
+            data = data[n:]
+
+    def _fail(self, why: str) -> None:
+        self.error = why
+        with contextlib.suppress(OSError):
+            self._file.close()
+
+    @property
+    def rows_on_disk(self) -> int:
+        """Whole rows in log.bin."""
+        return self.bytes_written // (8 * len(self.log.columns))
+
+    def close(self, csv: bool = True) -> Path | None:
+        """Stop the thread, flush everything, write log.csv; return its path (None when
+        writing failed: ``error`` says why, log.bin holds what got to disk)."""
         self._stop.set()
         self._thread.join()
         self.flush()
-        with self._lock:
+        with self._lock, contextlib.suppress(OSError):
             self._file.close()
         path = self.dir / "log.csv"
-        if csv:
-            self.log.write_csv(path)
-        return path
+        if not csv:
+            return path
+        if self.error is None:
+            try:
+                write_csv_whole(path, self.log.columns, self.log.array())
+            except OSError as exc:
+                self.error = f"log.csv: {exc.strerror or exc} (log.bin is complete)"
+        return None if self.error else path
 
 
 def read_bin(out_dir: str | Path) -> Log:
@@ -82,5 +116,17 @@ def bin_to_csv(out_dir: str | Path) -> Path:
     """Write log.csv from log.bin (after a crash, before `rac report`)."""
     log = read_bin(out_dir)
     path = Path(out_dir) / "log.csv"
-    write_csv(path, log.columns, log.data)
+    write_csv_whole(path, log.columns, log.data)
     return path
+
+
+def write_csv_whole(path: Path, columns: Sequence[str], data: np.ndarray) -> None:
+    """``write_csv`` through a temporary file and a rename: the CSV is whole or absent."""
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        write_csv(tmp, columns, data)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise

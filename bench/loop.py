@@ -301,6 +301,9 @@ class ControllerNode:
         sup = self.sup
         new_pos, new_pres = self._got_pos, self._got_pres
         self._got_pos = self._got_pres = False
+        if self.writer.error is not None and sup.state is not ControllerState.FAULT:
+            # the record is being lost: stop safe (again after a RESET), say why
+            sup.trip(k, t, FaultCode.LOG_WRITE, f"log write failed: {self.writer.error}")
         if not (new_pos and new_pres):
             self.result.stale_ticks += 1
         control = sup.tick(k, t, new_pos, new_pres, self.y, self.p1, self.p2, self.ps,

@@ -120,6 +120,7 @@ class FaultCode(enum.IntEnum):
     INTERNAL = 9
     SUPPLY_LOW = 10
     RX_JITTER = 11
+    LOG_WRITE = 12  # the run's log could not be written (disk full)
 
 
 class ValveMode(enum.IntEnum):

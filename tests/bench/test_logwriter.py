@@ -51,3 +51,71 @@ def test_a_killed_process_leaves_a_log_complete_to_its_last_flush(tmp_path) -> N
     assert len(log) >= 500
     assert np.array_equal(log["x"], np.arange(float(len(log))))  # no gap, no torn row
     assert len(read_csv(bin_to_csv(tmp_path))) == len(log)
+
+
+def test_a_full_disk_stops_the_writing_and_every_written_byte_stays_readable(tmp_path) -> None:
+    """A real ENOSPC: a 64 kB tmpfs in a user/mount namespace, 40 kB of log per flush."""
+    from tmpfs import on_tmpfs
+
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    script = textwrap.dedent(f"""
+        import json, os
+        import numpy as np
+        from bench.logwriter import LogWriter, read_bin
+        cols = tuple(f"c{{i}}" for i in range(25))
+        w = LogWriter({str(mnt)!r}, cols, 2000, flush_s=3600.0)
+        rows = []
+        for k in range(2000):
+            w.append(tuple(float(k * 25 + i) for i in range(25)))
+            if k % 200 == 199:
+                w.flush()
+        path = w.close()
+        log = read_bin({str(mnt)!r})
+        expect = np.arange(25.0 * len(log)).reshape(-1, 25)
+        print(json.dumps({{"error": w.error, "path": path and str(path),
+                           "rows": len(log), "on_disk": w.rows_on_disk,
+                           "bytes": os.path.getsize({str(mnt)!r} + "/log.bin"),
+                           "same": bool(np.array_equal(log.data, expect)),
+                           "files": sorted(os.listdir({str(mnt)!r}))}}))
+    """)
+    done = on_tmpfs(mnt, "64k", [sys.executable, "-c", script])
+    assert done.returncode == 0, done.stderr
+    import json
+
+    out = json.loads(done.stdout)
+    assert out["error"] is not None and "No space left on device" in out["error"]
+    assert out["path"] is None  # close() says the log is not whole: no log.csv
+    assert 0 < out["rows"] < 2000
+    assert out["rows"] == out["on_disk"] == out["bytes"] // (25 * 8)
+    assert out["same"]  # every row that got to disk reads back as written
+    assert out["files"] == ["log.bin", "log.columns.json"]  # no partial log.csv
+
+
+class FullAfter:
+    """A file that takes ``limit`` bytes, the last write short, then raises ENOSPC."""
+
+    def __init__(self, f, limit: int) -> None:
+        self.f, self.left = f, limit
+
+    def write(self, data) -> int:
+        if self.left <= 0:
+            raise OSError(28, "No space left on device")
+        n = self.f.write(bytes(data)[: self.left])
+        self.left -= n
+        return n
+
+    def __getattr__(self, name):
+        return getattr(self.f, name)
+
+
+def test_a_short_write_then_enospc_keeps_the_whole_rows(tmp_path) -> None:
+    w = LogWriter(tmp_path, ("t", "x"), 100, flush_s=3600.0)
+    w._file = FullAfter(w._file, 16 * 30 + 5)  # 30 rows and 5 bytes of the 31st
+    for k in range(50):
+        w.append((k * 1e-3, float(k)))
+    assert w.flush() == 0 and w.error is not None
+    assert "No space left on device after 30 rows" in w.error
+    assert w.close() is None and not (tmp_path / "log.csv").exists()
+    log = read_bin(tmp_path)
+    assert len(log) == 30 and np.array_equal(log["x"], np.arange(30.0))
