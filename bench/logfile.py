@@ -177,13 +177,17 @@ def read_csv(path: StrPath) -> Log:
     """Read a ``log.csv`` with any column set; a malformed row raises ``ValueError``."""
     path = Path(path)
     with open(path, encoding="ascii", newline="") as f:
-        header = f.readline().strip()
-        if not header:
-            raise ValueError(f"{path}: empty file, expected a header line of column names")
-        cols = _check_columns([c.strip() for c in header.split(",")])
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
-            data = np.loadtxt(f, delimiter=",", dtype=float, ndmin=2)
+        try:
+            header = f.readline().strip()
+            if not header:
+                raise ValueError("empty file, expected a header line of column names")
+            cols = _check_columns([c.strip() for c in header.split(",")])
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+                data = np.loadtxt(f, delimiter=",", dtype=float, ndmin=2)
+        except ValueError as exc:  # numpy names the row (counted after the header)
+            why = str(exc).split("; use `usecols`")[0]
+            raise ValueError(f"{path}: {why}") from None
     if data.size == 0:
         data = np.empty((0, len(cols)))
     if data.shape[1] != len(cols):

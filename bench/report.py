@@ -162,7 +162,13 @@ def write_summary(path: StrPath, data: Mapping[str, Any]) -> None:
 def read_meta(run_dir: StrPath) -> dict[str, Any]:
     """``DIR/meta.json`` as a dict, ``{}`` if absent."""
     p = Path(run_dir) / "meta.json"
-    return json.loads(p.read_text(encoding="utf-8")) if p.is_file() else {}
+    if not p.is_file():
+        return {}
+    meta = json.loads(p.read_text(encoding="utf-8"))
+    if not isinstance(meta, dict) or not all(
+            isinstance(meta.get(k) or {}, dict) for k in ("truth", "extra")):
+        raise ValueError(f"{p}: expected an object with 'truth' and 'extra' objects")
+    return meta
 
 
 def report(run_dir: StrPath, plots: bool = True) -> dict[str, Any]:
@@ -174,6 +180,8 @@ def report(run_dir: StrPath, plots: bool = True) -> dict[str, Any]:
     """
     run_dir = Path(run_dir)
     log = read_csv(run_dir / "log.csv")
+    if len(log) == 0:
+        raise ValueError(f"{run_dir / 'log.csv'}: a header and no rows: nothing to report")
     meta = read_meta(run_dir)
     truth = meta.get("truth") or {}
     extra = {

@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 from bench.config import BenchConfig, BusConfig
+from bench.errors import ConfigError
 from bench.offline import CONTROLLERS, PLANTS, STATE_MODES
 from rac_core.trajectory import TRAJECTORIES
 
@@ -27,7 +29,7 @@ def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None
                    help="reference (default from the config: paper-sine)")
     p.add_argument("--waypoints", metavar="CSV",
                    help="reference through the (time [s], position [m]) rows of a CSV file")
-    p.add_argument("--duration", type=float, default=10.0, metavar="S")
+    p.add_argument("--duration", type=seconds, default=10.0, metavar="S")
     p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
     p.add_argument("--change", action="append", default=[], type=parse_change,
                    metavar="T:NAME=VALUE",
@@ -36,13 +38,94 @@ def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None
 
 
 def parse_change(text: str) -> tuple[float, str, float]:
-    """'T:NAME=VALUE' -> (T, NAME, VALUE); the plant checks NAME when it applies it."""
+    """'T:NAME=VALUE' -> (T, NAME, VALUE), both numbers finite and T >= 0; the name and the
+    value's range are checked against the plant's parameters by ``RunSpec``."""
     try:
-        t, rest = text.split(":", 1)
-        name, value = rest.split("=", 1)
-        return float(t), name.strip(), float(value)
+        t_text, rest = text.split(":", 1)
+        name, value_text = rest.split("=", 1)
+        t, value = float(t_text), float(value_text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected T:NAME=VALUE, got {text!r}") from None
+    if not (math.isfinite(t) and t >= 0.0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: T must be a finite time >= 0 [s] and VALUE a finite number")
+    return t, name.strip(), value
+
+
+#: The longest --duration accepted at parse time [s] (a week); memory is checked at the start.
+MAX_DURATION_S = 7 * 86400.0
+
+
+def seconds(text: str) -> float:
+    """argparse type of --duration: finite, > 0 and at most a week [s]."""
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not (math.isfinite(x) and 0.0 < x <= MAX_DURATION_S):
+        raise argparse.ArgumentTypeError(
+            f"expected a duration in seconds, > 0 and <= {MAX_DURATION_S:g}, not {text!r}")
+    return x
+
+
+def rt_priority(text: str) -> int:
+    """argparse type of --rt-priority: a SCHED_FIFO priority, 1..99."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 99:
+        raise argparse.ArgumentTypeError(f"expected a SCHED_FIFO priority 1..99, not {text!r}")
+    return n
+
+
+def check_reference(cfg: BenchConfig, trajectory: str | None, duration_s: float) -> None:
+    """Refuse, before anything runs, a reference that is not finite or leaves the stroke
+    (|y_d| beyond ``[cylinder] stroke`` / 2) within the run: where and by how much. Sampled
+    every tick (at most 200000 samples). One inside the stroke but beyond the soft limit
+    (``[supervisor] position_limit``) runs, and the supervisor trips on it (docs/safety.md)."""
+    from bench.control_step import build_reference
+
+    ref = build_reference(cfg, trajectory, 0.0)
+    half = cfg.cylinder.stroke / 2.0
+    name = trajectory or cfg.reference.trajectory
+    span = _waypoint_range(cfg) if name == "waypoints" else None
+    dt = cfg.loop.dt
+    n = round(duration_s / dt)
+    step = max(1, n // 200_000)
+    for k in range(0, n + 1, step):
+        t = k * dt
+        y = ref(t)[0]
+        if not math.isfinite(y):
+            raise ConfigError(f"reference {name!r}: y_d = {y} at t = {t:g} s")
+        if abs(y) > half:
+            raise ConfigError(
+                f"reference {name!r} leaves the stroke (+-{half * 1e3:g} mm, half of "
+                f"[cylinder] stroke) at t = {t:g} s: y_d = {y * 1e3:.6g} mm, "
+                f"{(abs(y) - half) * 1e3:.6g} mm beyond")
+        if span is not None and not span[0] - 1e-9 <= y <= span[1] + 1e-9:
+            lo, hi = span
+            by = lo - y if y < lo else y - hi
+            raise ConfigError(
+                f"reference 'waypoints' overshoots its points' range {lo * 1e3:g}..{hi * 1e3:g}"
+                f" mm at t = {t:g} s: y_d = {y * 1e3:.6g} mm, {by * 1e3:.6g} mm beyond (the "
+                "spline between sparse points with abrupt changes: add points, or "
+                "[reference.params.waypoints] method = \"stop\")")
+
+
+def _waypoint_range(cfg: BenchConfig) -> tuple[float, float] | None:
+    """(min, max) of the configured waypoints' positions (the blend starts at 0 m too)."""
+    params = cfg.reference.params.get("waypoints", {})
+    if "file" in params:
+        from bench.waypoints import read_waypoints_csv
+
+        positions = read_waypoints_csv(params["file"])[1]
+    else:
+        positions = [float(y) for y in params.get("positions", ())]
+    if not positions:
+        return None
+    extra = [0.0] if cfg.reference.blend_s > 0.0 else []
+    return min(positions + extra), max(positions + extra)
 
 
 def load_run_config(args: argparse.Namespace):
@@ -97,3 +180,37 @@ def bus_mapping(bus: BusConfig, interface: str | None, channel: str | None,
 def bus_settings(cfg: BenchConfig, args: argparse.Namespace) -> dict[str, Any]:
     """``bus_mapping`` from the --interface, --channel and --bitrate flags."""
     return bus_mapping(cfg.bus, args.interface, args.channel, getattr(args, "bitrate", None))
+
+
+def add_record_args(p: argparse.ArgumentParser, flag: str, default: str) -> None:
+    """Where the run goes (``bench.records``): ``flag`` DIR, --overwrite, retention."""
+    p.add_argument(flag, metavar="DIR", default=default,
+                   help="a new run directory, or a parent (an existing directory that is not a "
+                   f"run, or a path ending in /) to make a timestamped run directory in "
+                   f"(default {default})")
+    p.add_argument("--overwrite", action="store_true",
+                   help=f"replace the run already in {flag} DIR")
+    p.add_argument("--keep-runs", type=positive_int, metavar="N", default=None,
+                   help="parent form: keep only the newest N complete runs")
+    p.add_argument("--keep-gib", type=positive_float, metavar="GIB", default=None,
+                   help="parent form: keep complete runs within this many GiB, newest first")
+
+
+def positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, not {text!r}")
+    return n
+
+
+def positive_float(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not (math.isfinite(x) and x > 0.0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, not {text!r}")
+    return x

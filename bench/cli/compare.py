@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from bench.cli.common import add_run_args, load_run_config
-from bench.cli.simulate import save_run, spec_from_args
+from bench.cli.common import add_record_args, add_run_args
+from bench.cli.simulate import prepare, record_fields, retain, save_run, spec_from_args
+from bench.errors import ConfigError
 from bench.logfile import read_csv
 from bench.offline import CONTROLLERS, run_offline
+from bench.records import finish_record, staged, start_record
 from bench.report import compare_table
 
 
@@ -22,26 +23,35 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "--controllers", default=",".join(CONTROLLERS),
         help=f"comma-separated subset of {','.join(CONTROLLERS)} (default all)",
     )
-    p.add_argument("--out", metavar="DIR", default="runs/compare")
+    add_record_args(p, "--out", "runs/compare/")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    cfg = load_run_config(args)
     names = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    out = Path(args.out)
-    summaries, logs = {}, {}
-    for name in names:
-        spec = spec_from_args(args, controller=name)
-        result = run_offline(cfg, spec, progress=True)
-        summaries[name] = save_run(result, out / name, plots=False)
-        logs[name] = read_csv(out / name / "log.csv")
-    table = compare_table(summaries)
-    (out / "compare.md").write_text(table + "\n", encoding="utf-8")
-    from bench.plots import compare_plot  # matplotlib loads only when a plot is drawn
+    unknown = [n for n in names if n not in CONTROLLERS]
+    if not names or unknown:
+        raise ConfigError(f"--controllers: expected a comma-separated subset of "
+                          f"{','.join(CONTROLLERS)}, not {args.controllers!r}")
+    cfg, target = prepare(args, runs=len(names))
+    specs = {name: spec_from_args(args, controller=name) for name in names}
+    with staged(target) as (out, final):
+        rec = start_record(out, "compare", cfg, getattr(args, "command_line", None),
+                           controller=",".join(names),
+                           **record_fields(args, cfg))
+        summaries, logs = {}, {}
+        for name, spec in specs.items():
+            result = run_offline(cfg, spec, progress=True)
+            summaries[name] = save_run(result, out / name, plots=False)
+            logs[name] = read_csv(out / name / "log.csv")
+        table = compare_table(summaries)
+        (out / "compare.md").write_text(table + "\n", encoding="utf-8")
+        from bench.plots import compare_plot  # matplotlib loads only when a plot is drawn
 
-    compare_plot(logs, out / "compare.png")
+        compare_plot(logs, out / "compare.png")
+        finish_record(out, rec, exit_code=0)
+    retain(target, args)
     print(f"{args.plant} model, {args.state} state, {args.duration:g} s\n")
     print(table)
-    print(f"\n-> {out}/compare.md, {out}/compare.png")
+    print(f"\n-> {final}/compare.md, {final}/compare.png")
     return 0

@@ -21,7 +21,7 @@ from collections.abc import Callable
 import can
 
 from bench.bus import BUS_ERRORS, open_bus, recv_foreign, resolve
-from bench.cli.common import add_bus_args, add_config_arg, bus_settings
+from bench.cli.common import add_bus_args, add_config_arg, bus_settings, positive_float
 from bench.config import load_config
 from bench.errors import BusError
 from dbc.codec import Codec, ControllerState, FaultCode, OperatorRequest
@@ -49,7 +49,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("request", choices=sorted(REQUESTS))
     add_bus_args(p)
     add_config_arg(p)
-    p.add_argument("--timeout", type=float, default=1.0, metavar="S",
+    p.add_argument("--timeout", type=positive_float, default=1.0, metavar="S",
                    help="how long to wait for the controller's CTRL_STATUS (default 1 s)")
     p.add_argument("--no-wait", action="store_true", help="send and return at once")
     p.set_defaults(func=run)

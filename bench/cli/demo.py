@@ -15,15 +15,14 @@ import argparse
 import contextlib
 import os
 import sys
-from pathlib import Path
 
 import rac_native
 from bench.bus import open_bus
-from bench.cli.common import add_config_arg
+from bench.cli.common import add_config_arg, add_record_args, check_reference, seconds
 from bench.config import PLANT_KINDS, load_config
 from bench.control_step import CONTROLLERS
-from bench.loop import ControllerNode, LoopOptions, print_status
-from bench.report import report
+from bench.loop import BUS_LOG_COLUMNS, ControllerNode, LoopOptions, print_status
+from bench.records import LiveRun, check_ticks
 from bench.rt import NoGc
 from dbc.codec import Codec
 from sim_bus.node import SimNode
@@ -35,8 +34,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "demo",
         help="the paper's experiment in real time: simulator + controller on a virtual bus",
     )
-    p.add_argument("--duration", type=float, default=10.0, metavar="S")
-    p.add_argument("--out", metavar="DIR", default="runs/demo")
+    p.add_argument("--duration", type=seconds, default=10.0, metavar="S")
+    add_record_args(p, "--out", "runs/demo/")
     p.add_argument("--plant", choices=PLANT_KINDS, default="control",
                    help="simulated plant (default: the paper's control model)")
     p.add_argument("--controller", choices=CONTROLLERS, default="rac")
@@ -47,6 +46,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
+    check_reference(cfg, None, args.duration)
+    n_ticks = check_ticks(args.duration, cfg.loop.dt, len(BUS_LOG_COLUMNS))
+    live = LiveRun(args.out, overwrite=args.overwrite, n_ticks=n_ticks,
+                   n_columns=len(BUS_LOG_COLUMNS), report=True, keep_runs=args.keep_runs,
+                   keep_gib=args.keep_gib)
     channel = f"rac-demo-{os.getpid()}"
     bus_cfg = {"interface": "virtual", "channel": channel, "bitrate": cfg.bus.bitrate}
     codec = Codec.load(secoc_key=cfg.secoc.key_bytes)
@@ -57,7 +61,11 @@ def run(args: argparse.Namespace) -> int:
     opts = LoopOptions(mode="realtime", duration_s=args.duration, controller=args.controller,
                        gain_set="control" if args.plant == "control" else "bench",
                        sync_to_feedback=False)  # one clock: nothing to lock to
-    out = Path(args.out)
+    out = live.start("demo", cfg, getattr(args, "command_line", None), mode="realtime",
+                     controller=args.controller, gains=opts.gain_set, plant=args.plant,
+                     seed=args.seed,
+                     duration_s=args.duration, interface="virtual", channel=channel,
+                     trajectory=cfg.reference.trajectory)
     node = ControllerNode(ctl_bus, cfg, opts, out,  # its own codec: its own counters, FV
                           status=lambda line: _status(line, sim), peer=sim.realtime_tick)
     print(f"demo: {args.controller} on the {args.plant} model, {args.duration:g} s in real time"
@@ -70,16 +78,12 @@ def run(args: argparse.Namespace) -> int:
             with contextlib.suppress(Exception):
                 bus.shutdown()
     sys.stderr.write("\n")
-    from bench.cli.run import write_meta  # the same meta.json as `rac run`
+    from bench.cli.run import exit_code, finish_live, write_meta  # as `rac run` does
 
-    write_meta(out, cfg, opts, node, truth=cfg.plant)
-    s = report(out)
-    print(
-        f"{result.ticks} ticks, {result.overruns} overruns, {result.stale_ticks} stale; "
-        f"RMS error {s['rms_error_um']:.2f} um, second half {s['rms_error_second_half_um']:.2f}"
-        f" um, max |u| {s['max_abs_u']:.2f} V; figures and summary in {out}/"
-    )
-    return 0
+    meta_ok = write_meta(out, cfg, opts, node, truth=cfg.plant)
+    print(f"{result.ticks} ticks, {result.overruns} overruns, {result.stale_ticks} stale; "
+          f"{node.sup.state.name} ({node.sup.fault.name}) -> {out}/")
+    return finish_live(live, node, exit_code(node), meta_ok, report_wanted=True)
 
 
 def _status(line: str, sim: SimNode) -> None:

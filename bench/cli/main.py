@@ -6,10 +6,10 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench.cli import check, compare, ctl, demo, report, run, sim, simulate
+from bench.cli import check, compare, ctl, demo, report, run, runs, sim, simulate
 from bench.errors import BenchError
 
-SUBCOMMANDS = (simulate, report, compare, sim, run, ctl, demo, check)
+SUBCOMMANDS = (simulate, report, runs, compare, sim, run, ctl, demo, check)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -24,13 +24,16 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point; our own errors print one clear line, anything else is a bug and raises."""
+    """Entry point; our own errors print one clear line and exit with their code (2 unless
+    they carry another: docs/safety.md), anything else is a bug and raises."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.command_line = ["rac", *argv]  # for the run's record
     try:
         return int(args.func(args) or 0)
     except BenchError as exc:
         print(f"rac {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+        return int(getattr(exc, "exit_code", 2))
 
 
 if __name__ == "__main__":

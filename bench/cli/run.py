@@ -15,20 +15,31 @@ from __future__ import annotations
 import argparse
 import contextlib
 import dataclasses
-import json
 import signal
 import sys
 from pathlib import Path
+from typing import Any
 
 import rac_native
-from bench.bus import open_bus
-from bench.cli.common import add_bus_args, add_config_arg, add_cpu_arg, bus_settings
+from bench.bus import open_bus, resolve
+from bench.cli.common import (
+    add_bus_args,
+    add_config_arg,
+    add_cpu_arg,
+    add_record_args,
+    bus_settings,
+    check_reference,
+    rt_priority,
+    seconds,
+)
 from bench.config import GAIN_SETS, BenchConfig, load_config
 from bench.control_step import CONTROLLERS
-from bench.errors import BenchError
-from bench.loop import MODES, ControllerNode, LoopOptions, print_status
+from bench.errors import BenchError, ConfigError
+from bench.loop import BUS_LOG_COLUMNS, MODES, ControllerNode, LoopOptions, print_status
+from bench.records import LiveRun, NoSpaceError, RecordWriteError, check_ticks, write_json
 from bench.report import report
 from bench.rt import NoGc, describe, set_affinity, setup_realtime
+from bench.trace import FORMATS as TRACE_FORMATS
 from bench.trace import CanTrace
 from dbc.codec import ControllerState, FaultCode
 from rac_core.trajectory import TRAJECTORIES
@@ -43,22 +54,25 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--gains", choices=GAIN_SETS, default=None,
                    help="gain set (default: 'bench' in real time, 'full' in lockstep)")
     p.add_argument("--trajectory", choices=sorted(TRAJECTORIES), default=None)
-    p.add_argument("--duration", type=float, default=10.0, metavar="S",
+    p.add_argument("--duration", type=seconds, default=10.0, metavar="S",
                    help="how long the loop runs, waiting for an operator ARM included")
     p.add_argument("--arm", choices=ARM_MODES, default=None,
                    help="auto: arm once the feedback is valid; operator: wait in READY for "
                    "`rac ctl arm` (default: [supervisor] auto_arm of the config)")
-    p.add_argument("--log", metavar="DIR", default="runs/run", help="log directory")
+    add_record_args(p, "--log", "runs/run/")
     p.add_argument("--trace", metavar="FILE", help="raw CAN trace (.log candump, .asc, .blf)")
     p.add_argument("--no-rt", action="store_true",
                    help="skip SCHED_FIFO/mlockall set-up (--cpu still pins)")
-    p.add_argument("--rt-priority", type=int, default=80)
+    p.add_argument("--rt-priority", type=rt_priority, default=80,
+                   help="SCHED_FIFO priority, 1..99 (default 80)")
     add_cpu_arg(p, "; in lockstep and with --no-rt too, affinity only")
     p.add_argument("--no-report", action="store_true", help="skip figures and summary")
     p.set_defaults(func=run)
 
 
 EXIT_OK, EXIT_ERROR, EXIT_FAULT, EXIT_SAFE, EXIT_SIGINT, EXIT_SIGTERM = 0, 3, 4, 5, 130, 143
+EXIT_LOG_WRITE = RecordWriteError.exit_code  # 6: the run's record could not be written
+EXIT_NO_SPACE = NoSpaceError.exit_code  # 7: not enough free space for the record: not armed
 ARM_MODES = ("auto", "operator")
 _signalled: list[int] = []
 _node: list[ControllerNode] = []
@@ -82,8 +96,11 @@ def print_event(line: str) -> None:
 
 
 def exit_code(node: ControllerNode) -> int:
-    """How a run that was not signalled ended: FAULT 4, SAFE on a detection 5, else 0."""
+    """How a run that was not signalled ended: the log lost 6, FAULT 4, SAFE on a detection 5,
+    else 0."""
     sup = node.sup
+    if sup.fault is FaultCode.LOG_WRITE or node.writer.error is not None:
+        return EXIT_LOG_WRITE
     if sup.state is ControllerState.FAULT:
         return EXIT_FAULT
     if sup.fault not in (FaultCode.NONE, FaultCode.OPERATOR_STOP):
@@ -104,6 +121,14 @@ def run(args: argparse.Namespace) -> int:
     gains = args.gains or ("bench" if args.mode == "realtime" else "full")
     opts = LoopOptions(mode=args.mode, duration_s=args.duration, controller=args.controller,
                        gain_set=gains, trajectory=args.trajectory)
+    check_reference(cfg, opts.trajectory, opts.duration_s)
+    n_ticks = check_ticks(opts.duration_s, cfg.loop.dt, len(BUS_LOG_COLUMNS))
+    if args.trace:
+        check_trace_path(args.trace)
+    # checked before the bus opens: nothing runs into an old run, a file or a full disk
+    live = LiveRun(args.log, overwrite=args.overwrite, n_ticks=n_ticks,
+                   n_columns=len(BUS_LOG_COLUMNS), report=not args.no_report,
+                   keep_runs=args.keep_runs, keep_gib=args.keep_gib)
     if args.mode == "realtime" and not args.no_rt:
         print("real-time set-up: " + describe(setup_realtime(args.rt_priority, tuple(args.cpu))),
               file=sys.stderr)
@@ -111,9 +136,22 @@ def run(args: argparse.Namespace) -> int:
         why = "lockstep" if args.mode == "lockstep" else "--no-rt"
         print(f"real-time set-up ({why}: CPU affinity only): " + describe([set_affinity(args.cpu)]),
               file=sys.stderr)
-    bus = open_bus(bus_settings(cfg, args))
-    trace = CanTrace(args.trace) if args.trace else None
-    node = ControllerNode(bus, cfg, opts, args.log, status=print_status,
+    settings = bus_settings(cfg, args)
+    bus = open_bus(settings)
+    try:
+        where = resolve(settings)
+        log_dir = live.start("run", cfg, getattr(args, "command_line", None), mode=args.mode,
+                             controller=args.controller, gains=gains,
+                             trajectory=args.trajectory or cfg.reference.trajectory,
+                             duration_s=args.duration, plant=None, seed=None,
+                             interface=where.interface, channel=where.channel,
+                             bitrate=settings["bitrate"])
+        trace = CanTrace(args.trace) if args.trace else None
+    except BaseException:
+        with contextlib.suppress(Exception):
+            bus.shutdown()
+        raise
+    node = ControllerNode(bus, cfg, opts, log_dir, status=print_status,
                           trace=trace.record if trace else None, event=print_event)
     _node[:] = [node]
     _signalled.clear()
@@ -125,6 +163,7 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     old = {sig: signal.signal(sig, _terminate) for sig in (signal.SIGTERM, signal.SIGINT)}
     code = 0
+    error: str | None = None
     try:
         with NoGc():
             result = node.run()
@@ -132,8 +171,9 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         result = node.result
         code = EXIT_SIGTERM if signal.SIGTERM in _signalled else EXIT_SIGINT
-    except BenchError:
-        result, code = node.result, EXIT_ERROR
+    except BenchError as exc:
+        result, code, error = node.result, getattr(exc, "exit_code", 2), str(exc)
+        result.reason = f"error: {exc}"
         raise
     finally:
         for sig, handler in old.items():  # the report after the run stays interruptible
@@ -142,7 +182,9 @@ def run(args: argparse.Namespace) -> int:
             bus.shutdown()
         if trace is not None:
             trace.close()
-        write_meta(Path(args.log), cfg, opts, node)
+        meta_ok = write_meta(log_dir, cfg, opts, node)
+        if error is not None:  # nothing moved: the record says why, there is no report
+            live.finish(exit_code=code, error=error, ticks=node.result.ticks)
     print(file=sys.stderr)
     if result.reason.startswith("internal error"):
         print(result.reason, file=sys.stderr)
@@ -150,17 +192,59 @@ def run(args: argparse.Namespace) -> int:
     print(f"{node.sup.state.name} ({node.sup.fault.name}: {node.sup.message or '-'}); "
           f"{result.reason}: {result.ticks} ticks, {result.overruns} overruns, "
           f"{result.stale_ticks} ticks without fresh feedback, rx errors {result.rx_bad or 0}"
-          f" -> {args.log}")
-    if not args.no_report and result.ticks > 0:
-        s = report(Path(args.log))
-        print(f"RMS error {s['rms_error_um']:.2f} um, second half "
-              f"{s['rms_error_second_half_um']:.2f} um, max |u| {s['max_abs_u']:.2f} V")
+          f" -> {log_dir}")
+    return finish_live(live, node, code, meta_ok, report_wanted=not args.no_report)
+
+
+def finish_live(live: LiveRun, node: ControllerNode, code: int, meta_ok: bool,
+                report_wanted: bool, truth: dict[str, float] | None = None) -> int:
+    """After a live run: the report (unless the log was lost or not wanted), run.json
+    complete, retention; the exit code (EXIT_LOG_WRITE when the record was not written)."""
+    log_dir = live.path
+    assert log_dir is not None
+    writer = node.writer
+    lost = writer.error is not None or not meta_ok
+    if lost:
+        why = writer.error or "meta.json not written"
+        print(f"rac: the run's record is incomplete: {why}; {log_dir}/log.bin holds "
+              f"{writer.rows_on_disk} of {node.result.ticks} rows (`rac report {log_dir}` "
+              "recovers them once there is space)", file=sys.stderr)
+        if code not in (EXIT_SIGINT, EXIT_SIGTERM):
+            code = EXIT_LOG_WRITE
+        return code  # run.json stays incomplete: the record is not whole
+    summary: dict[str, Any] | None = None
+    if report_wanted and node.result.ticks > 1:
+        try:
+            summary = report(log_dir)
+        except OSError as exc:
+            print(f"rac: report not written: {exc.strerror or exc} (`rac report {log_dir}` "
+                  "later)", file=sys.stderr)
+            return EXIT_LOG_WRITE if code not in (EXIT_SIGINT, EXIT_SIGTERM) else code
+        print(f"RMS error {summary['rms_error_um']:.2f} um, second half "
+              f"{summary['rms_error_second_half_um']:.2f} um, max |u| "
+              f"{summary['max_abs_u']:.2f} V")
+    if not live.finish(exit_code=code, ticks=node.result.ticks,
+                       final_state=node.sup.state.name, fault=node.sup.fault.name,
+                       fault_message=node.sup.message, overruns=node.result.overruns):
+        print(f"rac: {log_dir}/run.json not completed (disk full?)", file=sys.stderr)
+        return EXIT_LOG_WRITE if code not in (EXIT_SIGINT, EXIT_SIGTERM) else code
     return code
 
 
-def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=None) -> None:
-    """meta.json for the report: the reference values (nominal data, or the simulated plant's
-    true parameters when known) and the run's counters."""
+def check_trace_path(path: str) -> None:
+    """--trace: a format python-can writes, in a place that can be written (before the bus
+    opens)."""
+    p = Path(path)
+    if p.suffix not in TRACE_FORMATS:
+        raise ConfigError(f"--trace {path}: the file must end in one of {TRACE_FORMATS}")
+    if p.is_dir():
+        raise ConfigError(f"--trace {path}: is a directory")
+
+
+def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=None) -> bool:
+    """meta.json for the report (whole or absent; False if it could not be written): the
+    reference values (nominal data, or the simulated plant's true parameters when known) and
+    the run's counters."""
     r = node.result
     ref = truth or cfg.nominal
     meta = {
@@ -176,7 +260,11 @@ def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=No
             "transitions": node.transitions(),
             "real_time_factor": (r.ticks * cfg.loop.dt / r.wall_s) if r.wall_s > 0 else None,
             "build": rac_native.describe(),
+            "log_error": node.writer.error,
         },
     }
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    try:
+        write_json(out / "meta.json", meta)
+    except OSError:
+        return False
+    return True

@@ -3,11 +3,23 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
-from bench.cli.common import add_run_args, load_run_config
+from bench.cli.common import add_record_args, add_run_args, check_reference, load_run_config
+from bench.logfile import LOG_COLUMNS
+from bench.logwriter import write_csv_whole
 from bench.offline import RunResult, RunSpec, run_offline
+from bench.records import (
+    Target,
+    check_space,
+    check_ticks,
+    choose,
+    finish_record,
+    prune,
+    staged,
+    start_record,
+    write_json,
+)
 from bench.report import report
 
 
@@ -19,7 +31,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "DIR/log.csv, DIR/summary.json and the paper's Figs. 1-10.",
     )
     add_run_args(p)
-    p.add_argument("--out", metavar="DIR", default="runs/simulate", help="output directory")
+    add_record_args(p, "--out", "runs/simulate/")
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=run)
 
@@ -39,21 +51,51 @@ def spec_from_args(args: argparse.Namespace, controller: str | None = None) -> R
 def save_run(result: RunResult, out: Path, plots: bool = True) -> dict:
     """Write log.csv and meta.json, then summary.json and the figures; return the summary."""
     out.mkdir(parents=True, exist_ok=True)
-    result.log.write_csv(out / "log.csv")
-    meta = {"truth": result.truth, "extra": result.extra}
-    (out / "meta.json").write_text(json.dumps(meta, indent=2) + "\n", encoding="utf-8")
+    write_csv_whole(out / "log.csv", result.log.columns, result.log.array())
+    write_json(out / "meta.json", {"truth": result.truth, "extra": result.extra})
     return report(out, plots=plots)
 
 
-def run(args: argparse.Namespace) -> int:
+def prepare(args: argparse.Namespace, runs: int = 1):
+    """An offline command's config, checked inputs and output place, before anything runs:
+    (cfg, target)."""
     cfg = load_run_config(args)
+    check_reference(cfg, args.trajectory, args.duration)
+    n = check_ticks(args.duration, cfg.loop.dt, len(LOG_COLUMNS))
+    target = choose(args.out, args.overwrite)
+    check_space(target.exists_above(), runs * n, len(LOG_COLUMNS))
+    return cfg, target
+
+
+def record_fields(args: argparse.Namespace, cfg) -> dict:
+    return {"plant": args.plant, "state": args.state, "seed": args.seed,
+            "trajectory": args.trajectory or cfg.reference.trajectory,
+            "waypoints": args.waypoints, "duration_s": args.duration,
+            "changes": [list(c) for c in args.change], "interface": None, "channel": None}
+
+
+def retain(target: Target, args: argparse.Namespace) -> None:
+    """The parent's retention (--keep-runs, --keep-gib) once the new run is in place."""
+    if target.parent:
+        keep_bytes = None if args.keep_gib is None else int(args.keep_gib * 2**30)
+        prune(target.arg, args.keep_runs, keep_bytes)
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg, target = prepare(args)
     spec = spec_from_args(args)
     result = run_offline(cfg, spec, progress=True)
-    summary = save_run(result, Path(args.out), plots=not args.no_plots)
+    with staged(target) as (stage, final):
+        rec = start_record(stage, "simulate", cfg, getattr(args, "command_line", None),
+                           controller=spec.controller,
+                           **record_fields(args, cfg))
+        summary = save_run(result, stage, plots=not args.no_plots)
+        finish_record(stage, rec, exit_code=0)
+    retain(target, args)
     print(
         f"{spec.controller} on the {spec.plant} model ({spec.state} state), {spec.duration:g} s: "
         f"RMS error {summary['rms_error_um']:.2f} um, second half "
         f"{summary['rms_error_second_half_um']:.2f} um, max |u| {summary['max_abs_u']:.2f} V, "
-        f"{summary['real_time_factor']:.1f}x real time -> {args.out}"
+        f"{summary['real_time_factor']:.1f}x real time -> {final}"
     )
     return 0

@@ -41,14 +41,14 @@ def test_lockstep_over_vcan0_equals_the_offline_run(tmp_path) -> None:
         _wait_for_the_simulator(sim)
         done = subprocess.run(
             [*rac, "run", *bus, "--mode", "lockstep", "--gains", "control", "--duration", "2",
-             "--log", str(tmp_path), "--no-report"],
+             "--log", str(tmp_path / "run"), "--no-report"],
             cwd=REPO, capture_output=True, text=True, timeout=300)  # 45-80 s in CI's emulated VM
     finally:
         sim.terminate()
         sim.wait(10)
     assert done.returncode == 0, done.stderr
-    assert json.loads((tmp_path / "meta.json").read_text())["extra"]["ticks"] == 2000
-    log = read_csv(tmp_path / "log.csv")
+    assert json.loads((tmp_path / "run" / "meta.json").read_text())["extra"]["ticks"] == 2000
+    log = read_csv(tmp_path / "run" / "log.csv")
     off = run_offline(load_config(), RunSpec(plant="control", duration=2.0,
                                              bus_frames=True)).log.to_log()
     assert np.max(np.abs(log["y"] - off["y"])) <= 1e-8 * np.max(np.abs(off["y"]))

@@ -1,0 +1,109 @@
+"""A full disk mid-run: the loop stops safe with its own fault (LOG_WRITE) and exit status,
+says why, and every row that got to disk stays readable.
+
+In one process and virtual time (as test_faults_supervisor.py), with ENOSPC injected into
+log.bin's file object (a short write, then the error; the real ENOSPC from a tmpfs is in
+tests/bench/test_logwriter.py). The writer flushes every 100 rows from the loop's own thread
+here, so the tick on which the failure is seen is fixed.
+"""
+
+from __future__ import annotations
+
+import json
+import uuid
+
+import can
+import numpy as np
+from vclock import virtual_wall_clock
+
+import bench.loop
+from bench.cli.run import EXIT_LOG_WRITE, exit_code, finish_live, write_meta
+from bench.config import load_config
+from bench.logwriter import LogWriter, read_bin
+from bench.loop import ControllerNode, LoopOptions
+from bench.rate import VirtualClock
+from bench.records import LiveRun, read_record
+from dbc.codec import Codec, ControllerState, FaultCode
+from sim_bus.node import SimNode
+from sim_bus.plant import make_plant
+
+ROW_BYTES = 8 * len(bench.loop.BUS_LOG_COLUMNS)
+ROOM_ROWS = 150  # the disk takes 150 rows and a part of the 151st
+
+
+class FullAfter:
+    def __init__(self, f, limit: int) -> None:
+        self.f, self.left = f, limit
+
+    def write(self, data) -> int:
+        if self.left <= 0:
+            raise OSError(28, "No space left on device")
+        n = self.f.write(bytes(data)[: self.left])
+        self.left -= n
+        return n
+
+    def __getattr__(self, name):
+        return getattr(self.f, name)
+
+
+class FillingWriter(LogWriter):
+    """log.bin on a disk with room for ROOM_ROWS rows; flushed every 100 rows, in step."""
+
+    def __init__(self, out_dir, columns, capacity, flush_s=0.1) -> None:
+        super().__init__(out_dir, columns, capacity, flush_s=3600.0)
+        self._file = FullAfter(self._file, ROOM_ROWS * ROW_BYTES + 7)
+        self.append = self._append
+
+    def _append(self, row) -> None:
+        self.log.append(row)
+        if len(self.log) % 100 == 0:
+            self.flush()
+
+
+def test_a_full_disk_mid_run_stops_safe_with_log_write(tmp_path, monkeypatch) -> None:
+    monkeypatch.setattr(bench.loop, "LogWriter", FillingWriter)
+    channel = f"test-full-{uuid.uuid4().hex[:8]}"
+    cfg = load_config()
+    buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True) for _ in range(3)]
+    sim_bus, ctl_bus, mon = buses
+    vc = VirtualClock()
+    virtual_wall_clock(monkeypatch, vc)
+    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0), Codec.load(),
+                  mode="realtime", clock=vc, sleep=vc.sleep, spin_s=0.0)
+    opts = LoopOptions(duration_s=0.4, controller="rac", gain_set="control",
+                       sync_to_feedback=False, spin_s=0.0)
+    live = LiveRun(tmp_path / "runs/", overwrite=False, n_ticks=400,
+                   n_columns=len(bench.loop.BUS_LOG_COLUMNS), report=True)
+    run_dir = live.start("run", cfg, ["rac", "run"])
+    node = ControllerNode(ctl_bus, cfg, opts, run_dir, clock=vc, sleep=vc.sleep,
+                          peer=sim.realtime_tick, event=lambda line: None)
+    try:
+        result = node.run()
+        rx = Codec.load().receiver()
+        cmds = [rx.decode(m) for m in iter(lambda: mon.recv(0.0), None)
+                if m.arbitration_id == 0x010]
+    finally:
+        for b in buses:
+            b.shutdown()
+    sup = node.sup
+    assert sup.state is ControllerState.FAULT and sup.fault is FaultCode.LOG_WRITE
+    assert "No space left on device after 150 rows" in sup.message
+    trip = next(tr for tr in sup.transitions if tr.to is ControllerState.FAULT)
+    assert trip.tick == 200  # seen at the flush of tick 199's row, acted on at the next tick
+    assert result.ticks == 400  # the loop runs on, the valve safe
+    assert any(c.signals["enable"] for c in cmds if c.ok)  # it did run before the trip
+    after = [c for c in cmds if c.ok][-(400 - 200):]
+    assert all(c.signals["command"] == 0.0 and c.signals["enable"] == 0 for c in after)
+    assert exit_code(node) == EXIT_LOG_WRITE == 6
+    # every row that got to disk reads back as the loop logged it
+    log = read_bin(run_dir)
+    assert len(log) == ROOM_ROWS
+    assert np.array_equal(log.data, node.writer.log.array()[:ROOM_ROWS], equal_nan=True)
+    assert not (run_dir / "log.csv").exists()
+    # the CLI's end: meta.json whole (written beside: here the disk had room for it), the
+    # record left incomplete, exit 6
+    assert write_meta(run_dir, cfg, opts, node)
+    meta = json.loads((run_dir / "meta.json").read_text())["extra"]
+    assert meta["fault"] == "LOG_WRITE" and meta["log_error"] == node.writer.error
+    assert finish_live(live, node, exit_code(node), True, report_wanted=True) == 6
+    assert read_record(run_dir)["complete"] is False
