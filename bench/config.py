@@ -229,7 +229,12 @@ def load_config(path: str | Path | None = None) -> BenchConfig:
             raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
         table = merge_tables(table, user)
         source = str(p)
-    return config_from_table(table, source)
+    try:
+        return config_from_table(table, source)
+    except ConfigError as exc:  # every message names the file
+        if str(exc).startswith(source):
+            raise
+        raise ConfigError(f"{source}: {exc}") from exc.__cause__
 
 
 def merge_tables(base: dict[str, Any], over: dict[str, Any], where: str = "") -> dict[str, Any]:

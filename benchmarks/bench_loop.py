@@ -158,7 +158,7 @@ def _pair(mode: str, seconds: float, out: Path, controller: str = "rac", pin: bo
     sim_pin, run_pin = (["--cpu", str(SIM_CPU)], ["--cpu", str(CTL_CPU)]) if pin else ([], [])
     sim = _rac("sim", *bus, "--mode", mode, "--plant", "control", *sim_pin)
     run = _rac("run", *bus, "--mode", mode, "--gains", "control", "--controller", controller,
-               "--duration", str(seconds), "--log", str(out), "--no-report", *run_pin)
+               "--duration", str(seconds), "--log", str(out / "run"), "--no-report", *run_pin)
     out.mkdir(parents=True, exist_ok=True)
     sim_err, run_err = out / "sim.err", out / "run.err"
     script = (f"{sim} 2>{shlex.quote(str(sim_err))} & S=$!\n"
@@ -191,7 +191,7 @@ def bench_lateness(seconds: float) -> None:
     with tempfile.TemporaryDirectory() as d:
         out = Path(d) / "udp"
         _pair("realtime", seconds, out)
-        _late_report(f"udp_multicast, 2 processes, {seconds:g} s", out)
+        _late_report(f"udp_multicast, 2 processes, {seconds:g} s", out / "run")
         demo = Path(d) / "virtual"
         subprocess.run([sys.executable, "-m", "bench.cli.main", "demo", "--duration",
                         str(seconds), "--out", str(demo)], cwd=REPO, check=True,

@@ -6,7 +6,7 @@ import argparse
 import contextlib
 
 from bench.bus import open_bus
-from bench.cli.common import add_bus_args, add_config_arg, bus_settings
+from bench.cli.common import add_bus_args, add_config_arg, bus_settings, positive_float
 from bench.config import load_config
 from bench.errors import BusError
 from bench.preflight import FAIL, WARN, Check, frame_rates, realtime_rights, socketcan_link
@@ -17,7 +17,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("check", help="pre-flight: interface, bit rate, frame rates, RT rights")
     add_bus_args(p)
     add_config_arg(p)
-    p.add_argument("--listen", type=float, default=1.0, metavar="S",
+    p.add_argument("--listen", type=positive_float, default=1.0, metavar="S",
                    help="how long to count frames")
     p.set_defaults(func=run)
 

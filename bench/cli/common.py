@@ -30,7 +30,7 @@ def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None
     p.add_argument("--waypoints", metavar="CSV",
                    help="reference through the (time [s], position [m]) rows of a CSV file")
     p.add_argument("--duration", type=seconds, default=10.0, metavar="S")
-    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--seed", type=seed_arg, default=0, help="sensor-noise seed (>= 0)")
     p.add_argument("--change", action="append", default=[], type=parse_change,
                    metavar="T:NAME=VALUE",
                    help="set a plant parameter during the run, e.g. 5:beta=0.8e9 (repeat)")
@@ -66,6 +66,17 @@ def seconds(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f"expected a duration in seconds, > 0 and <= {MAX_DURATION_S:g}, not {text!r}")
     return x
+
+
+def seed_arg(text: str) -> int:
+    """argparse type of --seed: a whole number >= 0 (numpy's generators take no other)."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a seed, a whole number >= 0, not {text!r}")
+    return n
 
 
 def rt_priority(text: str) -> int:
@@ -158,7 +169,8 @@ def add_bus_args(p: argparse.ArgumentParser) -> None:
     """--interface and --channel override the config's [bus] section."""
     p.add_argument("--interface", help="python-can interface: socketcan, virtual, udp_multicast")
     p.add_argument("--channel", help="channel: can0, vcan0, a multicast group, a virtual name")
-    p.add_argument("--bitrate", type=int, help="bit rate [bit/s] where the backend sets it")
+    p.add_argument("--bitrate", type=positive_int,
+                   help="bit rate [bit/s] where the backend sets it")
 
 
 def bus_mapping(bus: BusConfig, interface: str | None, channel: str | None,
@@ -192,7 +204,7 @@ def add_record_args(p: argparse.ArgumentParser, flag: str, default: str) -> None
                    help=f"replace the run already in {flag} DIR")
     p.add_argument("--keep-runs", type=positive_int, metavar="N", default=None,
                    help="parent form: keep only the newest N complete runs")
-    p.add_argument("--keep-gib", type=positive_float, metavar="GIB", default=None,
+    p.add_argument("--keep-gib", type=gib, metavar="GIB", default=None,
                    help="parent form: keep complete runs within this many GiB, newest first")
 
 
@@ -213,4 +225,12 @@ def positive_float(text: str) -> float:
         x = math.nan
     if not (math.isfinite(x) and x > 0.0):
         raise argparse.ArgumentTypeError(f"expected a finite number > 0, not {text!r}")
+    return x
+
+
+def gib(text: str) -> float:
+    """argparse type of --keep-gib: finite, > 0 and at most 1e6 GiB."""
+    x = positive_float(text)
+    if x > 1e6:
+        raise argparse.ArgumentTypeError(f"expected at most 1e6 GiB, not {text!r}")
     return x

@@ -18,8 +18,14 @@ import sys
 
 import rac_native
 from bench.bus import open_bus
-from bench.cli.common import add_config_arg, add_record_args, check_reference, seconds
-from bench.config import PLANT_KINDS, load_config
+from bench.cli.common import (
+    add_config_arg,
+    add_record_args,
+    check_reference,
+    seconds,
+    seed_arg,
+)
+from bench.config import PLANT_KINDS, BenchConfig, load_config
 from bench.control_step import CONTROLLERS
 from bench.loop import BUS_LOG_COLUMNS, ControllerNode, LoopOptions, print_status
 from bench.records import LiveRun, check_ticks
@@ -39,18 +45,24 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plant", choices=PLANT_KINDS, default="control",
                    help="simulated plant (default: the paper's control model)")
     p.add_argument("--controller", choices=CONTROLLERS, default="rac")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
     add_config_arg(p)
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
+def prepare(args: argparse.Namespace) -> tuple[BenchConfig, LiveRun]:
+    """Everything checked before the run starts: the config, the reference, the directory."""
     cfg = load_config(args.config)
     check_reference(cfg, None, args.duration)
     n_ticks = check_ticks(args.duration, cfg.loop.dt, len(BUS_LOG_COLUMNS))
     live = LiveRun(args.out, overwrite=args.overwrite, n_ticks=n_ticks,
                    n_columns=len(BUS_LOG_COLUMNS), report=True, keep_runs=args.keep_runs,
                    keep_gib=args.keep_gib)
+    return cfg, live
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg, live = prepare(args)
     channel = f"rac-demo-{os.getpid()}"
     bus_cfg = {"interface": "virtual", "channel": channel, "bitrate": cfg.bus.bitrate}
     codec = Codec.load(secoc_key=cfg.secoc.key_bytes)

@@ -116,7 +116,9 @@ def with_arm_mode(cfg: BenchConfig, arm: str | None) -> BenchConfig:
     return dataclasses.replace(cfg, supervisor=sup)
 
 
-def run(args: argparse.Namespace) -> int:
+def prepare(args: argparse.Namespace) -> tuple[BenchConfig, LoopOptions, LiveRun]:
+    """Everything checked before the bus opens (nothing runs into an old run, a file or a
+    full disk; no bad value is found mid-run): config, options, the run directory."""
     cfg = with_arm_mode(load_config(args.config), args.arm)
     gains = args.gains or ("bench" if args.mode == "realtime" else "full")
     opts = LoopOptions(mode=args.mode, duration_s=args.duration, controller=args.controller,
@@ -125,10 +127,15 @@ def run(args: argparse.Namespace) -> int:
     n_ticks = check_ticks(opts.duration_s, cfg.loop.dt, len(BUS_LOG_COLUMNS))
     if args.trace:
         check_trace_path(args.trace)
-    # checked before the bus opens: nothing runs into an old run, a file or a full disk
     live = LiveRun(args.log, overwrite=args.overwrite, n_ticks=n_ticks,
                    n_columns=len(BUS_LOG_COLUMNS), report=not args.no_report,
                    keep_runs=args.keep_runs, keep_gib=args.keep_gib)
+    return cfg, opts, live
+
+
+def run(args: argparse.Namespace) -> int:
+    cfg, opts, live = prepare(args)
+    gains = opts.gain_set
     if args.mode == "realtime" and not args.no_rt:
         print("real-time set-up: " + describe(setup_realtime(args.rt_priority, tuple(args.cpu))),
               file=sys.stderr)

@@ -13,7 +13,7 @@ from typing import Any, TextIO
 
 import rac_native
 from bench.bus import open_bus, resolve
-from bench.cli.common import add_config_arg, add_cpu_arg, bus_mapping
+from bench.cli.common import add_config_arg, add_cpu_arg, bus_mapping, seed_arg
 from bench.config import PLANT_KINDS, load_config
 from bench.errors import ConfigError
 from bench.rt import describe, set_affinity
@@ -54,7 +54,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--plant", choices=PLANT_KINDS, default="full", help="plant model")
     p.add_argument("--duration", type=_seconds(0.0, True), default=None, metavar="S",
                    help="simulated time to run (default: until Ctrl-C / SIGTERM)")
-    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--seed", type=seed_arg, default=0, help="sensor-noise seed")
     p.add_argument("--sensor-delay", type=_seconds(0.0, False), default=0.0, metavar="S",
                    help="feedback reports the measurement this long ago (whole ticks)")
     p.add_argument("--watchdog", type=_seconds(0.0, True), default=0.05, metavar="S",
