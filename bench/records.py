@@ -233,10 +233,11 @@ def check_space(path: Path, n_ticks: int, n_columns: int, report: bool = True) -
     need = bytes_needed(n_ticks, n_columns, report)
     free = shutil.disk_usage(path).free
     if free < need:
+        with_report = f", report {REPORT_BYTES >> 20} MiB" if report else ""
         raise NoSpaceError(
             f"{path}: {free / 2**20:.1f} MiB free, the run needs {need / 2**20:.1f} MiB "
-            f"({n_ticks} ticks x {n_columns} columns, margin {SPACE_MARGIN:g}, report "
-            f"{REPORT_BYTES >> 20} MiB): nothing ran")
+            f"({n_ticks} ticks x {n_columns} columns, margin {SPACE_MARGIN:g}{with_report}): "
+            "nothing ran")
     return need
 
 

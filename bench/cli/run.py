@@ -1,9 +1,12 @@
 """`rac run`: the 1 kHz controller over CAN, against the bench (can0) or a simulator.
 
 Exit codes (docs/safety.md): 0 the run completed (or stopped safely at its end), 2 an error
-before anything moved (config, bus, no feedback), 4 the run ended in FAULT, 5 it ended early
-in SAFE (stale feedback, the lockstep simulator gone), 130 SIGINT, 143 SIGTERM. Every way
-out sends the safe command with enable off and a final CTRL_STATUS, and closes the log.
+before anything moved (arguments, config, the run directory, bus, no feedback), 4 the run
+ended in FAULT, 5 it ended early in SAFE (stale feedback, the lockstep simulator gone), 6 its
+record could not be written (FAULT LOG_WRITE: disk full), 7 not enough free space for its
+record (nothing ran), 130 SIGINT, 143 SIGTERM. Every way out sends the safe command with
+enable off and a final CTRL_STATUS, and closes the log. ``--log`` names a new run directory
+or a parent for timestamped ones (``bench.records``).
 
 ``--arm operator`` waits in READY for `rac ctl arm`; `rac ctl stop` and `rac ctl reset` work in
 either mode, and the run goes on after a FAULT until its duration ends or a signal comes, so

@@ -270,3 +270,19 @@ def test_config_table_round_trips_the_defaults() -> None:
 
     cfg = load_config()
     assert config_from_table(config_table(cfg), cfg.source) == cfg
+
+
+def test_the_systemd_unit_runs_into_a_parent_with_retention() -> None:
+    """Each `systemctl start` gets its own run directory (it used to replace /var/lib/rac/run)."""
+    import shlex
+
+    from bench.cli.main import build_parser
+
+    text = (REPO / "deploy" / "rac-controller.service").read_text()
+    joined = text.replace("\\\n", " ")
+    line = next(x for x in joined.splitlines() if x.startswith("ExecStart="))
+    argv = shlex.split(line.removeprefix("ExecStart="))
+    assert argv[0].endswith("/rac")
+    args = build_parser().parse_args(argv[1:])
+    assert args.command == "run" and args.log.endswith("/") and args.keep_gib > 0
+    assert f"StateDirectory={Path(args.log).parts[3]}" in text  # /var/lib/<it>/...
