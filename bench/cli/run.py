@@ -148,21 +148,28 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     settings = bus_settings(cfg, args)
     bus = open_bus(settings)
-    try:
+    trace = None
+    try:  # nothing past here leaves the bus open
         where = resolve(settings)
+        trace = open_trace(args.trace) if args.trace else None
         log_dir = live.start("run", cfg, getattr(args, "command_line", None), mode=args.mode,
                              controller=args.controller, gains=gains,
                              trajectory=args.trajectory or cfg.reference.trajectory,
                              duration_s=args.duration, plant=None, seed=None,
                              interface=where.interface, channel=where.channel,
                              bitrate=settings["bitrate"])
-        trace = CanTrace(args.trace) if args.trace else None
+        try:
+            node = ControllerNode(bus, cfg, opts, log_dir, status=print_status,
+                                  trace=trace.record if trace else None, event=print_event)
+        except OSError as exc:
+            raise RecordWriteError(f"{log_dir}: the log cannot be written: "
+                                   f"{exc.strerror or exc}; nothing ran") from exc
     except BaseException:
+        if trace is not None:
+            trace.close()
         with contextlib.suppress(Exception):
             bus.shutdown()
         raise
-    node = ControllerNode(bus, cfg, opts, log_dir, status=print_status,
-                          trace=trace.record if trace else None, event=print_event)
     _node[:] = [node]
     _signalled.clear()
     if not cfg.supervisor.auto_arm:
@@ -239,6 +246,14 @@ def finish_live(live: LiveRun, node: ControllerNode, code: int, meta_ok: bool,
         print(f"rac: {log_dir}/run.json not completed (disk full?)", file=sys.stderr)
         return EXIT_LOG_WRITE if code not in (EXIT_SIGINT, EXIT_SIGTERM) else code
     return code
+
+
+def open_trace(path: str) -> CanTrace:
+    """The --trace file, opened before the run starts; a ConfigError if it cannot be."""
+    try:
+        return CanTrace(path)
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"--trace {path}: cannot be written: {exc}") from exc
 
 
 def check_trace_path(path: str) -> None:

@@ -141,3 +141,13 @@ def test_a_run_without_feedback_says_what_happened(tmp_path, monkeypatch, capsys
     assert meta["reason"].startswith("error: no valid POS_FB and PRES_FB")
     rec = read_record(log)
     assert rec["complete"] and rec["exit_code"] == 2 and "no valid POS_FB" in rec["error"]
+
+
+def test_a_trace_that_cannot_be_written_is_an_error_and_no_run_directory(tmp_path,
+                                                                         capsys) -> None:
+    log = tmp_path / "r"
+    assert _exit(["run", "--interface", "virtual", "--channel", f"tr-{tmp_path.name}", "--no-rt",
+                  "--duration", "1", "--trace", "/proc/no/such.log", "--log", str(log)]) == 2
+    err = capsys.readouterr().err
+    assert "--trace /proc/no/such.log: cannot be written" in err and "Traceback" not in err
+    assert not log.exists()
