@@ -7,6 +7,7 @@ import math
 from typing import Any
 
 from bench.config import BenchConfig, BusConfig
+from bench.config_ranges import VALVE_COMMAND_RANGE
 from bench.errors import ConfigError
 from bench.offline import CONTROLLERS, PLANTS, STATE_MODES
 from rac_core.trajectory import TRAJECTORIES
@@ -90,15 +91,30 @@ def rt_priority(text: str) -> int:
     return n
 
 
+def reference_limits(cfg: BenchConfig) -> tuple[float, float]:
+    """The fastest (v [m/s], a [m/s^2]) the bench can follow: at the full command without load,
+    Q = eta*alpha*u_max*sqrt((ps - pt)/2) (eqs. 3-4, p1 = p2 at the chamber midpoint) and
+    v = Q/S (eq. 2, steady); a = S*(ps - pt)/M (eq. 1 at the whole supply difference, without
+    b*v and h(t): the most it can give). Mg left out: the cylinder is horizontal."""
+    dp = cfg.plant.supply_pressure - cfg.plant.tank_pressure
+    u_max = min(cfg.plant.valve.u_max, VALVE_COMMAND_RANGE[1])
+    area = cfg.cylinder.area
+    v_max = cfg.nominal.eta * cfg.cylinder.alpha * u_max * math.sqrt(dp / 2.0) / area
+    return v_max, area * dp / cfg.cylinder.mass
+
+
 def check_reference(cfg: BenchConfig, trajectory: str | None, duration_s: float) -> None:
-    """Refuse, before anything runs, a reference that is not finite or leaves the stroke
-    (|y_d| beyond ``[cylinder] stroke`` / 2) within the run: where and by how much. Sampled
-    every tick (at most 200000 samples). One inside the stroke but beyond the soft limit
-    (``[supervisor] position_limit``) runs, and the supervisor trips on it (docs/safety.md)."""
+    """Refuse, before anything runs, a reference that is not finite, leaves the stroke
+    (|y_d| beyond ``[cylinder] stroke`` / 2), asks for more velocity or acceleration than the
+    valve and the supply give (``reference_limits``) or, for waypoints, overshoots their own
+    range: where and by how much. Sampled every tick (at most 200000 samples). One inside the
+    stroke but beyond the soft limit (``[supervisor] position_limit``) runs, and the
+    supervisor trips on it (docs/safety.md)."""
     from bench.control_step import build_reference
 
     ref = build_reference(cfg, trajectory, 0.0)
     half = cfg.cylinder.stroke / 2.0
+    v_max, a_max = reference_limits(cfg)
     name = trajectory or cfg.reference.trajectory
     span = _waypoint_range(cfg) if name == "waypoints" else None
     dt = cfg.loop.dt
@@ -106,9 +122,9 @@ def check_reference(cfg: BenchConfig, trajectory: str | None, duration_s: float)
     step = max(1, n // 200_000)
     for k in range(0, n + 1, step):
         t = k * dt
-        y = ref(t)[0]
-        if not math.isfinite(y):
-            raise ConfigError(f"reference {name!r}: y_d = {y} at t = {t:g} s")
+        y, v, a = ref(t)[:3]
+        if not (math.isfinite(y) and math.isfinite(v) and math.isfinite(a)):
+            raise ConfigError(f"reference {name!r}: y_d, v_d, a_d = {y}, {v}, {a} at t = {t:g} s")
         if abs(y) > half:
             raise ConfigError(
                 f"reference {name!r} leaves the stroke (+-{half * 1e3:g} mm, half of "
@@ -122,6 +138,13 @@ def check_reference(cfg: BenchConfig, trajectory: str | None, duration_s: float)
                 f" mm at t = {t:g} s: y_d = {y * 1e3:.6g} mm, {by * 1e3:.6g} mm beyond (the "
                 "spline between sparse points with abrupt changes: add points, or "
                 "[reference.params.waypoints] method = \"stop\")")
+        for what, x, lim, unit in (("a velocity", v, v_max, "m/s"),
+                                   ("an acceleration", a, a_max, "m/s^2")):
+            if abs(x) > lim:
+                raise ConfigError(
+                    f"reference {name!r} asks for {what} of {x:.4g} {unit} at t = {t:g} s, "
+                    f"beyond the {lim:.4g} {unit} the valve and the supply give (full command, "
+                    f"no load: docs/safety.md), by {abs(x) - lim:.4g} {unit}")
 
 
 def _waypoint_range(cfg: BenchConfig) -> tuple[float, float] | None:

@@ -75,8 +75,8 @@ def test_rac_run_refuses_a_bad_trace_and_a_file_log_before_the_bus_opens(tmp_pat
 def test_a_reference_beyond_the_stroke_is_refused_with_where_and_by_how_much(tmp_path,
                                                                               capsys) -> None:
     wp = tmp_path / "wp.csv"
-    wp.write_text("0,0\n1,0.3\n2,0\n")  # +0.3 m: beyond the 0.165 m half stroke
-    assert _exit(["simulate", "--waypoints", str(wp), "--duration", "2", "--out",
+    wp.write_text("0,0\n4,0.3\n8,0\n")  # +0.3 m: beyond the 0.165 m half stroke, slowly
+    assert _exit(["simulate", "--waypoints", str(wp), "--duration", "8", "--out",
                   str(tmp_path / "o")]) == 2
     err = capsys.readouterr().err
     assert "leaves the stroke (+-165 mm" in err and "mm beyond" in err and "t = " in err
@@ -84,14 +84,18 @@ def test_a_reference_beyond_the_stroke_is_refused_with_where_and_by_how_much(tmp
 
 def test_the_spline_overshooting_its_points_is_refused(tmp_path, capsys) -> None:
     wp = tmp_path / "wp.csv"
-    wp.write_text("0,0\n0.001,0.1\n1,0.1\n")  # gave y_d = 1.46e6 m
+    wp.write_text("0,0\n0.001,0.1\n1,0.1\n")  # gave y_d = 1.46e6 m: 0.59 m/s at 10 ms now
     assert _exit(["simulate", "--waypoints", str(wp), "--duration", "2", "--out",
                   str(tmp_path / "o")]) == 2
-    assert "overshoots its points' range 0..100 mm" in capsys.readouterr().err
+    assert "reference 'waypoints' asks for a velocity of" in capsys.readouterr().err
+    wp.write_text("0,0\n1,0.05\n2,0.05\n3,0\n")  # slow, but the spline passes 50 mm
+    assert _exit(["simulate", "--waypoints", str(wp), "--duration", "3", "--out",
+                  str(tmp_path / "o")]) == 2
+    assert "overshoots its points' range 0..50 mm at t = " in capsys.readouterr().err
     cfg = tmp_path / "stop.toml"
     cfg.write_text('[reference.params.waypoints]\nmethod = "stop"\n')  # no overshoot: runs
     assert _exit(["simulate", "--waypoints", str(wp), "--config", str(cfg), "--duration",
-                  "0.05", "--out", str(tmp_path / "o"), "--no-plots"]) == 0
+                  "3", "--out", str(tmp_path / "o"), "--no-plots"]) == 0
 
 
 def test_waypoints_that_are_not_finite_are_refused(tmp_path, capsys) -> None:
@@ -151,3 +155,28 @@ def test_a_trace_that_cannot_be_written_is_an_error_and_no_run_directory(tmp_pat
     err = capsys.readouterr().err
     assert "--trace /proc/no/such.log: cannot be written" in err and "Traceback" not in err
     assert not log.exists()
+
+
+def test_a_reference_faster_than_the_valve_can_follow_is_refused(tmp_path, capsys) -> None:
+    """0.01*sin(50 t): 0.5 m/s, beyond the 0.40 m/s of the full command (eqs. 2-4)."""
+    cfg = tmp_path / "fast.toml"
+    cfg.write_text("[reference]\nblend_s = 0.0\n[reference.params.paper-sine]\nomega = 50.0\n")
+    assert _exit(["simulate", "--config", str(cfg), "--duration", "1", "--out",
+                  str(tmp_path / "o")]) == 2
+    err = capsys.readouterr().err
+    assert "asks for a velocity of 0.5 m/s at t = 0 s, beyond the 0.4018 m/s" in err
+    cfg.write_text("[reference]\nblend_s = 0.0\n[reference.params.paper-sine]\n"
+                   "amplitude = 0.001\nomega = 700.0\n")  # 0.7 m/s, 490 m/s^2
+    assert _exit(["simulate", "--config", str(cfg), "--duration", "1", "--out",
+                  str(tmp_path / "o")]) == 2
+    assert "asks for a velocity" in capsys.readouterr().err
+    cfg.write_text("[reference]\nblend_s = 0.0\n[reference.params.paper-sine]\n"
+                   "amplitude = 0.0003\nomega = 1300.0\n")  # 0.39 m/s but 507 m/s^2
+    assert _exit(["simulate", "--config", str(cfg), "--duration", "1", "--out",
+                  str(tmp_path / "o")]) == 2
+    assert ("asks for an acceleration of -488.5 m/s^2 at t = 0.001 s, beyond the 405.9 m/s^2"
+            in capsys.readouterr().err)
+    cfg.write_text("[reference]\nblend_s = 0.0\n[reference.params.paper-sine]\n"
+                   "amplitude = 0.0004\nomega = 1000.0\n")  # 0.4 m/s (inside), 400 m/s^2
+    assert _exit(["simulate", "--config", str(cfg), "--duration", "0.05", "--no-plots",
+                  "--out", str(tmp_path / "o")]) == 0
