@@ -10,10 +10,12 @@ here, so the tick on which the failure is seen is fixed.
 from __future__ import annotations
 
 import json
+import sys
 import uuid
 
 import can
 import numpy as np
+import pytest
 from vclock import virtual_wall_clock
 
 import bench.loop
@@ -107,3 +109,42 @@ def test_a_full_disk_mid_run_stops_safe_with_log_write(tmp_path, monkeypatch) ->
     assert meta["fault"] == "LOG_WRITE" and meta["log_error"] == node.writer.error
     assert finish_live(live, node, exit_code(node), True, report_wanted=True) == 6
     assert read_record(run_dir)["complete"] is False
+
+
+def test_rac_run_on_a_disk_that_fills_mid_run_exits_6_with_its_rows_readable(tmp_path) -> None:
+    """The probe of issue 12: `rac run` in lockstep against `rac sim` over udp_multicast in a
+    private network namespace, `--log` on a tmpfs (a mount namespace inside it) that `dd`
+    fills once log.bin has rows (the free-space check passed at the start: the disk fills
+    from outside). Before: the writer thread died, the run stayed RUNNING, exit 1, meta.json
+    0 bytes. Now: FAULT LOG_WRITE, exit 6, log.bin's whole rows all readable."""
+    import shlex
+
+    from hil import REPO, rac
+    from netns import run_in_netns
+
+    mnt = tmp_path / "mnt"
+    mnt.mkdir()
+    log = mnt / "run"
+    q = shlex.quote
+    bus = ("--interface", "udp_multicast")
+    sim = rac("sim", *bus, "--mode", "lockstep", "--plant", "control")
+    run = rac("run", *bus, "--mode", "lockstep", "--gains", "control", "--duration", "4",
+              "--log", str(log), "--no-report")
+    check = (f"{q(sys.executable)} -c 'import json, os, sys; from bench.logwriter import "
+             f"read_bin; d = sys.argv[1]; print(\"RESULT\", json.dumps({{\"rows\": "
+             f"len(read_bin(d)), \"bytes\": os.path.getsize(d + \"/log.bin\"), \"files\": "
+             f"sorted(os.listdir(d))}}))' {q(str(log))}")
+    inner = (f"mount -t tmpfs -o size=12m tmpfs {q(str(mnt))} || exit 9\n"
+             f"{sim} 2>/dev/null & SIM=$!\n"
+             f"(while [ ! -s {q(str(log / 'log.bin'))} ]; do sleep 0.01; done; "
+             f"dd if=/dev/zero of={q(str(mnt / 'fill'))} bs=64k 2>/dev/null) &\n"
+             f"{run} >/dev/null; echo run-exit $?\n"
+             f"{check}\nkill -TERM $SIM; wait $SIM\n")
+    done = run_in_netns(["unshare", "-m", "sh", "-c", inner], timeout=120.0, cwd=str(REPO))
+    if "run-exit" not in done.stdout:
+        pytest.skip(f"no mount namespace inside the network namespace: {done.stderr[-300:]}")
+    assert "run-exit 6" in done.stdout, done.stdout + done.stderr
+    assert "[LOG_WRITE] log write failed: log.bin: No space left on device" in done.stderr
+    result = json.loads(done.stdout.split("RESULT ", 1)[1].splitlines()[0])
+    assert 0 < result["rows"] == result["bytes"] // ROW_BYTES  # every whole row read back
+    assert "run.json" in result["files"] and "log.csv" not in result["files"]
