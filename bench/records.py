@@ -93,7 +93,11 @@ class Target:
             return new_run_dir(self.arg)
         if self.replaces:
             aside = _aside(self.arg, "old")
-            os.rename(self.arg, aside)
+            try:
+                os.rename(self.arg, aside)
+            except OSError as exc:
+                raise RecordError(f"{self.arg}: cannot be replaced: {exc.strerror or exc}"
+                                  ) from exc
             shutil.rmtree(aside, ignore_errors=True)
         _mkdir(self.arg, parents=True)
         return self.arg
@@ -111,6 +115,7 @@ def choose(arg: str | Path, overwrite: bool = False) -> Target:
         if not overwrite:
             raise RecordError(f"{p} holds a run already: name a new directory or a parent "
                               "directory, or pass --overwrite to replace it")
+        p = p.resolve()  # `.` too: the run is renamed aside, by its own name
         _check_creatable(p)
         return Target(p, replaces=True)
     parent = p.is_dir() or str(arg).endswith(("/", os.sep))

@@ -19,6 +19,7 @@ import bench.cli.run
 import bench.cli.simulate
 from bench.cli.main import main
 from bench.config import config_from_table, load_config
+from bench.errors import BenchError
 from bench.logfile import read_csv
 from bench.logwriter import read_bin
 from bench.records import (
@@ -286,3 +287,19 @@ def test_the_systemd_unit_runs_into_a_parent_with_retention() -> None:
     args = build_parser().parse_args(argv[1:])
     assert args.command == "run" and args.log.endswith("/") and args.keep_gib > 0
     assert f"StateDirectory={Path(args.log).parts[3]}" in text  # /var/lib/<it>/...
+
+
+def test_a_live_run_with_overwrite_removes_the_old_run_before_it_starts(tmp_path) -> None:
+    from bench.records import LiveRun
+
+    old = tmp_path / "one"
+    old.mkdir()
+    (old / "log.csv").write_text("t\n0\n")
+    (old / "stale.txt").write_text("from the old run")
+    with pytest.raises(BenchError, match="holds a run already"):
+        LiveRun(old, overwrite=False, n_ticks=10, n_columns=3, report=False)
+    live = LiveRun(old, overwrite=True, n_ticks=10, n_columns=3, report=False)
+    assert (old / "stale.txt").exists()  # nothing happens until the run starts
+    path = live.start("run", load_config(), ["rac", "run"])
+    assert path == old.resolve() and sorted(p.name for p in old.iterdir()) == ["run.json"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["one"]
