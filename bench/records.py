@@ -424,24 +424,24 @@ def check_ticks(duration_s: float, dt: float, n_columns: int) -> int:
 
 
 class LiveRun:
-    """A live run's directory (`rac run`, `rac demo`): chosen and space-checked before the bus
-    opens, created with run.json (incomplete) at the start, finished with the outcome, then the
-    parent's retention."""
+    """A live run's directory (`rac run`, `rac demo`): chosen, the parent's retention applied
+    and the free space checked before the bus opens; created with run.json (incomplete) at the
+    start, finished with the outcome, then the retention again (the new run counts)."""
 
     def __init__(self, arg: str | Path, *, overwrite: bool, n_ticks: int, n_columns: int,
                  report: bool, keep_runs: int | None = None,
                  keep_gib: float | None = None) -> None:
         self.target = choose(arg, overwrite)
-        self.need = check_space(self.target.exists_above(), n_ticks, n_columns, report)
         self.keep_runs = keep_runs
         self.keep_bytes = None if keep_gib is None else int(keep_gib * 2**30)
         self.path: Path | None = None
         self.record: dict[str, Any] = {}
+        self.prune()  # the retention first: its room counts in the free-space check
+        self.need = check_space(self.target.exists_above(), n_ticks, n_columns, report)
 
     def start(self, kind: str, cfg: Any, command: list[str] | None = None,
               **fields: Any) -> Path:
         self.path = self.target.create()
-        self.prune()  # before the run: room for it, never the run itself (incomplete)
         self.record = start_record(self.path, kind, cfg, command, **fields)
         return self.path
 

@@ -63,6 +63,7 @@ def prepare(args: argparse.Namespace, runs: int = 1):
     check_reference(cfg, args.trajectory, args.duration)
     n = check_ticks(args.duration, cfg.loop.dt, len(LOG_COLUMNS))
     target = choose(args.out, args.overwrite)
+    retain(target, args)  # first: the room it makes counts
     check_space(target.exists_above(), runs * n, len(LOG_COLUMNS))
     return cfg, target
 

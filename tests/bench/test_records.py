@@ -303,3 +303,30 @@ def test_a_live_run_with_overwrite_removes_the_old_run_before_it_starts(tmp_path
     path = live.start("run", load_config(), ["rac", "run"])
     assert path == old.resolve() and sorted(p.name for p in old.iterdir()) == ["run.json"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["one"]
+
+
+def test_retention_runs_before_the_free_space_check(tmp_path, monkeypatch) -> None:
+    """A 10 MiB disk holding three old 2.5 MiB runs has no room for a run that needs 4.8 MiB;
+    with --keep-runs 1 the two oldest go first and the run arms."""
+    import shutil as sh
+
+    from bench.records import LiveRun, NoSpaceError, bytes_needed, dir_bytes
+
+    parent = tmp_path / "runs"
+    for i in range(1, 4):
+        d = parent / f"20261217T10000{i}Z-000{i}"
+        d.mkdir(parents=True)
+        with open(d / "log.bin", "wb") as f:
+            f.truncate(5 << 19)  # 2.5 MiB (sparse: the disk below is the model's)
+        write_json(d / "run.json", {"complete": True})
+    capacity = 10 << 20
+    usage = sh.disk_usage(tmp_path)
+    monkeypatch.setattr("bench.records.shutil.disk_usage", lambda p: usage._replace(
+        free=capacity - dir_bytes(parent)))
+    assert bytes_needed(1000, 24) > capacity - dir_bytes(parent)
+    with pytest.raises(NoSpaceError):
+        LiveRun(f"{parent}/", overwrite=False, n_ticks=1000, n_columns=24, report=True)
+    assert len(_runs(parent)) == 3  # refused: nothing removed without a retention setting
+    LiveRun(f"{parent}/", overwrite=False, n_ticks=1000, n_columns=24, report=True,
+            keep_runs=1)
+    assert [r.name[-4:] for r in _runs(parent)] == ["0003"]
