@@ -30,7 +30,7 @@ _ESTIMATES = {
     "beta": (1.0e7, 1.0e11, "Pa"),
     "b": (0.0, 1.0e7, "N*s/m"),
 }
-#: (section, key) -> (low, high, unit); both ends included.
+#: dotted key -> (low, high, unit); both ends included.
 RANGES: dict[str, tuple[float, float, str]] = {
     **{f"cylinder.{k}": v for k, v in _CYLINDER.items()},
     **{f"plant.{k}": v for k, v in _CYLINDER.items()},
@@ -40,15 +40,29 @@ RANGES: dict[str, tuple[float, float, str]] = {
     "plant.valve.u_max": (0.1, 100.0, "V"),
     **{f"nominal.{k}": v for k, v in _ESTIMATES.items()},
     **{f"initial.{k}": v for k, v in _ESTIMATES.items()},
+    "plant.gravity": (-100.0, 100.0, "m/s^2"),
+    "plant.leakage": (0.0, 1.0e-8, "m^3/(s*Pa)"),
+    "plant.cavitation_pressure": (0.0, 1.0e6, "Pa"),
+    "plant.valve.natural_frequency_hz": (1.0, 1.0e5, "Hz"),
+    "plant.valve.damping": (0.01, 10.0, ""),
     "loop.safe_command": (*VALVE_COMMAND_RANGE, "V (VALVE_CMD's range)"),
+    # a limit beyond VALVE_CMD's range is logged as sent while the bus carries the clamp
+    **{f"{law}.{gains}.u_max": (0.01, VALVE_COMMAND_RANGE[1], "V (VALVE_CMD's range)")
+       for law in ("rac", "pid") for gains in ("control", "full", "bench")},
+    "estimator.position_resolution": (0.0, 1.0e-2, "m"),
+    "estimator.pressure_noise_std": (0.0, 1.0e7, "Pa"),
     "supervisor.tracking_limit": (1.0e-6, 1.0, "m"),
+    "supervisor.pressure_min": (-1.0e6, 1.0e7, "Pa"),
+    "supervisor.pressure_max": (1.0e5, 1.0e8, "Pa"),
+    "supervisor.supply_min": (0.0, 1.0e8, "Pa"),
+    "supervisor.freeze_u_min": (0.01, VALVE_COMMAND_RANGE[1], "V"),
 }
 
 
 def _get(cfg: Any, dotted: str) -> float:
     value = cfg
     for part in dotted.split("."):
-        value = getattr(value, part)
+        value = value[part] if isinstance(value, dict) else getattr(value, part)
     return float(value)
 
 

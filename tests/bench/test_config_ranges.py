@@ -27,6 +27,8 @@ def _load(tmp_path, text: str):
     ("[cylinder]\nalpha = -0.085", "cylinder.alpha"),  # the controller's sign inverted
     ("[plant]\nmass = 1e-12", "plant.mass"),  # the plant diverged mid-run
     ("[loop]\nsafe_command = 20", "loop.safe_command"),  # logged 20 V, the bus carried 10 V
+    ("[rac.full]\nu_max = 20.0", "rac.full.u_max"),  # the same for the law's own limit
+    ("[plant.valve]\ndamping = 1e-9", "plant.valve.damping"),
     ("[supervisor]\nposition_limit = 1.0", "supervisor.position_limit"),  # beyond half stroke
     ("[reference.params.paper-sine]\namplitude = nan", "reference.params.paper-sine.amplitude"),
     ("[reference.params.waypoints]\ntimes = [0.0, inf]", "reference.params.waypoints.times[1]"),
@@ -55,7 +57,7 @@ def test_the_defaults_are_inside_every_range() -> None:
     for key, (lo, hi, _) in RANGES.items():
         value = cfg
         for part in key.split("."):
-            value = getattr(value, part)
+            value = value[part] if isinstance(value, dict) else getattr(value, part)
         assert lo <= value <= hi, key
 
 
