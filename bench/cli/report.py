@@ -43,9 +43,22 @@ def recover(out: Path) -> int | None:
         rec["recovered_rows"] = len(log)
         try:
             write_json(out / "run.json", rec)
+            if not (out / "meta.json").is_file():
+                write_json(out / "meta.json", meta_from_record(rec, len(log)))
         except OSError as exc:
-            raise RecordWriteError(f"{out}/run.json: not written: {exc.strerror}") from exc
+            raise RecordWriteError(f"{out}: not written: {exc.strerror}") from exc
     return len(log)
+
+
+def meta_from_record(rec: dict, rows: int) -> dict:
+    """meta.json for a run killed before it wrote one, from its run.json: the reference
+    values as `rac run` (nominal data) or `rac demo` (the simulated plant) would give them."""
+    cfg = rec.get("config") or {}
+    ref = cfg.get("plant" if rec.get("kind") == "demo" else "nominal") or {}
+    extra = {k: rec.get(k) for k in ("kind", "mode", "controller", "gains", "plant", "seed",
+                                     "duration_s", "interface", "channel", "build")}
+    return {"truth": {k: ref.get(k) for k in ("eta", "beta", "b")},
+            "extra": {**extra, "ticks": rows, "reason": "killed: recovered from log.bin"}}
 
 
 def run(args: argparse.Namespace) -> int:
