@@ -42,8 +42,8 @@ FORMAT = 1
 BIN_BYTES_PER_VALUE = 8
 CSV_BYTES_PER_VALUE = 18
 SPACE_MARGIN = 1.25  # on top of the log's worst case
-#: summary.json, meta.json, run.json and the ten figures (measured 0.5-0.9 MB, see
-#: docs/safety.md "Disk space"), rounded up.
+#: summary.json, meta.json, run.json and the ten figures, with room: measured 0.48 MB after a
+#: 1 s `rac demo` and 0.69 MB after a 10 s `rac simulate` (docs/safety.md, "Run records").
 REPORT_BYTES = 4 << 20
 
 
