@@ -62,6 +62,8 @@ def test_sigterm_mid_run_stops_safely_with_a_complete_log(tmp_path) -> None:
     assert meta["reason"] == "interrupted" and meta["final_state"] == "SAFE"
     assert meta["fault"] == "OPERATOR_STOP" and "SIGTERM" in meta["fault_message"]
     assert any("STOPPING -> SAFE" in tr for tr in meta["transitions"])
+    record = json.loads((log_dir / "run.json").read_text())  # the safe stop completes it
+    assert record["complete"] and record["exit_code"] == 143 and record["ticks"] == len(log)
 
     rx = Codec.load().receiver()
     decoded = [rx.decode(m) for m in can.LogReader(str(trace))]
