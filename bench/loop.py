@@ -309,6 +309,9 @@ class ControllerNode:
         self._k = k
         sup = self.sup
         fb = self.fb
+        if self.writer.error is not None and sup.state is not ControllerState.FAULT:
+            # the record is being lost: stop safe (again after a RESET), say why
+            sup.trip(k, t, FaultCode.LOG_WRITE, f"log write failed: {self.writer.error}")
         if not (fb.new_pos and fb.new_pres):
             self.result.stale_ticks += 1
         control = sup.tick(k, t, fb, self.result.overruns)

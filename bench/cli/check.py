@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 
-from bench.cli.common import add_bus_args, add_config_arg, bus_settings
+from bench.cli.common import add_bus_args, add_config_arg, bus_settings, positive_float
 from bench.config import load_config
 from bench.errors import BusError
 from bench.preflight import (
@@ -26,7 +26,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                        "compute time and the latency model")
     add_bus_args(p)
     add_config_arg(p)
-    p.add_argument("--listen", type=float, default=1.0, metavar="S",
+    p.add_argument("--listen", type=positive_float, default=1.0, metavar="S",
                    help="how long to count frames")
     p.set_defaults(func=run)
 

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import math
 from typing import Any
 
 from bench.config import GAIN_SETS, LATENCY_NAMES, BenchConfig, BusConfig
+from bench.config_ranges import VALVE_COMMAND_RANGE
+from bench.errors import ConfigError
 from bench.offline import CONTROLLERS, STATE_MODES
 from rac_core.trajectory import TRAJECTORIES
 from sim_bus.latency import VALVE_POLICIES
@@ -30,8 +33,8 @@ def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None
                    help="reference (default from the config: paper-sine)")
     p.add_argument("--waypoints", metavar="CSV",
                    help="reference through the (time [s], position [m]) rows of a CSV file")
-    p.add_argument("--duration", type=float, default=10.0, metavar="S")
-    p.add_argument("--seed", type=int, default=0, help="sensor-noise seed")
+    p.add_argument("--duration", type=seconds, default=10.0, metavar="S")
+    p.add_argument("--seed", type=seed_arg, default=0, help="sensor-noise seed (>= 0)")
     p.add_argument("--change", action="append", default=[], type=parse_change,
                    metavar="T:NAME=VALUE",
                    help="set a plant parameter during the run, e.g. 5:beta=0.8e9 (repeat)")
@@ -62,13 +65,127 @@ def parse_latency(text: str) -> float | str:
 
 
 def parse_change(text: str) -> tuple[float, str, float]:
-    """'T:NAME=VALUE' -> (T, NAME, VALUE); the plant checks NAME when it applies it."""
+    """'T:NAME=VALUE' -> (T, NAME, VALUE), both numbers finite and T >= 0; the name and the
+    value's range are checked against the plant's parameters by ``RunSpec``."""
     try:
-        t, rest = text.split(":", 1)
-        name, value = rest.split("=", 1)
-        return float(t), name.strip(), float(value)
+        t_text, rest = text.split(":", 1)
+        name, value_text = rest.split("=", 1)
+        t, value = float(t_text), float(value_text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected T:NAME=VALUE, got {text!r}") from None
+    if not (math.isfinite(t) and t >= 0.0 and math.isfinite(value)):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: T must be a finite time >= 0 [s] and VALUE a finite number")
+    return t, name.strip(), value
+
+
+#: The longest --duration accepted at parse time [s] (a week); memory is checked at the start.
+MAX_DURATION_S = 7 * 86400.0
+
+
+def seconds(text: str) -> float:
+    """argparse type of --duration: finite, > 0 and at most a week [s]."""
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not (math.isfinite(x) and 0.0 < x <= MAX_DURATION_S):
+        raise argparse.ArgumentTypeError(
+            f"expected a duration in seconds, > 0 and <= {MAX_DURATION_S:g}, not {text!r}")
+    return x
+
+
+def seed_arg(text: str) -> int:
+    """argparse type of --seed: a whole number >= 0 (numpy's generators take no other)."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"expected a seed, a whole number >= 0, not {text!r}")
+    return n
+
+
+def rt_priority(text: str) -> int:
+    """argparse type of --rt-priority: a SCHED_FIFO priority, 1..99."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if not 1 <= n <= 99:
+        raise argparse.ArgumentTypeError(f"expected a SCHED_FIFO priority 1..99, not {text!r}")
+    return n
+
+
+def reference_limits(cfg: BenchConfig) -> tuple[float, float]:
+    """The fastest (v [m/s], a [m/s^2]) the bench can follow: at the full command without load,
+    Q = eta*alpha*u_max*sqrt((ps - pt)/2) (eqs. 3-4, p1 = p2 at the chamber midpoint) and
+    v = Q/S (eq. 2, steady); a = S*(ps - pt)/M (eq. 1 at the whole supply difference, without
+    b*v and h(t): the most it can give). Mg left out: the cylinder is horizontal."""
+    dp = cfg.plant.supply_pressure - cfg.plant.tank_pressure
+    u_max = min(cfg.plant.valve.u_max, VALVE_COMMAND_RANGE[1])
+    area = cfg.cylinder.area
+    v_max = cfg.nominal.eta * cfg.cylinder.alpha * u_max * math.sqrt(dp / 2.0) / area
+    return v_max, area * dp / cfg.cylinder.mass
+
+
+def check_reference(cfg: BenchConfig, trajectory: str | None, duration_s: float) -> None:
+    """Refuse, before anything runs, a reference that is not finite, leaves the stroke
+    (|y_d| beyond ``[cylinder] stroke`` / 2), asks for more velocity or acceleration than the
+    valve and the supply give (``reference_limits``) or, for waypoints, overshoots their own
+    range: where and by how much. Sampled every tick (at most 200000 samples). One inside the
+    stroke but beyond the soft limit (``[supervisor] position_limit``) runs, and the
+    supervisor trips on it (docs/safety.md)."""
+    from bench.control_step import build_reference
+
+    ref = build_reference(cfg, trajectory, 0.0)
+    half = cfg.cylinder.stroke / 2.0
+    v_max, a_max = reference_limits(cfg)
+    name = trajectory or cfg.reference.trajectory
+    span = _waypoint_range(cfg) if name == "waypoints" else None
+    dt = cfg.loop.dt
+    n = round(duration_s / dt)
+    step = max(1, n // 200_000)
+    for k in range(0, n + 1, step):
+        t = k * dt
+        y, v, a = ref(t)[:3]
+        if not (math.isfinite(y) and math.isfinite(v) and math.isfinite(a)):
+            raise ConfigError(f"reference {name!r}: y_d, v_d, a_d = {y}, {v}, {a} at t = {t:g} s")
+        if abs(y) > half:
+            raise ConfigError(
+                f"reference {name!r} leaves the stroke (+-{half * 1e3:g} mm, half of "
+                f"[cylinder] stroke) at t = {t:g} s: y_d = {y * 1e3:.6g} mm, "
+                f"{(abs(y) - half) * 1e3:.6g} mm beyond")
+        if span is not None and not span[0] - 1e-9 <= y <= span[1] + 1e-9:
+            lo, hi = span
+            by = lo - y if y < lo else y - hi
+            raise ConfigError(
+                f"reference 'waypoints' overshoots its points' range {lo * 1e3:g}..{hi * 1e3:g}"
+                f" mm at t = {t:g} s: y_d = {y * 1e3:.6g} mm, {by * 1e3:.6g} mm beyond (the "
+                "spline between sparse points with abrupt changes: add points, or "
+                "[reference.params.waypoints] method = \"stop\")")
+        for what, x, lim, unit in (("a velocity", v, v_max, "m/s"),
+                                   ("an acceleration", a, a_max, "m/s^2")):
+            if abs(x) > lim:
+                raise ConfigError(
+                    f"reference {name!r} asks for {what} of {x:.4g} {unit} at t = {t:g} s, "
+                    f"beyond the {lim:.4g} {unit} the valve and the supply give (full command, "
+                    f"no load: docs/safety.md), by {abs(x) - lim:.4g} {unit}")
+
+
+def _waypoint_range(cfg: BenchConfig) -> tuple[float, float] | None:
+    """(min, max) of the configured waypoints' positions (the blend starts at 0 m too)."""
+    params = cfg.reference.params.get("waypoints", {})
+    if "file" in params:
+        from bench.waypoints import read_waypoints_csv
+
+        positions = read_waypoints_csv(params["file"])[1]
+    else:
+        positions = [float(y) for y in params.get("positions", ())]
+    if not positions:
+        return None
+    extra = [0.0] if cfg.reference.blend_s > 0.0 else []
+    return min(positions + extra), max(positions + extra)
 
 
 def load_run_config(args: argparse.Namespace):
@@ -101,7 +218,8 @@ def add_bus_args(p: argparse.ArgumentParser) -> None:
     """--interface and --channel override the config's [bus] section."""
     p.add_argument("--interface", help="python-can interface: socketcan, virtual, udp_multicast")
     p.add_argument("--channel", help="channel: can0, vcan0, a multicast group, a virtual name")
-    p.add_argument("--bitrate", type=int, help="bit rate [bit/s] where the backend sets it")
+    p.add_argument("--bitrate", type=positive_int,
+                   help="bit rate [bit/s] where the backend sets it")
 
 
 def bus_mapping(bus: BusConfig, interface: str | None, channel: str | None,
@@ -123,3 +241,45 @@ def bus_mapping(bus: BusConfig, interface: str | None, channel: str | None,
 def bus_settings(cfg: BenchConfig, args: argparse.Namespace) -> dict[str, Any]:
     """``bus_mapping`` from the --interface, --channel and --bitrate flags."""
     return bus_mapping(cfg.bus, args.interface, args.channel, getattr(args, "bitrate", None))
+
+
+def add_record_args(p: argparse.ArgumentParser, flag: str, default: str) -> None:
+    """Where the run goes (``bench.records``): ``flag`` DIR, --overwrite, retention."""
+    p.add_argument(flag, metavar="DIR", default=default,
+                   help="a new run directory, or a parent (an existing directory that is not a "
+                   f"run, or a path ending in /) to make a timestamped run directory in "
+                   f"(default {default})")
+    p.add_argument("--overwrite", action="store_true",
+                   help=f"replace the run already in {flag} DIR")
+    p.add_argument("--keep-runs", type=positive_int, metavar="N", default=None,
+                   help="parent form: keep only the newest N complete runs")
+    p.add_argument("--keep-gib", type=gib, metavar="GIB", default=None,
+                   help="parent form: keep complete runs within this many GiB, newest first")
+
+
+def positive_int(text: str) -> int:
+    try:
+        n = int(text)
+    except ValueError:
+        n = 0
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, not {text!r}")
+    return n
+
+
+def positive_float(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        x = math.nan
+    if not (math.isfinite(x) and x > 0.0):
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, not {text!r}")
+    return x
+
+
+def gib(text: str) -> float:
+    """argparse type of --keep-gib: finite, > 0 and at most 1e6 GiB."""
+    x = positive_float(text)
+    if x > 1e6:
+        raise argparse.ArgumentTypeError(f"expected at most 1e6 GiB, not {text!r}")
+    return x
