@@ -52,12 +52,13 @@ import can
 
 from bench.bus import drain, lockstep_spin, recv_foreign
 from bench.rate import FixedRate
-from dbc.codec import Codec, PlantModel, SensorStatus, SimMode, Status, ValveMode
+from dbc.codec import Codec, PlantModel, SimMode, Status, ValveMode
 from sim_bus.command_gate import CommandGate
 from sim_bus.fault_flags import FAULT_FLAGS, ParamFlags
 from sim_bus.faults import FaultInjector
 from sim_bus.latency import VALVE_POLICIES, DelayedCommand, ValvePolicy
 from sim_bus.plant import Plant
+from sim_bus.publisher import FeedbackPublisher
 
 Mode = Literal["realtime", "lockstep"]
 MODES: tuple[Mode, ...] = ("realtime", "lockstep")
@@ -147,11 +148,7 @@ class SimNode:
             )
         self._own = codec.ids_sent_by(NODE)
         self._accepted = (codec.ids_sent_by(CONTROLLER) & codec.ids_received_by(NODE)) - self._own
-        self._status_every = max(1, round(status.cycle_time / dt))
-        self._tank_every = max(1, round(codec.frame("PRES_TANK_FB").cycle_time / dt))
-        self._pos_range = codec.frame("POS_FB").clamps
-        self._pres_range = codec.frame("PRES_FB").clamps
-        self._tank_range = codec.frame("PRES_TANK_FB").clamps
+        self.publisher = FeedbackPublisher(codec, dt, self._send)
         kind = getattr(plant, "KIND", "full")
         self._status = {
             "mode": SimMode.RUNNING,
@@ -172,15 +169,12 @@ class SimNode:
         self.command = 0.0  # valve command applied over the last step [V]
         self.held = 0.0  # valve voltage of the newest valid command (mode/enable applied) [V]
         self.feedback: tuple[float, float, float, float, float] = (0.0,) * 5  # last published
-        self.expected_fb = -1  # lockstep: fb_counter the next command must carry
         self.controller_state: int | None = None  # from CTRL_STATUS
         self._last_command_at: float | None = None
         self._now = 0.0  # clock time of the tick (or lockstep wait) handling frames
         self._grid: tuple[float, int] | None = None  # real time: (clock time, k) of tick k
         self.ticks_caught_up = 0  # real time: plant ticks integrated after a stall, unsent
         self.watchdog_tripped = True  # no command yet: valve at 0 V (not counted as a trip)
-        self._pos_tick = [-1] * 16  # tick at which the POS_FB with each alive counter went out
-        self._pos_time = [0.0] * 16  # clock time of that tick's sample
         self._pending = 0  # on-arrival: 1 while the published sample's tick is not integrated
         self._t_sample = 0.0  # on-arrival: clock time of the sample the plant stands at
         self._arrivals: list[tuple[float, float]] = []  # on-arrival: (clock time, command)
@@ -223,6 +217,11 @@ class SimNode:
     def accepted_counter(self) -> int:
         """Alive counter of the last accepted VALVE_CMD (-1: none yet; ``FaultPort``)."""
         return self.gate.accepted_counter
+
+    @property
+    def expected_fb(self) -> int:
+        """fb_counter the next command must carry: the last POS_FB's (-1: none yet)."""
+        return self.publisher.expected_fb
 
     @property
     def commands_rejected(self) -> dict[Status, int]:
@@ -342,7 +341,7 @@ class SimNode:
                 return False
             s = r.signals
             fb = int(s["fb_counter"])
-            if self.lockstep and fb != self.expected_fb:
+            if self.lockstep and fb != self.publisher.expected_fb:
                 self.commands_stale += 1
                 return False
             self.commands_ok += 1
@@ -353,7 +352,7 @@ class SimNode:
                 self.held = NULL_COMMAND
             else:
                 self.held = float(s["command"])
-            sent = self._pos_tick[fb]
+            sent = self.publisher.pos_tick[fb]
             if not self.lockstep:
                 self._note_arrival(msg, fb, sent)
             if sent >= 0:
@@ -376,7 +375,7 @@ class SimNode:
         before its sample nor after now), and its latency from the sample it answers."""
         now = self._now
         t = msg.timestamp - self._frame_offset if msg.timestamp > 0.0 else now
-        t_sample = self._pos_time[fb]
+        t_sample = self.publisher.pos_time[fb]
         if sent >= 0 and t < t_sample:
             t = t_sample
         if t > now:
@@ -404,40 +403,15 @@ class SimNode:
         else:
             self.tx_frames += 1
 
-    def _encode(self, name: str, signals: dict[str, float | int],
-                limits: tuple[tuple[str, float, float], ...]) -> can.Message:
-        """Encode a feedback frame; values outside the DBC range clamp with OUT_OF_RANGE."""
-        for key, lo, hi in limits:
-            if not lo <= signals[key] <= hi:
-                signals["status"] = SensorStatus.OUT_OF_RANGE
-                return self.codec.encode(name, signals, saturate=True)
-        return self.codec.encode(name, signals)
-
     def _send_tick(self, fb: tuple[float, float, float, float, float],
                    resend: bool = False) -> None:
-        """Tick k's frames: SIM_STATUS (also on a re-send) and the tank on their decimation,
-        POS_FB, PRES_FB."""
-        k = self.k
-        y, p1, p2, ps, pt = fb
+        """Tick k's frames (``FeedbackPublisher``), the fault injector's first."""
         faults = self.faults
         if faults is not None:
-            faults.publish(k)
-        if resend or k % self._status_every == 0:
-            if faults is not None:
+            faults.publish(self.k)
+            if self.publisher.status_due(self.k, resend):
                 self._params.write(self._status, faults.flags)
-            self._status["sim_time"] = k * self.dt
-            self._send(self.codec.encode("SIM_STATUS", self._status, saturate=True))
-        if k % self._tank_every == 0:
-            self._send(self._encode("PRES_TANK_FB", {"status": SensorStatus.OK, "pt": pt},
-                                    self._tank_range))
-        counter = self.codec.next_counter("POS_FB")
-        self._send(self._encode("POS_FB", {"status": SensorStatus.OK, "position": y},
-                                self._pos_range))
-        self._pos_tick[counter] = k
-        self._pos_time[counter] = self._now
-        self.expected_fb = counter
-        self._send(self._encode("PRES_FB", {"status": SensorStatus.OK, "p1": p1, "p2": p2,
-                                            "ps": ps}, self._pres_range))
+        self.publisher.publish(self.k, fb, self._status, self._now, resend)
 
     # -- the plant ------------------------------------------------------------------------
     def _sample(self) -> tuple[float, float, float, float, float]:

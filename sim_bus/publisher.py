@@ -1,0 +1,64 @@
+"""The simulator's frames of one tick, and which tick each POS_FB alive counter came from.
+
+Per publication of tick k: SIM_STATUS on its DBC cycle and on every re-send (``sim_time =
+k*dt``; the node keeps its signals), PRES_TANK_FB on its decimation, then POS_FB and PRES_FB.
+A value outside its DBC range is sent clamped, with status OUT_OF_RANGE. Frames go out through
+``send`` (the node's: the fault injector's, or the bus).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import can
+
+from dbc.codec import Codec, SensorStatus
+
+
+class FeedbackPublisher:
+    """Builds and sends a tick's frames; ``expected_fb`` is the last POS_FB's alive counter."""
+
+    def __init__(self, codec: Codec, dt: float, send: Callable[[can.Message], None]) -> None:
+        self.codec = codec
+        self.dt = dt
+        self._send = send
+        self.status_every = max(1, round(codec.frame("SIM_STATUS").cycle_time / dt))
+        self.tank_every = max(1, round(codec.frame("PRES_TANK_FB").cycle_time / dt))
+        self._pos_range = codec.frame("POS_FB").clamps
+        self._pres_range = codec.frame("PRES_FB").clamps
+        self._tank_range = codec.frame("PRES_TANK_FB").clamps
+        self.expected_fb = -1  # lockstep: fb_counter the next command must carry
+        self.pos_tick = [-1] * 16  # tick at which the POS_FB with each alive counter went out
+        self.pos_time = [0.0] * 16  # clock time of that tick's sample
+
+    def status_due(self, k: int, resend: bool) -> bool:
+        return resend or k % self.status_every == 0
+
+    def publish(self, k: int, fb: tuple[float, float, float, float, float],
+                status: dict[str, float | int], now: float, resend: bool = False) -> None:
+        """Tick k's frames for the sample ``fb`` = (y, p1, p2, ps, pt) taken at ``now``."""
+        y, p1, p2, ps, pt = fb
+        send = self._send
+        if self.status_due(k, resend):
+            status["sim_time"] = k * self.dt
+            send(self.codec.encode("SIM_STATUS", status, saturate=True))
+        if k % self.tank_every == 0:
+            send(self._encode("PRES_TANK_FB", {"status": SensorStatus.OK, "pt": pt},
+                              self._tank_range))
+        counter = self.codec.next_counter("POS_FB")
+        send(self._encode("POS_FB", {"status": SensorStatus.OK, "position": y},
+                          self._pos_range))
+        self.pos_tick[counter] = k
+        self.pos_time[counter] = now
+        self.expected_fb = counter
+        send(self._encode("PRES_FB", {"status": SensorStatus.OK, "p1": p1, "p2": p2, "ps": ps},
+                          self._pres_range))
+
+    def _encode(self, name: str, signals: dict[str, float | int],
+                limits: tuple[tuple[str, float, float], ...]) -> can.Message:
+        """Encode a feedback frame; values outside the DBC range clamp with OUT_OF_RANGE."""
+        for key, lo, hi in limits:
+            if not lo <= signals[key] <= hi:
+                signals["status"] = SensorStatus.OUT_OF_RANGE
+                return self.codec.encode(name, signals, saturate=True)
+        return self.codec.encode(name, signals)
