@@ -141,7 +141,7 @@ class TimingConfig:
     stuffing: str = "worst"  # bus times with the most stuff bits ("worst") or none ("nominal")
     sensor_s: float = 0.0  # sample instant to its feedback frames queued
     compute_s: float = 100e-6  # controller: last feedback frame in to its command queued
-    valve_policy: str = "on-arrival"  # or "next-cycle" (valve cycle synchronous with samples)
+    valve_policy: str = "next-cycle"  # or "on-arrival"; next-cycle: cycles on the samples
     # offline and lockstep: sample to command at the valve [s], "model" (the sum above) or
     # "tick"; it acts then or at the next cycle (valve_policy). 0: the paper's loop
     latency: float | str = 0.0

@@ -21,13 +21,17 @@ def test_the_default_model_adds_up_the_bench_loop() -> None:
     lat = loop_latency(load_config())
     # POS_FB 105 + PRES_FB 135 bits, compute 100 us, VALVE_CMD 135 bits at 1 Mbit/s
     assert lat.feedback_s == pytest.approx(240e-6) and lat.command_s == pytest.approx(135e-6)
-    assert lat.arrival_s == pytest.approx(475e-6) == lat.applied_s  # on-arrival
+    assert lat.arrival_s == pytest.approx(475e-6)
+    assert lat.valve_policy == "next-cycle" and lat.applied_s == pytest.approx(1e-3)
     assert "475 us" in lat.describe()
+    arrival = loop_latency(with_timing(valve_policy="on-arrival"))
+    assert arrival.applied_s == arrival.arrival_s
 
 
 def test_next_cycle_waits_for_the_next_sample_and_bitrate_scales_the_bus() -> None:
     cfg = with_timing(valve_policy="next-cycle")
     assert loop_latency(cfg).applied_s == pytest.approx(1e-3)
+    assert loop_latency(with_timing(compute_s=700e-6)).applied_s == pytest.approx(2e-3)
     slow = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, bitrate=500_000))
     assert loop_latency(slow).arrival_s == pytest.approx(2 * 375e-6 + 100e-6)
     nominal = with_timing(stuffing="nominal", compute_s=50e-6)

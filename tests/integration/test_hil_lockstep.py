@@ -33,8 +33,9 @@ def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration,
     after its sample, inside the tick, on both sides alike."""
     log_dir = tmp_path / "run"
     lat = ["--latency", latency] if latency else []
+    policy = ["--valve-policy", "on-arrival"] if latency else []  # the split inside the tick
     done = sim_and_run(
-        [*BUS, "--mode", "lockstep", "--plant", plant, "--seed", "0", *lat],
+        [*BUS, "--mode", "lockstep", "--plant", plant, "--seed", "0", *lat, *policy],
         [*BUS, "--mode", "lockstep", "--gains", plant, "--duration", str(duration),
          "--log", str(log_dir), "--no-report", *lat],
         tmp_path,
@@ -51,7 +52,7 @@ def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration,
     assert meta["extra"]["latency_s"] == seconds
     off = run_offline(cfg, RunSpec(plant=plant, state="estimated", duration=duration,
                                    bus_frames=True, latency=seconds,
-                                   valve_policy=cfg.timing.valve_policy)).log.to_log()
+                                   valve_policy="on-arrival")).log.to_log()
     assert len(bus) == len(off)
     for col in ("y_d", "y", "p1", "p2", "u", "sigma", "theta1_hat"):
         scale = np.max(np.abs(off[col]))
