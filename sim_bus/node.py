@@ -7,7 +7,12 @@ bus"):
 - ``realtime``: its own ``FixedRate(dt)`` clock. Each tick: drain the bus without blocking and
   keep the newest valid ``VALVE_CMD``; publish the feedback of the current sample (``POS_FB``,
   ``PRES_FB`` every tick, ``PRES_TANK_FB`` and ``SIM_STATUS`` at their DBC cycle times); step the
-  plant one tick with the command held (ZOH). No valid command for ``valve_watchdog_s`` drives
+  plant one tick with the command held (ZOH): ``valve_policy`` ``next-cycle``. With
+  ``on-arrival`` the tick is integrated when it has ended, before the new sample: the command
+  acting at its start, then each command drained since from its receive timestamp
+  (``frame_clock_offset``: timestamp minus ``clock()``; measured at start by default). Per
+  command the node keeps its latency from the sample it answers, to arrival and to acting
+  (``latency_stats``). No valid command for ``valve_watchdog_s`` drives
   the valve to 0 V, as a real valve amplifier does. Physics does not wait for a late process:
   when a tick comes n > 1 periods after the last (the node, or ``rac demo``'s shared loop,
   stalled), the plant first integrates the n - 1 missed ticks with the command that was
@@ -18,11 +23,10 @@ bus"):
   whose ``fb_counter`` is the alive counter of the ``POS_FB`` just sent (others are stale:
   ignored and counted); re-send tick k (same values, new alive counters, so a new expected
   ``fb_counter``), always with its ``SIM_STATUS`` first, every ``resend_s`` without an answer;
-  then apply, step, k += 1. A feedback pair without a ``SIM_STATUS`` before it is the tick
-  after the last one; with one it is the tick of its ``sim_time``, so the controller answers a
-  re-send of a tick it has already stepped without stepping again. (``SIM_STATUS`` went from
-  every tick to its cycle plus re-sends: over udp_multicast each frame is a datagram that
-  every node receives, and one fewer per tick was a fifth of the receive work.)
+  then apply, step, k += 1; the command acts ``latency_s`` after the sample, inside the tick
+  (``sim_bus.latency.DelayedCommand``, as offline). A feedback pair without a ``SIM_STATUS``
+  before it is the tick after the last one; with one it is the tick of its ``sim_time``, so
+  the controller answers a re-send of a tick it has already stepped without stepping again.
 
 Per tick the feedback is ``measure()`` of the sample k, taken before the step (as the offline
 loop does), delayed by ``round(sensor_delay_s/dt)`` ticks through a ring buffer (the first
@@ -79,7 +83,8 @@ class SimNode:
     ``lockstep_spin_s`` while that pays, and only in a process pinned to a CPU
     (``bench.bus.lockstep_spin``; 0, the default, never: a controller thread in the same
     process needs the GIL to answer), then blocks in ``bus.recv``, at most ``POLL_S`` at a
-    time.
+    time. ``latency_s`` (lockstep): each command acts that long after its sample;
+    ``valve_policy`` (realtime): ``next-cycle`` or ``on-arrival`` (module docstring).
     Counters are plain attributes; ``stats()`` returns them all.
     """
 
