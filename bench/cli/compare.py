@@ -41,7 +41,9 @@ def run(args: argparse.Namespace) -> int:
     from bench.plots import compare_plot  # matplotlib loads only when a plot is drawn
 
     compare_plot(logs, out / "compare.png")
-    print(f"{args.plant} model, {args.state} state, {args.duration:g} s\n")
+    timing = spec_from_args(args, cfg, controller=CONTROLLERS[0])  # the same for every one
+    print(f"{args.plant} model, {args.state} state, {args.duration:g} s, latency "
+          f"{timing.latency * 1e6:.0f} us {timing.valve_policy}\n")
     print(table)
     print(f"\n-> {out}/compare.md, {out}/compare.png")
     return 0
