@@ -51,7 +51,9 @@ def run(args: argparse.Namespace) -> int:
         compare_plot(logs, out / "compare.png")
         finish_record(out, rec, exit_code=0)
     retain(target, args)
-    print(f"{args.plant} model, {args.state} state, {args.duration:g} s\n")
+    timing = specs[names[0]]  # the same for every one
+    print(f"{args.plant} model, {args.state} state, {args.duration:g} s, latency "
+          f"{timing.latency * 1e6:.0f} us {timing.valve_policy}\n")
     print(table)
     print(f"\n-> {final}/compare.md, {final}/compare.png")
     return 0
