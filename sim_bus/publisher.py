@@ -12,7 +12,8 @@ from collections.abc import Callable
 
 import can
 
-from dbc.codec import Codec, SensorStatus
+from dbc.codec import Codec
+from dbc.enums import SensorStatus
 
 
 class FeedbackPublisher:
