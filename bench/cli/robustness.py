@@ -14,6 +14,7 @@ from bench.errors import ConfigError
 from bench.robustness import (
     CASES,
     CONTROLLERS,
+    Case,
     Job,
     case_by_name,
     figure,
@@ -46,30 +47,40 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    if args.list:
-        for c in CASES:
-            print(f"{c.name:20s} {c.what}")
-        return 0
+def prepare(args: argparse.Namespace) -> tuple[list[str], list[Case], list[float]]:
+    """Controllers, cases and latencies [s] from the arguments; a ConfigError before anything
+    runs if one is not known."""
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    for c in controllers:
-        if c not in CONTROLLERS:
-            raise ConfigError(f"--controllers: {c!r} is not one of {', '.join(CONTROLLERS)}")
+    if not controllers or any(c not in CONTROLLERS for c in controllers):
+        raise ConfigError(f"--controllers: expected a comma-separated subset of "
+                          f"{','.join(CONTROLLERS)}, not {args.controllers!r}")
     try:
         cases = (list(CASES) if args.cases == "all"
                  else [case_by_name(n.strip()) for n in args.cases.split(",") if n.strip()])
     except KeyError as exc:
         raise ConfigError(f"--cases: {exc.args[0]}") from None
+    if not cases:
+        raise ConfigError("--cases: no case named")
     cfg = load_config()
     lats = []
     for v in args.latencies.split(","):
         v = v.strip()
         try:
-            lats.append(run_latency(cfg, float(v)))
+            value: float | str = float(v)
         except ValueError:
-            lats.append(run_latency(cfg, v))
+            value = v
+        lats.append(run_latency(cfg, value))
     if args.jobs < 1:
         raise ConfigError("--jobs must be >= 1")
+    return controllers, cases, lats
+
+
+def run(args: argparse.Namespace) -> int:
+    if args.list:
+        for c in CASES:
+            print(f"{c.name:20s} {c.what}")
+        return 0
+    controllers, cases, lats = prepare(args)
     total = len(cases) * len(controllers) * len(lats)
     count = [0]
 

@@ -14,7 +14,7 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.cli import compare, demo, run, simulate
+from bench.cli import compare, demo, robustness, run, simulate
 from bench.cli.common import bus_settings
 from bench.cli.main import build_parser
 from bench.config import load_config
@@ -24,9 +24,15 @@ from bench.offline import RunSpec
 PARSER = build_parser()
 SUBPARSERS: dict[str, argparse.ArgumentParser] = next(
     a for a in PARSER._actions if isinstance(a, argparse._SubParsersAction)).choices
+
+def _simulate(a: argparse.Namespace) -> RunSpec:
+    cfg, _ = simulate.prepare(a)
+    return simulate.spec_from_args(a, cfg)
+
+
 #: What each subcommand checks before it opens a bus or runs a step.
 PREPARE = {
-    "simulate": lambda a: (simulate.prepare(a), simulate.spec_from_args(a)),
+    "simulate": _simulate,
     "compare": lambda a: (compare.prepare(a, 1), RunSpec(duration=a.duration,
                                                          changes=tuple(a.change))),
     "run": lambda a: run.prepare(a),
@@ -36,6 +42,7 @@ PREPARE = {
     "check": lambda a: bus_settings(load_config(a.config), a),
     "report": lambda a: None,
     "runs": lambda a: None,
+    "robustness": lambda a: robustness.prepare(a),
 }
 
 numbers = st.one_of(
