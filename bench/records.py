@@ -324,12 +324,21 @@ def config_table(cfg: Any) -> dict[str, Any]:
         if f.name == "source":
             continue
         if dataclasses.is_dataclass(value):
-            out[f.name] = dataclasses.asdict(value)
+            out[f.name] = _lists(dataclasses.asdict(value))
         elif isinstance(value, dict):
-            out[f.name] = {k: dataclasses.asdict(v) for k, v in value.items()}
+            out[f.name] = {k: _lists(dataclasses.asdict(v)) for k, v in value.items()}
         else:  # [[faults]]
             out[f.name] = [_fault_table(v) for v in value]
     return out
+
+
+def _lists(value: Any) -> Any:
+    """Tuples as lists, as TOML (and JSON) have them (e.g. ``[arc_bounds] eta``)."""
+    if isinstance(value, dict):
+        return {k: _lists(v) for k, v in value.items()}
+    if isinstance(value, (tuple, list)):
+        return [_lists(v) for v in value]
+    return value
 
 
 def _fault_table(spec: Any) -> dict[str, Any]:

@@ -217,7 +217,7 @@ def test_rac_runs_lists_every_run_and_a_killed_one_is_recovered(tmp_path, capsys
     assert read_record(killed)["recovered_rows"] == len(read_bin(killed))
     summary = json.loads((killed / "summary.json").read_text())
     assert summary["reason"] == "killed: recovered from log.bin"
-    assert summary["controller"] == "rac" and summary["beta_true"] == 1.7e9  # the demo's plant
+    assert summary["controller"] == "arc" and summary["beta_true"] == 1.7e9  # the demo's default
     assert main(["runs", str(parent), "--kind", "demo"]) == 0
     assert "recovered" in capsys.readouterr().out
 
