@@ -5,6 +5,8 @@ every controller keeps the data sheet as its prior. Each (case, controller, late
 offline run (``bench.offline.run_offline``, 10 s, seed 0, estimated state); the figure of merit
 is the second-half RMS of y_true - y_d. ``pid-tuned`` is the shipped PID re-tuned on that very
 plant and latency by a coordinate search (``tune_pid``): the best PID a user could tune there.
+A latency is when each command acts after its sample (``valve_policy="on-arrival"``): 0, the
+timing model's 0.475 ms and one tick by default.
 The ARC runs with its gains' ``latency_s`` set to the run's latency (gains say what they were
 tuned for); the others with their shipped gains. `rac robustness` is the command.
 """
@@ -129,7 +131,8 @@ def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
         over = merge_tables(over, {"arc": {gains: {"latency_s": latency}}})
     cfg = config_for(over)
     spec = RunSpec(plant=case.plant, controller=controller, trajectory=case.trajectory,
-                   duration=duration, changes=case.changes, latency=latency, gains=gains)
+                   duration=duration, changes=case.changes, latency=latency, gains=gains,
+                   valve_policy="on-arrival")  # each command acts `latency` after its sample
     try:
         res = run_offline(cfg, spec)
     except (ArithmeticError, ValueError) as exc:  # a diverged plant: the case is lost
