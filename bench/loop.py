@@ -1,23 +1,22 @@
 """The controller node: a fixed-step 1 kHz loop over CAN (or lockstep with the simulator).
 
-Each tick: drain the newest valid feedback frames without blocking, let the supervisor
-(:class:`bench.supervisor.Supervisor`) check them, run the estimator and the control law
-(:class:`ControlStep`) while it says RUNNING, send VALVE_CMD (the safe command, enable off, in
-every other state); CTRL_STATUS goes out at its DBC cycle time and on every state change, the
-telemetry frames at theirs. Valid OPERATOR_CMD frames go to the supervisor (arm, stop, reset);
+Each tick (``ControllerNode._tick``): the newest valid feedback (``bench.intake``) goes to the
+supervisor (:class:`bench.supervisor.Supervisor`), the estimator and the control law
+(:class:`ControlStep`) run while it says RUNNING, VALVE_CMD goes out (the safe command, enable
+off, in every other state), then the slower frames due (``bench.slow_frames``), and the
+tick's record to the log. Valid OPERATOR_CMD frames go to the supervisor (arm, stop, reset);
 each entry into RUNNING starts a new control step, its reference from the measured position.
 With SecOC on (``[secoc]``), every VALVE_CMD carries a MAC, and a SECOC_SYNC goes out before
 the first command and then before every ``SECOC_SYNC`` cycle's worth of commands.
-The per-tick log is appended to a preallocated buffer and written by a background thread
-(:class:`LogWriter`). python-can errors on send or receive are faults, never crashes; whatever
-ends the run, the safe command and a final CTRL_STATUS go out and the log is closed complete
-(docs/safety.md).
+The drivers are ``bench.realtime`` and ``bench.lockstep``. The per-tick log is appended to a
+preallocated buffer and written by a background thread (:class:`LogWriter`). python-can
+errors on send or receive are faults, never crashes; whatever ends the run, the safe command
+and a final CTRL_STATUS go out and the log is closed complete (docs/safety.md).
 """
 
 from __future__ import annotations
 
 import math
-import sys
 import time
 import traceback
 from collections.abc import Callable
@@ -27,29 +26,29 @@ from pathlib import Path
 import can
 
 from bench.config import BenchConfig
+from bench.console import status_line
 from bench.control_step import ControlStep
 from bench.errors import BenchError, BusError
 from bench.feedback import Feedback
+from bench.intake import Intake
+from bench.lockstep import run_lockstep
 from bench.logfile import CONTROLLER_COLUMNS, TICK_COLUMNS
 from bench.logwriter import LogWriter
+from bench.realtime import run_realtime
+from bench.slow_frames import SlowFrames
 from bench.supervisor import Supervisor
 from bench.tick_record import TickRecord
-from canbus.rate import FixedRate
-from canbus.receive import BUS_ERRORS, drain, recv_foreign
-from canbus.spin import AdaptiveSpin, lockstep_spin
-from dbc.codec import Codec, Decoded
-from dbc.enums import ControllerState, FaultCode, Status
+from canbus.receive import BUS_ERRORS, recv_foreign
+from canbus.spin import lockstep_spin
+from dbc.codec import Codec
+from dbc.enums import ControllerState, FaultCode
 from rac_core.controller import TELEMETRY
 
 TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state", "fault")
-#: An operator tool starts a new alive-counter stream per session (rac ctl): its first frame
-#: may repeat or jump the counter. Such a frame is not used, and not an E2E error.
-OPERATOR_RESYNC = frozenset({Status.COUNTER_REPEAT, Status.COUNTER_JUMP})
 BUS_LOG_COLUMNS = (*TICK_COLUMNS, *CONTROLLER_COLUMNS, *TIMING_COLUMNS)
 MODES = ("realtime", "lockstep")
 _THETAS = ("th1", "th2", "th3")
-_SIGMA, _TH1, _ETA_H, _BETA_H, _B_H = (TELEMETRY.index(n) for n in
-                                       ("sigma", "th1", "eta_h", "beta_h", "b_h"))
+_TH1 = TELEMETRY.index("th1")
 _NAN_TELEMETRY = (math.nan,) * len(TELEMETRY)
 
 
@@ -99,7 +98,11 @@ class LoopResult:
 
 
 class ControllerNode:
-    """The bench-side loop; talks only to ``can.BusABC`` and the codec."""
+    """The bench-side loop; talks only to ``can.BusABC`` and the codec.
+
+    ``clock`` (monotonic), ``sleep`` and ``wall`` (the base of frames' receive timestamps)
+    are injectable: a test passes one ``canbus.clock.VirtualClock`` for all three.
+    """
 
     def __init__(
         self,
@@ -121,11 +124,10 @@ class ControllerNode:
         self.cfg = cfg
         self.opts = opts
         self.codec = codec or Codec.load(secoc_key=cfg.secoc.key_bytes)
-        self.rx = self.codec.receiver()
         self.own_ids = self.codec.ids_sent_by("CONTROLLER")
         self.clock = clock
         self.sleep = sleep
-        self.wall = wall  # the base of frames' receive timestamps (canbus.clock)
+        self.wall = wall
         self.status = status
         self.trace = trace
         self.peer = peer  # rac demo: the simulator node's tick, run on this loop's clock
@@ -137,27 +139,24 @@ class ControllerNode:
         # pays, when pinned to a CPU
         self.lockstep_spin = lockstep_spin(cfg.loop.lockstep_spin_s)
         self.sup = Supervisor(cfg.supervisor, cfg.loop.safe_command)
+        # newest valid feedback; PRES_TANK_FB is slow: until it comes, the nominal tank pressure
+        self.fb = Feedback(pt=cfg.plant.tank_pressure)
+        self.intake = Intake(bus, self.own_ids, self.codec.receiver(), self.sup, self.fb, trace)
+        self.result.rx_bad = self.intake.rx_bad  # one dict: counted as frames come in
+        self.slow = SlowFrames(self.codec, self.dt)
         self.event = event  # one line per supervisor transition or warning
         self._n_trans = self._n_warn = 0  # transitions and warnings handed to event
         self.closing = False  # set once the run's final sequence has started
-        self._k = 0  # index of the current (last) tick
-        # newest valid feedback; PRES_TANK_FB is slow: until it comes, the nominal tank pressure
-        self.fb = Feedback(pt=cfg.plant.tank_pressure)
+        self.k = 0  # index of the current (last) tick
         self.fb_age = math.nan  # age of the newest POS_FB at the tick [s] (logged)
-        self.sim_time: float | None = None
-        self._pos_fresh = False
-        self._used_counter = -1  # POS_FB counter of the sample the last control step used
-        self._next_status = 0.0  # when the console status line is due next (our clock)
+        self.used_counter = -1  # POS_FB counter of the sample the last control step used
+        self.next_status = 0.0  # when the console status line is due next (our clock)
         self._t_pres_used = -math.inf  # arrival of the PRES_FB the last control step used
         self.u = cfg.loop.safe_command
         self.step: ControlStep | None = None
         self._run_no = 0  # the supervisor's run count the current control step belongs to
         self._sync_every = max(1, round(self.codec.frame("SECOC_SYNC").cycle_time / self.dt))
         self._sync_left = 0  # commands until the next SECOC_SYNC (0: before the next one)
-        self._periods = {
-            name: max(1, round(self.codec.frame(name).cycle_time / self.dt))
-            for name in ("CTRL_STATUS", "CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS")
-        }
 
     @property
     def state(self) -> ControllerState:
@@ -169,72 +168,9 @@ class ControllerNode:
 
     # -- frames ------------------------------------------------------------------------------
 
-    def _take(self, r: Decoded, now: float) -> None:
-        """Keep a decoded frame's values if valid; count it either way; tell the supervisor
-        of bad frames (and of feedback whose sensor status is not OK: not used)."""
-        if not r.ok:
-            key = r.status.name
-            self.result.rx_bad[key] = self.result.rx_bad.get(key, 0) + 1
-            if not (r.name == "OPERATOR_CMD" and r.status in OPERATOR_RESYNC):
-                self.sup.frame_error(r.status, r.name, self._k)
-            return
-        self.result.rx_ok += 1
-        s = r.signals
-        name = r.name
-        if name == "POS_FB":
-            if s["status"]:
-                self.sup.sensor_status(name, s["status"])
-                return
-            fb = self.fb
-            fb.y = s["position"]
-            fb.pos_counter = r.counter
-            fb.t_pos = now
-            fb.new_pos = self._pos_fresh = True
-        elif name == "PRES_FB":
-            if s["status"]:
-                self.sup.sensor_status(name, s["status"])
-                return
-            fb = self.fb
-            fb.p1, fb.p2, fb.ps = s["p1"], s["p2"], s["ps"]
-            fb.t_pres = now
-            fb.new_pres = True
-        elif name == "PRES_TANK_FB":
-            self.fb.pt = s["pt"]
-        elif name == "OPERATOR_CMD":
-            self.sup.operator(s["request"])
-        elif name == "SIM_STATUS":
-            self.sim_time = s["sim_time"]
-
-    def _recv(self, timeout: float, spin: AdaptiveSpin | None = None) -> can.Message | None:
-        """recv_foreign (busy-polling first with ``spin``: lockstep only; a real-time wait is
-        timed by the fixed-rate clock); a python-can error is the supervisor's (FAULT), never
-        a crash."""
-        try:
-            return recv_foreign(self.bus, self.own_ids, timeout, spin)
-        except BUS_ERRORS as exc:
-            self.sup.bus_error("receive", exc)
-            return None
-
-    def _on_frame(self, msg: can.Message, now: float) -> Decoded:
-        """Every received frame goes through here: trace, decode, keep, stamp."""
-        if self.trace is not None:
-            self.trace(msg)
-        self._pos_fresh = False
-        r = self.rx.decode(msg)
-        self._take(r, now)
-        if self._pos_fresh:
-            self.fb.pos_stamp = msg.timestamp
-        return r
-
     def _drain(self) -> None:
-        now = self.clock()
-        try:
-            frames = drain(self.bus, self.own_ids)
-        except BUS_ERRORS as exc:
-            self.sup.bus_error("receive", exc)
-            return
-        for msg in frames:
-            self._on_frame(msg, now)
+        """Every queued frame into the feedback, without blocking."""
+        self.intake.drain(self.clock())
 
     def _send(self, msg: can.Message) -> None:
         try:
@@ -247,10 +183,11 @@ class ControllerNode:
             msg.timestamp = self.wall()
             self.trace(msg)
 
-    def _send_command(self, u: float) -> None:
-        self._send_valve(u, self.state == ControllerState.RUNNING)
+    def send_command(self, u: float) -> None:
+        """VALVE_CMD with ``u``, enabled only in RUNNING."""
+        self.send_valve(u, self.state == ControllerState.RUNNING)
 
-    def _send_valve(self, u: float, enable: bool) -> None:
+    def send_valve(self, u: float, enable: bool) -> None:
         """VALVE_CMD, preceded by SECOC_SYNC when one is due (SecOC on)."""
         codec = self.codec
         if codec.secured:
@@ -261,13 +198,10 @@ class ControllerNode:
         self._send(codec.encode_valve_command(u, enable=enable, fb_counter=self.fb.pos_counter))
 
     def _send_status(self) -> None:
-        self._send(self.codec.encode("CTRL_STATUS", {
-            "state": int(self.sup.state), "fault_code": int(self.sup.fault),
-            "overrun_count": self.result.overruns,
-            "rx_error_count": sum(self.result.rx_bad.values()),
-        }, saturate=True))
+        self._send(self.slow.status(self.sup, self.result.overruns,
+                                    sum(self.result.rx_bad.values())))
 
-    def _events(self) -> bool:
+    def events(self) -> bool:
         """Hand new transitions and warnings to ``event``; True if the state changed."""
         sup = self.sup
         nt, nw = len(sup.transitions), len(sup.warnings)
@@ -282,30 +216,21 @@ class ControllerNode:
 
     def _send_slow(self, k: int, rec: TickRecord) -> None:
         """CTRL_STATUS and telemetry on their decimations (CTRL_STATUS also on a change)."""
-        p = self._periods
-        enc = self.codec.encode
-        if self._events() or k % p["CTRL_STATUS"] == 0:
+        if self.events() or self.slow.status_due(k):
             self._send_status()
         if self.step is None:
             return
-        tel = rec.telemetry
-        sigma, th1, th2, th3 = tel[_SIGMA], tel[_TH1], tel[_TH1 + 1], tel[_TH1 + 2]
-        if k % p["CTRL_TELEM_TRACK"] == 1 % p["CTRL_TELEM_TRACK"]:
-            self._send(enc("CTRL_TELEM_TRACK", {"tracking_error": _finite(rec.y - rec.y_d),
-                                                "sigma": _finite(sigma)}, saturate=True))
-        if th2 > 0.0 and k % p["CTRL_TELEM_THETA"] == 2 % p["CTRL_TELEM_THETA"]:
-            self._send(enc("CTRL_TELEM_THETA", {"theta1_hat": th1, "theta2_hat": th2,
-                                                "theta3_hat": th3}, saturate=True))
-        if th2 > 0.0 and k % p["CTRL_TELEM_PHYS"] == 3 % p["CTRL_TELEM_PHYS"]:
-            self._send(enc("CTRL_TELEM_PHYS", {"eta_hat": tel[_ETA_H], "beta_hat": tel[_BETA_H],
-                                               "b_hat": tel[_B_H]}, saturate=True))
+        # the controller's latest telemetry (its last step's, outside RUNNING too)
+        for msg in self.slow.telemetry(k, rec.y - rec.y_d, self.step.record.telemetry):
+            self._send(msg)
 
     # -- one tick ----------------------------------------------------------------------------
 
     def _tick(self, k: int, late: float) -> None:
         t0 = self.clock()
         t = k * self.dt
-        self._k = k
+        self.k = k
+        self.intake.tick = k
         sup = self.sup
         fb = self.fb
         if not (fb.new_pos and fb.new_pres):
@@ -324,8 +249,8 @@ class ControllerNode:
                                     tuple(bounds[n][1] for n in _THETAS))
         if control and self.step is not None:
             # an old sample (position or pressures) is not measured again, nor adapted on
-            repeat = fb.pos_counter == self._used_counter or fb.t_pres < self._t_pres_used
-            self._used_counter = fb.pos_counter
+            repeat = fb.pos_counter == self.used_counter or fb.t_pres < self._t_pres_used
+            self.used_counter = fb.pos_counter
             self._t_pres_used = fb.t_pres
             p = fb.pressures
             if self.opts.mode == "realtime":  # which commands are in flight: timestamps
@@ -347,7 +272,7 @@ class ControllerNode:
             rec = TickRecord(t, yd, fb.y, vd, nan, ad, nan, u, fb.p1, fb.p2, fb.ps, fb.pt,
                              _NAN_TELEMETRY)
         self.u = u
-        self._send_command(u)
+        self.send_command(u)
         if sup.state is ControllerState.STOPPING and not self.closing:  # an operator STOP
             sup.stopped(k, t)
         self._send_slow(k, rec)
@@ -356,10 +281,12 @@ class ControllerNode:
                             float(sup.fault)))
         self.result.ticks += 1
 
-    # -- the two ways to run -----------------------------------------------------------------
+    # -- start and end -----------------------------------------------------------------------
 
-    def _wait_first_feedback(self) -> None:
+    def wait_first_feedback(self) -> None:
+        """Until a valid POS_FB and PRES_FB are in, at most start_timeout_s (BenchError)."""
         deadline = self.clock() + self.opts.start_timeout_s
+        intake = self.intake
         while self.clock() < deadline:
             if self.peer is not None:
                 self.peer(self.clock())
@@ -368,8 +295,8 @@ class ControllerNode:
             except BUS_ERRORS as exc:  # nothing has moved yet: a clear error
                 raise BusError(f"CAN receive failed before the start: {exc}") from exc
             if msg is not None:
-                self._on_frame(msg, self.clock())
-            if self.fb.t_pos > -math.inf and self.fb.t_pres > -math.inf:
+                intake.frame(msg, self.clock())
+            if intake.has_both():
                 return
         raise BenchError(
             f"no valid POS_FB and PRES_FB within {self.opts.start_timeout_s:g} s: "
@@ -387,15 +314,15 @@ class ControllerNode:
         sup = self.sup
         try:
             if self.opts.mode == "lockstep":
-                self._run_lockstep()
+                run_lockstep(self)
             else:
-                self._run_realtime()
+                run_realtime(self)
             if self.result.reason == "completed":
-                sup.stop(self._k, self._k * self.dt, FaultCode.NONE, "run completed")
+                sup.stop(self.k, self.k * self.dt, FaultCode.NONE, "run completed")
         except KeyboardInterrupt:
             self.closing = True
             self.result.reason = "interrupted"
-            sup.stop(self._k, self._k * self.dt, FaultCode.OPERATOR_STOP, self.stop_message)
+            sup.stop(self.k, self.k * self.dt, FaultCode.OPERATOR_STOP, self.stop_message)
             raise
         except BenchError:
             self.closing = True
@@ -404,12 +331,13 @@ class ControllerNode:
         except Exception as exc:  # a bug must not leave the valve driven
             self.closing = True
             self.result.reason = "internal error: " + traceback.format_exc()
-            sup.trip(self._k, self._k * self.dt, FaultCode.INTERNAL,
+            sup.trip(self.k, self.k * self.dt, FaultCode.INTERNAL,
                      f"internal error: {type(exc).__name__}: {exc}")
         finally:
             self.closing = True
             self._send_final()
             self.result.ticks = len(self.writer.log)  # rows == ticks, whatever interrupted
+            self.result.rx_ok = self.intake.rx_ok
             self.result.wall_s = self.clock() - start
             self.result.log_path = self.writer.close()
         return self.result
@@ -420,16 +348,16 @@ class ControllerNode:
     def _send_final(self) -> None:
         """The safe command (enable off) and a last CTRL_STATUS, whatever ended the run."""
         sup = self.sup
-        t = self._k * self.dt
+        t = self.k * self.dt
         if sup.state not in (ControllerState.FAULT, ControllerState.SAFE,
                              ControllerState.STOPPING):
-            sup.stop(self._k, t, FaultCode.NONE, "run ended")
+            sup.stop(self.k, t, FaultCode.NONE, "run ended")
         self.u = sup.safe_command
         sent = False
         for _ in range(self.final_send_tries):  # a full TX queue may drain: try a few times
             errors = self.result.tx_errors
             try:
-                self._send_valve(sup.safe_command, False)
+                self.send_valve(sup.safe_command, False)
             except Exception as exc:
                 self.result.tx_errors += 1
                 self.sup.bus_error("send", exc)
@@ -438,170 +366,27 @@ class ControllerNode:
                 break
             self.sleep(self.dt)
         if not sent:  # the valve did not get the safe command: that is a FAULT, and loud
-            sup.trip(self._k, t, FaultCode.INTERNAL, "final safe command not sent")
+            sup.trip(self.k, t, FaultCode.INTERNAL, "final safe command not sent")
         else:
-            sup.stopped(self._k, t)
-        self._events()
+            sup.stopped(self.k, t)
+        self.events()
         try:
             self._send_status()
         except Exception as exc:
             if self.event is not None:
                 self.event(f"final status not sent: {exc!r}")
 
-    def _run_realtime(self) -> None:
-        self._wait_first_feedback()
-        rate = FixedRate(self.dt, clock=self.clock, sleep=self.sleep, spin_s=self.opts.spin_s)
-        if self.opts.sync_to_feedback:
-            self._lock_in(rate)
-        self._next_status = self.clock()
-        while True:
-            k = rate.wait()
-            if k >= self.n_ticks:  # ticks skipped past the end are not the run's overruns
-                self.result.overruns = rate.overruns - (k - self.n_ticks)
-                break
-            self.result.overruns = rate.overruns
-            if self.peer is not None:
-                self.peer(self.clock())
-            self._drain()
-            if self.opts.sync_to_feedback and not self._new_sample():
-                self._await_sample(rate.deadline() - self.opts.sync_wait_margin_s)
-            self.fb_age = self.wall() - self.fb.pos_stamp  # by the frame's receive timestamp
-            if self.opts.sync_to_feedback:
-                self._phase_lock(rate)
-            self._tick(k, rate.lateness)
-            self._maybe_status()
-
-    def _lock_in(self, rate: FixedRate) -> None:
-        """READY: phase-lock to the sensor frames for lock_in_s, valve disabled, before the
-        first control tick; then restart the tick count at 0."""
-        for _ in range(round(self.opts.lock_in_s / self.dt)):
-            rate.wait()
-            if self.peer is not None:
-                self.peer(self.clock())
-            self._drain()
-            self.fb_age = self.wall() - self.fb.pos_stamp
-            self._phase_lock(rate)
-            self._send_valve(self.cfg.loop.safe_command, False)
-        rate.restart()  # the next deadline is control tick 0
-
-    def _new_sample(self) -> bool:
-        """POS_FB and PRES_FB of a sample not used yet are in."""
-        fb = self.fb
-        return fb.pos_counter != self._used_counter and fb.t_pres >= fb.t_pos - 5e-4
-
-    def _await_sample(self, until: float) -> None:
-        """A late sample: wait for it (until the next deadline's margin) rather than control
-        on the old one; the command would otherwise act a tick later than predicted."""
-        while (left := until - self.clock()) > 0.0:
-            msg = self._recv(left)
-            if msg is None:
-                return
-            self._on_frame(msg, self.clock())
-            if self._new_sample():
-                return
-
-    def _phase_lock(self, rate: FixedRate) -> None:
-        """Shift the tick grid toward sync_offset_s after the newest POS_FB's arrival."""
-        age = self.fb_age
-        o = self.opts
-        if not 0.0 <= age < 2.0 * self.dt:  # no recent frame: nothing to lock to
-            return
-        dt = self.dt
-        # > 0: we tick too long after the sample; wrapped, since just before a sample is
-        # also just after the previous one
-        err = (age - o.sync_offset_s + 0.5 * dt) % dt - 0.5 * dt
-        step = -o.sync_gain * err
-        rate.shift(max(-o.sync_max_step_s, min(o.sync_max_step_s, step)))
-
-    def _run_lockstep(self) -> None:
-        """One step per simulator tick, once its POS_FB and PRES_FB are in.
-
-        The tick is the one after the last, unless a SIM_STATUS came before the pair: then it
-        is its sim_time (on the status cycle, and on every re-send). A re-send of the tick
-        already stepped is answered with the same command, without stepping.
-        """
-        self._wait_first_feedback()
-        t_first: float | None = None
-        last_time: float | None = None
-        pending = self.sim_time  # the time a SIM_STATUS gave the pair that follows it
-        got_pos = got_pres = pending is not None
-        k = 0
-        self._next_status = self.clock()
-        timeout = self.opts.lockstep_timeout_s
-        spin = self.lockstep_spin
-        dt = self.dt
-        while k < self.n_ticks:
-            if got_pos and got_pres:
-                got_pos = got_pres = False
-                if pending is None and last_time is not None:
-                    pending = last_time + dt
-                if pending is None:  # the first pair without its SIM_STATUS: wait for a re-send
-                    continue
-                if last_time is not None and abs(pending - last_time) < 0.5 * dt:
-                    # the simulator re-sent a tick: answer, don't step
-                    self.sup.apply_pending(self._k, self._k * dt)  # faults in the burst
-                    if self.sup.state is not ControllerState.RUNNING:
-                        self.u = self.sup.safe_command
-                    self._send_command(self.u)
-                else:
-                    if t_first is None:
-                        t_first = pending
-                    # virtual time: the feedback is as fresh as the simulator's tick
-                    self.fb.t_pos = self.fb.t_pres = self.clock()
-                    self._tick(round((pending - t_first) / dt), 0.0)
-                    last_time = pending
-                    k += 1
-                pending = None
-                self._maybe_status()
-                continue
-            msg = self._recv(timeout, spin)
-            if msg is None:  # a bus error (FAULT), or the simulator is gone (SAFE): no clock
-                t = self._k * dt
-                self.sup.apply_pending(self._k, t)
-                self.sup.trip(self._k, t, FaultCode.RX_TIMEOUT,
-                              f"lockstep: no frame from the simulator for {timeout:g} s",
-                              latch=False)
-                self.result.reason = self.sup.message
-                self._events()
-                return
-            r = self._on_frame(msg, self.clock())
-            if not r.ok:
-                continue
-            if r.name == "SIM_STATUS":
-                pending, got_pos, got_pres = self.sim_time, False, False
-            elif r.name == "POS_FB":
-                got_pos = True
-            elif r.name == "PRES_FB":
-                got_pres = True
-
-    def _maybe_status(self) -> None:
+    def maybe_status(self) -> None:
         """The console status line, every status_period_s."""
-        if self.status is not None and self.clock() >= self._next_status:
-            self._next_status += self.opts.status_period_s
+        if self.status is not None and self.clock() >= self.next_status:
+            self.next_status += self.opts.status_period_s
             self.status(self.status_line())
 
     def status_line(self) -> str:
         r = self.result
-        sup = self.sup
-        fb = self.fb
-        why = f"  [{sup.fault.name}] {sup.message}" if sup.fault else ""
-        return (
-            f"t {self.result.ticks * self.dt:7.2f} s  {sup.state.name:<8} y {1e3 * fb.y:8.3f} mm"
-            f"  p1 {fb.p1 / 1e5:6.1f} p2 {fb.p2 / 1e5:6.1f} bar  u {self.u:+6.2f} V"
-            f"  overruns {r.overruns}  rx bad {sum(r.rx_bad.values())}{why}"
-        )
+        return status_line(r.ticks * self.dt, self.sup, self.fb, self.u, r.overruns,
+                           sum(r.rx_bad.values()))
 
     def transitions(self) -> list[str]:
         """Every supervisor transition and warning of the run, in order, as text."""
         return [str(tr) for tr in sorted((*self.sup.transitions, *self.sup.warnings))]
-
-
-def _finite(x: float) -> float:
-    return x if math.isfinite(x) else 0.0
-
-
-def print_status(line: str) -> None:
-    """Status line on stderr, rewritten in place on a terminal."""
-    end = "\r" if sys.stderr.isatty() else "\n"
-    sys.stderr.write(line + end)
-    sys.stderr.flush()

@@ -64,8 +64,9 @@ import can
 from canbus.rate import FixedRate
 from canbus.receive import drain, recv_foreign
 from canbus.spin import lockstep_spin
-from dbc.codec import Codec, Decoded
+from dbc.codec import Codec
 from dbc.enums import PlantModel, SensorStatus, SimMode, Status, ValveMode
+from dbc.receiver import Decoded
 from sim_bus.faults import FaultInjector
 from sim_bus.plant import Plant
 

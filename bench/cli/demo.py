@@ -20,8 +20,9 @@ from pathlib import Path
 import rac_native
 from bench.cli.common import add_config_arg
 from bench.config import load_config
+from bench.console import print_status
 from bench.control_step import CONTROLLERS
-from bench.loop import ControllerNode, LoopOptions, print_status
+from bench.loop import ControllerNode, LoopOptions
 from bench.report import report
 from bench.rt import NoGc
 from canbus.factory import open_bus

@@ -23,9 +23,10 @@ from pathlib import Path
 import rac_native
 from bench.cli.common import add_bus_args, add_config_arg, add_cpu_arg, bus_settings
 from bench.config import GAIN_SETS, BenchConfig, load_config
+from bench.console import print_status
 from bench.control_step import CONTROLLERS
 from bench.errors import BenchError
-from bench.loop import MODES, ControllerNode, LoopOptions, print_status
+from bench.loop import MODES, ControllerNode, LoopOptions
 from bench.report import report
 from bench.rt import NoGc, describe, set_affinity, setup_realtime
 from bench.trace import CanTrace

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from dbc.codec import Codec, bus_load, frame_bits, markdown_tables
+from dbc.busload import bus_load, frame_bits, markdown_tables
+from dbc.codec import Codec
 
 DOC = Path(__file__).resolve().parents[2] / "docs" / "can.md"
 
@@ -34,5 +35,5 @@ def test_bus_load_scales_with_bitrate() -> None:
 
 def test_docs_embed_the_generated_tables() -> None:
     assert markdown_tables(Codec.load()) in DOC.read_text(), (
-        "docs/can.md is out of date: paste the output of `python -m dbc.codec`"
+        "docs/can.md is out of date: paste the output of `python -m dbc.busload`"
     )

@@ -10,8 +10,9 @@ import can
 import cantools
 import pytest
 
-from dbc.codec import DEFAULT_DBC, Codec, DatabaseError, EncodeError, FrameSpec
+from dbc.codec import DEFAULT_DBC, Codec
 from dbc.enums import ControllerState, Status, ValveMode
+from dbc.frames import DatabaseError, EncodeError, FrameSpec
 from tests.support.e2e import reference_frame_crc
 
 DBC_TEXT = DEFAULT_DBC.read_text()

@@ -6,8 +6,9 @@ import can
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc.codec import Codec, Decoded
+from dbc.codec import Codec
 from dbc.enums import Status
+from dbc.receiver import Decoded
 from tests.support.e2e import reference_frame_crc
 
 CODEC = Codec.load()

@@ -10,7 +10,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from dbc.codec import DEFAULT_DBC, Codec, EncodeError
+from dbc.codec import DEFAULT_DBC, Codec
+from dbc.frames import EncodeError
 from dbc.layout import Layout, LayoutError
 from tests.support.e2e import reference_frame_crc
 

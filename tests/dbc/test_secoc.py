@@ -8,8 +8,9 @@ import can
 import pytest
 
 from dbc import secoc
-from dbc.codec import Codec, EncodeError
+from dbc.codec import Codec
 from dbc.enums import Status
+from dbc.frames import EncodeError
 
 KEY = bytes(range(16))
 OTHER_KEY = bytes(range(1, 17))

@@ -16,8 +16,9 @@ import pytest
 from bench.cli.main import main
 from canbus.clock import VirtualClock
 from canbus.receive import drain
-from dbc.codec import Codec, Decoded
+from dbc.codec import Codec
 from dbc.enums import Status
+from dbc.receiver import Decoded
 from sim_bus.faults import (
     FLOOD_MAX_PER_TICK,
     FaultInjector,

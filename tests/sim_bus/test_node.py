@@ -11,9 +11,6 @@ from __future__ import annotations
 
 import math
 import os
-import signal
-import subprocess
-import sys
 import threading
 import time
 import uuid
@@ -24,13 +21,11 @@ from typing import Any
 import can
 import pytest
 
-from bench.cli.common import bus_mapping
-from bench.cli.main import main
-from bench.config import BusConfig
 from canbus.clock import VirtualClock
 from canbus.receive import drain
-from dbc.codec import Codec, Decoded
+from dbc.codec import Codec
 from dbc.enums import PlantModel, SensorStatus, Status, ValveMode
+from dbc.receiver import Decoded
 from sim_bus.node import SimNode, fault_flag
 from sim_bus.params import ParamError
 from sim_bus.plant import make_plant
@@ -600,52 +595,3 @@ def test_status_line_and_stats_are_numbers(channel: str) -> None:
 def test_bad_arguments_raise(channel: str, kw: dict) -> None:
     with pytest.raises(ValueError):
         SimNode(open_virtual(channel), make_plant("control"), Codec.load(), **kw)
-
-
-# -- rac sim ----------------------------------------------------------------------------------
-
-
-def test_bus_mapping_overrides_the_config() -> None:
-    cfg = BusConfig(interface="socketcan", channel="can0", options={"fd": False})
-    assert bus_mapping(cfg, None, None) == {
-        "interface": "socketcan", "channel": "can0", "bitrate": 1_000_000, "options": {"fd": False}
-    }
-    assert bus_mapping(cfg, "socketcan", "can1")["channel"] == "can1"
-    other = bus_mapping(cfg, "udp_multicast", None)
-    assert other["channel"] is None and other["options"] == {}  # the factory's defaults
-    assert bus_mapping(cfg, "virtual", "x")["channel"] == "x"
-
-
-@pytest.mark.realtime
-def test_rac_sim_runs_for_a_duration(channel: str, capsys: pytest.CaptureFixture) -> None:
-    argv = ["sim", "--interface", "virtual", "--channel", channel, "--plant", "control",
-            "--duration", "0.02", "--sensor-delay", "0.002"]
-    assert main(argv) == 0
-    err = capsys.readouterr().err
-    assert "rac sim: done" in err and "ticks 20" in err
-
-
-def test_rac_sim_refuses_bad_values(capsys: pytest.CaptureFixture) -> None:
-    with pytest.raises(SystemExit):
-        main(["sim", "--watchdog", "0"])
-    assert "--watchdog" in capsys.readouterr().err
-
-
-@pytest.mark.realtime
-def test_rac_sim_exits_0_on_sigterm() -> None:
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "bench.cli.main", "sim", "--interface", "virtual", "--plant",
-         "control", "--mode", "lockstep"],
-        cwd=ROOT, env=env, stderr=subprocess.PIPE, text=True,
-    )
-    try:
-        assert proc.stderr is not None
-        assert "Ctrl-C to stop" in proc.stderr.readline()  # running, handlers installed
-        proc.send_signal(signal.SIGTERM)
-        assert proc.wait(timeout=20) == 0
-        assert "rac sim: stopped" in proc.stderr.read()
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()

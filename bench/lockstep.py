@@ -1,0 +1,73 @@
+"""The controller node's lockstep driver: one step per simulator tick, in virtual time.
+
+The tick is the one after the last, unless a SIM_STATUS came before the pair: then it is its
+sim_time (on the status cycle, and on every re-send). A re-send of the tick already stepped
+is answered with the same command, without stepping (docs/architecture.md).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING
+
+from dbc.enums import ControllerState, FaultCode
+
+if TYPE_CHECKING:
+    from bench.loop import ControllerNode
+
+
+def run_lockstep(node: ControllerNode) -> None:
+    """Run ``node`` in lockstep with the simulator for its duration (or until it goes)."""
+    node.wait_first_feedback()
+    intake = node.intake
+    sup = node.sup
+    t_first: float | None = None
+    last_time: float | None = None
+    pending = intake.sim_time  # the time a SIM_STATUS gave the pair that follows it
+    got_pos = got_pres = pending is not None
+    k = 0
+    node.next_status = node.clock()
+    timeout = node.opts.lockstep_timeout_s
+    spin = node.lockstep_spin
+    dt = node.dt
+    while k < node.n_ticks:
+        if got_pos and got_pres:
+            got_pos = got_pres = False
+            if pending is None and last_time is not None:
+                pending = last_time + dt
+            if pending is None:  # the first pair without its SIM_STATUS: wait for a re-send
+                continue
+            if last_time is not None and abs(pending - last_time) < 0.5 * dt:
+                # the simulator re-sent a tick: answer, don't step
+                sup.apply_pending(node.k, node.k * dt)  # faults in the burst
+                if sup.state is not ControllerState.RUNNING:
+                    node.u = sup.safe_command
+                node.send_command(node.u)
+            else:
+                if t_first is None:
+                    t_first = pending
+                # virtual time: the feedback is as fresh as the simulator's tick
+                node.fb.t_pos = node.fb.t_pres = node.clock()
+                node._tick(round((pending - t_first) / dt), 0.0)
+                last_time = pending
+                k += 1
+            pending = None
+            node.maybe_status()
+            continue
+        msg = intake.recv(timeout, spin)
+        if msg is None:  # a bus error (FAULT), or the simulator is gone (SAFE): no clock
+            t = node.k * dt
+            sup.apply_pending(node.k, t)
+            sup.trip(node.k, t, FaultCode.RX_TIMEOUT,
+                     f"lockstep: no frame from the simulator for {timeout:g} s", latch=False)
+            node.result.reason = sup.message
+            node.events()
+            return
+        r = intake.frame(msg, node.clock())
+        if not r.ok:
+            continue
+        if r.name == "SIM_STATUS":
+            pending, got_pos, got_pres = intake.sim_time, False, False
+        elif r.name == "POS_FB":
+            got_pos = True
+        elif r.name == "PRES_FB":
+            got_pres = True

@@ -1,0 +1,64 @@
+"""The controller's slower frames: CTRL_STATUS and the telemetry, each on its DBC cycle.
+
+Tick k sends CTRL_STATUS when k is a multiple of its period (and on every state change: the
+loop says so), CTRL_TELEM_TRACK, _THETA and _PHYS one, two and three ticks after theirs, so
+the frames of one cycle do not all go out on the same tick. THETA and PHYS go only while the
+controller has thetas (the RAC's telemetry; nan for the PID).
+"""
+
+from __future__ import annotations
+
+import math
+
+import can
+
+from bench.supervisor import Supervisor
+from dbc.codec import Codec
+from rac_core.controller import TELEMETRY
+
+_SIGMA, _TH1, _TH2, _TH3, _ETA_H, _BETA_H, _B_H = (
+    TELEMETRY.index(n) for n in ("sigma", "th1", "th2", "th3", "eta_h", "beta_h", "b_h"))
+
+
+def _finite(x: float) -> float:
+    return x if math.isfinite(x) else 0.0
+
+
+class SlowFrames:
+    """Which slow frame is due at a tick, and its encoding (``codec.encode``, saturated)."""
+
+    def __init__(self, codec: Codec, dt: float) -> None:
+        self.codec = codec
+        self.periods = {
+            name: max(1, round(codec.frame(name).cycle_time / dt))
+            for name in ("CTRL_STATUS", "CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS")
+        }
+
+    def status_due(self, k: int) -> bool:
+        return k % self.periods["CTRL_STATUS"] == 0
+
+    def status(self, sup: Supervisor, overruns: int, rx_errors: int) -> can.Message:
+        """CTRL_STATUS: state, fault code and the counters."""
+        return self.codec.encode("CTRL_STATUS", {
+            "state": int(sup.state), "fault_code": int(sup.fault),
+            "overrun_count": overruns, "rx_error_count": rx_errors,
+        }, saturate=True)
+
+    def telemetry(self, k: int, e_y: float, tel: tuple[float, ...]) -> list[can.Message]:
+        """The telemetry frames due at tick k: the tick's tracking error e_y = y - y_d [m] and
+        the controller's latest telemetry (``TELEMETRY`` order)."""
+        p = self.periods
+        enc = self.codec.encode
+        out = []
+        if k % p["CTRL_TELEM_TRACK"] == 1 % p["CTRL_TELEM_TRACK"]:
+            out.append(enc("CTRL_TELEM_TRACK", {"tracking_error": _finite(e_y),
+                                                "sigma": _finite(tel[_SIGMA])}, saturate=True))
+        if not tel[_TH2] > 0.0:  # no thetas (nan > 0 is False)
+            return out
+        if k % p["CTRL_TELEM_THETA"] == 2 % p["CTRL_TELEM_THETA"]:
+            out.append(enc("CTRL_TELEM_THETA", {"theta1_hat": tel[_TH1], "theta2_hat": tel[_TH2],
+                                                "theta3_hat": tel[_TH3]}, saturate=True))
+        if k % p["CTRL_TELEM_PHYS"] == 3 % p["CTRL_TELEM_PHYS"]:
+            out.append(enc("CTRL_TELEM_PHYS", {"eta_hat": tel[_ETA_H], "beta_hat": tel[_BETA_H],
+                                               "b_hat": tel[_B_H]}, saturate=True))
+        return out
