@@ -100,8 +100,8 @@ def run_offline(
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close(n)
-    pp = cfg.plant
-    truth = {"eta": pp.eta, "beta": pp.beta, "b": pp.b}
+    plant_params = cfg.plant
+    truth = {"eta": plant_params.eta, "beta": plant_params.beta, "b": plant_params.b}
     extra = {
         "plant": spec.plant,
         "controller": spec.controller,

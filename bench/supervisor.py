@@ -30,10 +30,6 @@ from typing import NamedTuple
 from bench.feedback import Feedback
 from dbc.enums import ControllerState, FaultCode, OperatorRequest, Status
 
-S = ControllerState
-F = FaultCode
-R = OperatorRequest
-
 #: Decoder outcomes counted as E2E errors (a burst of them latches FAULT).
 E2E_STATUSES = frozenset({Status.CRC_ERROR, Status.COUNTER_REPEAT, Status.COUNTER_JUMP,
                           Status.WRONG_LENGTH})
@@ -127,14 +123,15 @@ class Supervisor:
         self.cfg = cfg or SupervisorConfig()
         self.safe_command = safe_command  # [V] outside RUNNING (LoopConfig.safe_command)
         self.theta_bounds = theta_bounds  # (lower, upper) of the estimates, for the warning
-        self.state = S.INIT
-        self.fault = F.NONE
+        self.state = ControllerState.INIT
+        self.fault = FaultCode.NONE
         self.message = ""
         self.transitions: list[Transition] = []
         self.warnings: list[Transition] = []
         self.runs = 0  # times RUNNING was entered (the loop starts a new control step on each)
         self._auto_armed = False  # auto_arm arms once per supervisor, never after a stop
-        self._op_last = R.NONE  # request of the last valid OPERATOR_CMD (requests act on a change)
+        # request of the last valid OPERATOR_CMD (requests act on a change)
+        self._op_last = OperatorRequest.NONE
         self._requests: list[OperatorRequest] = []  # operator requests for the next tick
         n = self.cfg.freeze_ticks + self.cfg.freeze_lag_ticks
         self._u_ring = [0.0] * n  # |u| of the last n commands in RUNNING (freeze check)
@@ -161,62 +158,63 @@ class Supervisor:
 
     @property
     def running(self) -> bool:
-        return self.state is S.RUNNING
+        return self.state is ControllerState.RUNNING
 
     def _go(self, tick: int, t: float, to: ControllerState, fault: FaultCode,
             message: str) -> None:
         self.transitions.append(Transition(tick, t, self.state, to, fault, message))
         self.state, self.fault, self.message = to, fault, message
-        if to is S.RUNNING:
+        if to is ControllerState.RUNNING:
             self.runs += 1
             ring = self._u_ring
             for i in range(len(ring)):  # no command of an earlier run counts
                 ring[i] = 0.0
 
     def _warn(self, tick: int, t: float, message: str) -> None:
-        self.warnings.append(Transition(tick, t, self.state, self.state, F.NONE, message))
+        self.warnings.append(Transition(tick, t, self.state, self.state, FaultCode.NONE, message))
 
     def trip(self, tick: int, t: float, fault: FaultCode, message: str,
              latch: bool = True) -> None:
         """A detection: FAULT (latched) or SAFE; a FAULT is never downgraded or overwritten."""
-        if self.state is S.FAULT:
+        if self.state is ControllerState.FAULT:
             return
         if latch:
-            self._go(tick, t, S.FAULT, fault, message)
-        elif self.state is not S.SAFE:
-            self._go(tick, t, S.SAFE, fault, message)
+            self._go(tick, t, ControllerState.FAULT, fault, message)
+        elif self.state is not ControllerState.SAFE:
+            self._go(tick, t, ControllerState.SAFE, fault, message)
 
     def arm(self, tick: int, t: float, message: str = "armed") -> bool:
         """Operator enable: READY -> ARMED; RUNNING follows on the next tick."""
-        if self.state is not S.READY:
+        if self.state is not ControllerState.READY:
             return False
-        self._go(tick, t, S.ARMED, F.NONE, message)
+        self._go(tick, t, ControllerState.ARMED, FaultCode.NONE, message)
         return True
 
-    def stop(self, tick: int, t: float, fault: FaultCode = F.NONE,
+    def stop(self, tick: int, t: float, fault: FaultCode = FaultCode.NONE,
              message: str = "stop") -> None:
         """End of run or a signal: STOPPING (the loop sends the safe command, then stopped())."""
-        if self.state not in (S.FAULT, S.SAFE, S.STOPPING):
-            self._go(tick, t, S.STOPPING, fault, message)
+        if self.state not in (ControllerState.FAULT, ControllerState.SAFE,
+                              ControllerState.STOPPING):
+            self._go(tick, t, ControllerState.STOPPING, fault, message)
 
     def stopped(self, tick: int, t: float) -> None:
         """The safe command is out: STOPPING -> SAFE."""
-        if self.state is S.STOPPING:
-            self._go(tick, t, S.SAFE, self.fault, self.message)
+        if self.state is ControllerState.STOPPING:
+            self._go(tick, t, ControllerState.SAFE, self.fault, self.message)
 
     def rearm(self, tick: int, t: float) -> bool:
         """SAFE -> READY once feedback is valid again (not from FAULT: that needs reset())."""
-        if self.state is not S.SAFE or not self._feedback_valid():
+        if self.state is not ControllerState.SAFE or not self._feedback_valid():
             return False
-        self._go(tick, t, S.READY, F.NONE, "re-armed after a safe stop")
+        self._go(tick, t, ControllerState.READY, FaultCode.NONE, "re-armed after a safe stop")
         return True
 
     def reset(self, tick: int, t: float, message: str = "reset") -> bool:
         """Leave FAULT (or SAFE): back to INIT with every detection's history cleared."""
-        if self.state not in (S.FAULT, S.SAFE):
+        if self.state not in (ControllerState.FAULT, ControllerState.SAFE):
             return False
         self._reset_counters()
-        self._go(tick, t, S.INIT, F.NONE, message)
+        self._go(tick, t, ControllerState.INIT, FaultCode.NONE, message)
         return True
 
     def operator(self, request: int) -> None:
@@ -224,24 +222,28 @@ class Supervisor:
         (a request held over several frames does not repeat); applied at the next tick."""
         if request == self._op_last:
             return
-        self._op_last = R(request)
-        if request != R.NONE:
-            self._requests.append(R(request))
+        self._op_last = OperatorRequest(request)
+        if request != OperatorRequest.NONE:
+            self._requests.append(OperatorRequest(request))
 
     def _apply_requests(self, tick: int, t: float) -> None:
         """Operator requests in the order they came; one that does not apply is a warning."""
         for req in self._requests:
             state = self.state
-            if req is R.ARM:
+            if req is OperatorRequest.ARM:
                 if not self.arm(tick, t, "armed by the operator"):
-                    why = "RESET first" if state in (S.FAULT, S.SAFE) else (
-                        "feedback or supply not ready" if state is S.INIT else "already armed")
+                    if state in (ControllerState.FAULT, ControllerState.SAFE):
+                        why = "RESET first"
+                    elif state is ControllerState.INIT:
+                        why = "feedback or supply not ready"
+                    else:
+                        why = "already armed"
                     self._warn(tick, t, f"operator ARM ignored in {state.name}: {why}")
-            elif req is R.STOP:
-                if state in (S.FAULT, S.SAFE, S.STOPPING):
+            elif req is OperatorRequest.STOP:
+                if state in (ControllerState.FAULT, ControllerState.SAFE, ControllerState.STOPPING):
                     self._warn(tick, t, f"operator STOP: already {state.name}")
                 else:
-                    self.stop(tick, t, F.OPERATOR_STOP, "stopped by the operator")
+                    self.stop(tick, t, FaultCode.OPERATOR_STOP, "stopped by the operator")
             elif not self.reset(tick, t, "reset by the operator"):
                 self._warn(tick, t, f"operator RESET ignored in {state.name}: nothing to reset")
         self._requests.clear()
@@ -254,21 +256,22 @@ class Supervisor:
             self.e2e_errors += 1
             if self._e2e.add(tick) and self._pending is None:
                 c = self.cfg
-                self._pending = (F.E2E_ERROR, f"{c.e2e_burst} E2E errors within "
+                self._pending = (FaultCode.E2E_ERROR, f"{c.e2e_burst} E2E errors within "
                                  f"{c.e2e_window_ticks} ticks (last: {name} {status.name})")
         elif name in ("POS_FB", "PRES_FB", "PRES_TANK_FB") and self._pending is None:
-            code = F.NOT_FINITE if status is Status.NOT_FINITE else F.SENSOR_FAULT
+            code = FaultCode.NOT_FINITE if status is Status.NOT_FINITE else FaultCode.SENSOR_FAULT
             self._pending = (code, f"{name}: {status.name}")
 
     def sensor_status(self, name: str, status: int) -> None:
         """A valid feedback frame whose own status field is not OK (0)."""
         if self._pending is None:
-            self._pending = (F.SENSOR_FAULT, f"{name} reports sensor status {status}")
+            self._pending = (FaultCode.SENSOR_FAULT, f"{name} reports sensor status {status}")
 
     def bus_error(self, where: str, exc: BaseException) -> None:
         """A python-can exception on send or receive (CanError, OSError): FAULT next tick."""
-        if self._pending is None or self._pending[0] is not F.INTERNAL:
-            self._pending = (F.INTERNAL, f"CAN error on {where}: {type(exc).__name__}: {exc}")
+        if self._pending is None or self._pending[0] is not FaultCode.INTERNAL:
+            self._pending = (FaultCode.INTERNAL,
+                             f"CAN error on {where}: {type(exc).__name__}: {exc}")
 
     def apply_pending(self, tick: int, t: float) -> None:
         """Trip on a detection reported between ticks (tick() does this first thing)."""
@@ -315,10 +318,12 @@ class Supervisor:
             self._apply_requests(tick, t)
         # jitter counts only while the valve is driven: waiting in READY for an operator ARM,
         # a neighbour's load (a `rac ctl` starting on a 2-core PC) must not latch a FAULT
-        if (not (new_pos and new_pres) and self.state in (S.ARMED, S.RUNNING)
+        if (not (new_pos and new_pres)
+                and self.state in (ControllerState.ARMED, ControllerState.RUNNING)
                 and self._since_pos < c.stale_ticks and self._since_pres < c.stale_ticks
                 and self._miss.add(tick)):
-            self.trip(tick, t, F.RX_JITTER, f"{c.rx_miss_burst} ticks without a new POS_FB and "
+            self.trip(tick, t, FaultCode.RX_JITTER,
+                      f"{c.rx_miss_burst} ticks without a new POS_FB and "
                       f"PRES_FB within {c.rx_miss_window_ticks} ticks")
         if overruns > self._overruns_seen:
             burst = self._overrun
@@ -327,54 +332,59 @@ class Supervisor:
                 fired = burst.add(tick) or fired
             self._overruns_seen = overruns
             if fired:
-                self.trip(tick, t, F.OVERRUN, f"{burst.n} overruns within {burst.window} ticks")
+                self.trip(tick, t, FaultCode.OVERRUN,
+                          f"{burst.n} overruns within {burst.window} ticks")
         state = self.state
-        if state is S.FAULT:
+        if state is ControllerState.FAULT:
             return False
         if self._have_pos and self._have_pres:
             if not (-c.position_limit <= y <= c.position_limit):
-                code = F.NOT_FINITE if y != y else F.POSITION_LIMIT
+                code = FaultCode.NOT_FINITE if y != y else FaultCode.POSITION_LIMIT
                 self.trip(tick, t, code, f"position {y * 1e3:.3f} mm beyond the soft limit "
                           f"+-{c.position_limit * 1e3:.1f} mm")
                 return False
             lo, hi = c.pressure_min, c.pressure_max
             if not (lo <= p1 <= hi and lo <= p2 <= hi and lo <= ps <= hi):
                 bad = any(v != v for v in (p1, p2, ps))
-                self.trip(tick, t, F.NOT_FINITE if bad else F.PRESSURE_LIMIT,
+                self.trip(tick, t, FaultCode.NOT_FINITE if bad else FaultCode.PRESSURE_LIMIT,
                           f"pressures p1 {p1 / 1e5:.1f} p2 {p2 / 1e5:.1f} ps {ps / 1e5:.1f} bar "
                           f"outside {lo / 1e5:.1f}..{hi / 1e5:.1f} bar")
                 return False
         supply_low = self._supply_low >= c.supply_ticks
-        if supply_low and state in (S.ARMED, S.RUNNING):
-            self.trip(tick, t, F.SUPPLY_LOW, f"supply pressure {ps / 1e5:.1f} bar below "
+        if supply_low and state in (ControllerState.ARMED, ControllerState.RUNNING):
+            self.trip(tick, t, FaultCode.SUPPLY_LOW, f"supply pressure {ps / 1e5:.1f} bar below "
                       f"{c.supply_min / 1e5:.1f} bar for {c.supply_ticks} samples")
             return False
-        if state is S.RUNNING and self._frozen >= len(self._u_ring) and self._frozen_u():
-            self.trip(tick, t, F.SENSOR_FAULT, f"position unchanged at {y * 1e3:.4f} mm for "
+        if (state is ControllerState.RUNNING and self._frozen >= len(self._u_ring)
+                and self._frozen_u()):
+            self.trip(tick, t, FaultCode.SENSOR_FAULT,
+                      f"position unchanged at {y * 1e3:.4f} mm for "
                       f"{self._frozen + 1} samples under a mean valve command >= "
                       f"{c.freeze_u_min:g} V: position sensor frozen (or valve not moving)")
             return False
         valid = self._since_pos < c.stale_ticks and self._since_pres < c.stale_ticks
-        if state is S.RUNNING:
+        if state is ControllerState.RUNNING:
             if not valid:
                 which = "POS_FB" if self._since_pos >= c.stale_ticks else "PRES_FB"
-                self.trip(tick, t, F.RX_TIMEOUT,
+                self.trip(tick, t, FaultCode.RX_TIMEOUT,
                           f"no valid {which} for {c.stale_ticks} ticks", latch=False)
                 return False
             return True
-        if state is S.INIT and valid and self._supply_low == 0:
-            self._go(tick, t, S.READY, F.NONE, "feedback valid")
-        elif state is S.READY and supply_low:
-            self._go(tick, t, S.INIT, F.NONE, f"supply pressure {ps / 1e5:.1f} bar below "
+        if state is ControllerState.INIT and valid and self._supply_low == 0:
+            self._go(tick, t, ControllerState.READY, FaultCode.NONE, "feedback valid")
+        elif state is ControllerState.READY and supply_low:
+            self._go(tick, t, ControllerState.INIT, FaultCode.NONE,
+                     f"supply pressure {ps / 1e5:.1f} bar below "
                      f"{c.supply_min / 1e5:.1f} bar: not ready")
-        if self.state is S.READY and c.auto_arm and not self._auto_armed and valid:
+        if self.state is ControllerState.READY and c.auto_arm and not self._auto_armed and valid:
             self._auto_armed = True
-            self._go(tick, t, S.ARMED, F.NONE, "armed automatically (rac run --arm auto)")
-        if self.state is S.ARMED:  # armed on an earlier tick, or just now: run at once
+            self._go(tick, t, ControllerState.ARMED, FaultCode.NONE,
+                     "armed automatically (rac run --arm auto)")
+        if self.state is ControllerState.ARMED:  # armed earlier, or just now: run at once
             if valid:
-                self._go(tick, t, S.RUNNING, F.NONE, "running")
+                self._go(tick, t, ControllerState.RUNNING, FaultCode.NONE, "running")
                 return True
-            self._go(tick, t, S.READY, F.NONE, "feedback lost while armed")
+            self._go(tick, t, ControllerState.READY, FaultCode.NONE, "feedback lost while armed")
         return False
 
     def _frozen_u(self) -> bool:
@@ -393,12 +403,12 @@ class Supervisor:
         the estimates (projection-bound warning); return the command to send."""
         c = self.cfg
         if u != u or u in (math.inf, -math.inf):
-            self.trip(tick, t, F.NOT_FINITE, f"controller output {u}")
+            self.trip(tick, t, FaultCode.NOT_FINITE, f"controller output {u}")
             return self.safe_command
         if abs(e_y) > c.tracking_limit:  # nan compares False: a nan reference is not tracked
             self._track_over += 1
             if self._track_over >= c.tracking_ticks:
-                self.trip(tick, t, F.POSITION_LIMIT,
+                self.trip(tick, t, FaultCode.TRACKING_ERROR,
                           f"tracking error {e_y * 1e3:.3f} mm beyond "
                           f"{c.tracking_limit * 1e3:.1f} mm for {c.tracking_ticks} ticks")
                 return self.safe_command
@@ -414,12 +424,12 @@ class Supervisor:
                 self._at_bound += 1
                 if self._at_bound == c.bound_warn_ticks:
                     self.warnings.append(Transition(
-                        tick, t, self.state, self.state, F.NONE,
+                        tick, t, self.state, self.state, FaultCode.NONE,
                         f"an estimate has sat at its projection bound for {c.bound_warn_ticks}"
                         f" ticks: theta_hat ({th1:.4g}, {th2:.4g}, {th3:.4g})"))
             else:
                 self._at_bound = 0
-        if self.state is not S.RUNNING:
+        if self.state is not ControllerState.RUNNING:
             return self.safe_command
         self._u_ring[self._u_i] = abs(u)
         self._u_i = (self._u_i + 1) % len(self._u_ring)

@@ -52,6 +52,7 @@ class FaultCode(enum.IntEnum):
     INTERNAL = 9
     SUPPLY_LOW = 10
     RX_JITTER = 11
+    TRACKING_ERROR = 12
 
 
 class ValveMode(enum.IntEnum):

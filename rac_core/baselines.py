@@ -20,15 +20,15 @@ from .model import BAR, CylinderModel
 
 
 def nominal_velocity_gain(
-    model: CylinderModel, eta: float, pp: float = 70.0 * BAR, pt: float = 1.0 * BAR
+    model: CylinderModel, eta: float, ps: float = 70.0 * BAR, pt: float = 1.0 * BAR
 ) -> float:
     """Velocity feed-forward kff_v [V/(m/s)] of a centred, unloaded symmetric cylinder.
 
-    With p1 = p2 = (pp + pT)/2 each orifice drops (pp - pT)/2, and eqs. (3)-(4) give
-    S*v = eta*alpha*sqrt((pp - pT)/2)*u, so kff_v = S/(eta*alpha*sqrt((pp - pT)/2)).
+    With p1 = p2 = (ps + pt)/2 each orifice drops (ps - pt)/2, and eqs. (3)-(4) give
+    S*v = eta*alpha*sqrt((ps - pt)/2)*u, so kff_v = S/(eta*alpha*sqrt((ps - pt)/2)).
     About 24.9 V/(m/s) with the rac-notes parameters (eta = 2.545e-7, 70/1 bar).
     """
-    return model.area / (eta * model.alpha * math.sqrt((pp - pt) / 2.0))
+    return model.area / (eta * model.alpha * math.sqrt((ps - pt) / 2.0))
 
 
 @dataclass(frozen=True, slots=True)
@@ -48,7 +48,7 @@ class PidGains:
         kff_a: acceleration feed-forward [V/(m/s^2)].
         u_max: command limit [V].
         flow_linearise: scale the velocity feed-forward by sqrt(nominal_drop/actual drop),
-            the actual per-orifice drop ((pp - pT) - sign(v_d)*(p1 - p2))/2 from the measured
+            the actual per-orifice drop ((ps - pt) - sign(v_d)*(p1 - p2))/2 from the measured
             pressures (matched orifices in series with the cylinder, eqs. 3-4).
             The pressures are low-passed (first order, ``drop_filter_tau``): fed back
             unfiltered, the load pressure raises the feed-forward gain in phase with the
@@ -119,7 +119,7 @@ class PidController:
         self._e = 0.0
         self._u_unsat = 0.0
         self._load = math.nan  # low-passed p1 - p2 [Pa]; starts at the first measurement
-        self._supply = math.nan  # low-passed pp - pT [Pa]
+        self._supply = math.nan  # low-passed ps - pt [Pa]
         self.hold_adaptation = False  # the PID adapts nothing: set by the bench, ignored
 
     @property
@@ -136,22 +136,22 @@ class PidController:
                           dt: float = 0.0) -> float:
         """sqrt(nominal_drop/orifice drop) for the velocity feed-forward (1 if neither is on).
 
-        With flow_linearise, drop = ((pp - pT) - sign(v_d)*(p1 - p2))/2 from low-passed
-        p1 - p2 and pp - pT (the filter advances by dt, 0: evaluate only, and starts at the
+        With flow_linearise, drop = ((ps - pt) - sign(v_d)*(p1 - p2))/2 from low-passed
+        p1 - p2 and ps - pt (the filter advances by dt, 0: evaluate only, and starts at the
         first measurement); else drop = nominal_drop. The block drop Rl*Q + Rt*Q^2 at
         Q = S*|v_d| is then subtracted. The scale is capped at max_ff_scale.
         """
         g = self.gains
         rl, rt = g.block_laminar, g.block_turbulent
         if g.flow_linearise:
-            p1, p2, pp, pt = p
+            p1, p2, ps, pt = p
             load, supply = self._load, self._supply
             if load != load:
-                load, supply = p1 - p2, pp - pt
+                load, supply = p1 - p2, ps - pt
             elif dt > 0.0:
                 w = dt / (g.drop_filter_tau + dt)
                 load += w * (p1 - p2 - load)
-                supply += w * (pp - pt - supply)
+                supply += w * (ps - pt - supply)
             self._load, self._supply = load, supply
             drop = 0.5 * (supply - load) if v_d >= 0.0 else 0.5 * (supply + load)
         elif rl == 0.0 and rt == 0.0:

@@ -1,7 +1,8 @@
 """The paper's control-design model: known cylinder data, psi1, psi2, Psi and the theta mapping.
 
 Equation numbers are the paper's (``shared/paper``); corrections follow ``docs/controller.md``.
-Everything here is plain-float math, cheap enough for the 1 kHz path.
+Everything here is plain-float math, cheap enough for the 1 kHz path. Supply and tank
+pressure are ``ps`` and ``pt`` (the DBC's names; the paper's p_p and p_T).
 """
 
 from __future__ import annotations
@@ -41,28 +42,28 @@ class CylinderModel:
         return math.sqrt(2.0 * beta * self.area**2 / (self.mass * self.v0))
 
 
-def psi1(p1: float, pp: float, pt: float, u: float, alpha: float) -> float:
+def psi1(p1: float, ps: float, pt: float, u: float, alpha: float) -> float:
     """psi1 of eq. (4): sqrt of the active orifice drop on side 1, sign(u) with sign(0) = +1.
 
     The sign(p_p - p_j) factors are kept (the paper drops them under (5)) so the value stays
     defined, and correctly signed, if a pressure leaves the band.
     """
-    d = pp - p1 if u >= 0.0 else p1 - pt
+    d = ps - p1 if u >= 0.0 else p1 - pt
     return alpha * math.copysign(math.sqrt(abs(d)), d)
 
 
-def psi2(p2: float, pp: float, pt: float, u: float, alpha: float) -> float:
+def psi2(p2: float, ps: float, pt: float, u: float, alpha: float) -> float:
     """psi2 of eq. (4) for side 2 (flows out to tank when u >= 0)."""
-    d = p2 - pt if u >= 0.0 else pp - p2
+    d = p2 - pt if u >= 0.0 else ps - p2
     return alpha * math.copysign(math.sqrt(abs(d)), d)
 
 
 def big_psi(
-    y: float, p1: float, p2: float, pp: float, pt: float, u: float, m: CylinderModel
+    y: float, p1: float, p2: float, ps: float, pt: float, u: float, m: CylinderModel
 ) -> float:
     """Psi = (c - y)*psi1 + (c + y)*psi2 (eqs. 8-9); > 0 inside the pressure band (5)."""
     c = m.c
-    return (c - y) * psi1(p1, pp, pt, u, m.alpha) + (c + y) * psi2(p2, pp, pt, u, m.alpha)
+    return (c - y) * psi1(p1, ps, pt, u, m.alpha) + (c + y) * psi2(p2, ps, pt, u, m.alpha)
 
 
 def theta_from_physical(

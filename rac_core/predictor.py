@@ -83,7 +83,7 @@ class StatePredictor:
         m = self.model
         s_area, mass, v0, alpha = m.area, m.mass, m.v0, m.alpha
         y, v, a = x
-        p1, p2, pp, pt = p
+        p1, p2, ps, pt = p
         # what the pressures do not explain (friction, load): held over the prediction
         d = a - (s_area * (p1 - p2) - b * v) / mass
 
@@ -98,9 +98,9 @@ class StatePredictor:
             # model.py they are functions): calls were half of this, the tick's largest part.
             # The active orifice drops of eq. (4) are e1 = c1 + g1*p1, e2 = c2 + g2*p2.
             if u >= 0.0:
-                c1, g1, c2, g2 = pp, -1.0, -pt, 1.0
+                c1, g1, c2, g2 = ps, -1.0, -pt, 1.0
             else:
-                c1, g1, c2, g2 = -pt, 1.0, pp, -1.0
+                c1, g1, c2, g2 = -pt, 1.0, ps, -1.0
             kq1 = beta * eta * alpha * u  # beta * eta * u * alpha * sqrt(drop), eqs. (2)-(4)
             kq2 = -kq1
             for _ in range(self.substeps):
@@ -138,4 +138,4 @@ class StatePredictor:
         a = (s_area * (p1 - p2) - b * v) / mass + d
         if not (math.isfinite(p1) and math.isfinite(p2)):
             return x, p
-        return (y, v, a), (p1, p2, pp, pt)
+        return (y, v, a), (p1, p2, ps, pt)

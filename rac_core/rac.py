@@ -110,8 +110,8 @@ class RacController:
         theta0: tuple[float, float, float],
         *,
         psi_floor_frac: float = 0.05,
-        supply_nominal: float = 70e5,
-        tank_nominal: float = 1e5,
+        ps_nominal: float = 70e5,
+        pt_nominal: float = 1e5,
     ) -> None:
         if not bounds.contains(theta0):
             raise ValueError(f"initial theta {theta0} outside bounds {bounds}")
@@ -124,7 +124,7 @@ class RacController:
         self._c2 = c * c
         k = gains.k
         self._w0, self._w1, self._w2 = k**3, 3.0 * k * k, 3.0 * k  # eq. (12) omega_bar_i
-        half = 0.5 * (supply_nominal - tank_nominal)
+        half = 0.5 * (ps_nominal - pt_nominal)
         self._psi_floor = psi_floor_frac * 2.0 * c * model.alpha * math.sqrt(half)
         self.reset()
 
@@ -149,7 +149,7 @@ class RacController:
         g = self.gains
         yd, vd, ad, jd = ref
         y, v, a = x
-        p1, p2, pp, pt = p
+        p1, p2, ps, pt = p
         ey = y - yd
         ev = v - vd
         ea = a - ad
@@ -172,7 +172,7 @@ class RacController:
             u3 = -g.k1 * sigma - g.h * (1.0 if s > 1.0 else -1.0 if s < -1.0 else s)
         w = u1 + u2 + u3
         # sign(u) = sign(w) because th1_hat > 0 and Psi > 0 inside (5).
-        psi = big_psi(y, p1, p2, pp, pt, w, self.model)
+        psi = big_psi(y, p1, p2, ps, pt, w, self.model)
         if psi < self._psi_floor:
             psi = self._psi_floor
         u = c2y * w / (th1 * psi)  # eq. (15)

@@ -1,7 +1,7 @@
 """The paper's control model, eqs. (1)-(4) (equivalently eq. (6)), as a plant.
 
 State (y, v, p1, p2). Ideal valve: the flow is eta*psi_j*u with u saturated at +-u_max
-(eq. (3), x = Ksv*u folded into alpha); no block; constant supply pp and exhaust pT (eq. (4));
+(eq. (3), x = Ksv*u folded into alpha); no block; constant supply ps and exhaust pt (eq. (4));
 chambers per eq. (2) with V1 = V0 + S*y, V2 = V0 - S*y; load per eq. (1) with viscous b and
 the smooth dry friction h = Fc*tanh(v/v_tanh) (the paper: "a tanh instead of the sign").
 Horizontal by default (gravity = 0 in eq. (1)).
@@ -19,7 +19,7 @@ from sim_bus.integrator import CROSSING_GAIN, Derivative, PlantBase, State, end_
 from sim_bus.params import PlantParams
 
 # The ideal orifice's dQ/dp is infinite at dp = 0 (eq. (4)), which happens where (5) fails (a
-# chamber at pp or pT, e.g. on an end stop with the valve open). The guard evaluates it at
+# chamber at ps or pt, e.g. on an end stop with the valve open). The guard evaluates it at
 # |dp| >= 0.1 bar: this bounds the split there (<= 7 micro-steps at 10 V) at the price of a
 # spurious RK4 steady offset of that order (0.06-0.09 bar measured) in the pinned chamber.
 GUARD_DP_MIN = 1.0e4  # Pa
@@ -36,7 +36,7 @@ CONTROL_MODEL_PARAMS = frozenset({
 def make_derivative(p: PlantParams) -> Derivative:
     """Right-hand side of eqs. (1)-(4) with constants hoisted; same signature as the full model.
 
-    The valve input x is the saturated command u; zs, zt (pp, pT) are constants (zero rates).
+    The valve input x is the saturated command u; zs, zt (ps, pt) are constants (zero rates).
     lam: stiffness estimate [1/s]: chamber rate beta/V*dQ/dp (dQ/dp = eta*|u|*alpha^2/(2*|psi|),
     unbounded at the sqrt of eq. (4), so evaluated at |dp| >= GUARD_DP_MIN), friction.
     """
@@ -48,7 +48,7 @@ def make_derivative(p: PlantParams) -> Derivative:
     eta, alpha = p.eta, p.alpha
     ga2 = 0.5 * eta * alpha * alpha
     s_min = alpha * math.sqrt(GUARD_DP_MIN)
-    pp, ptk = p.supply_pressure, p.tank_pressure
+    ps, pt = p.supply_pressure, p.tank_pressure
     pcav = p.cavitation_pressure
     half = 0.5 * p.stroke
     ks, cs = p.end_stops.stiffness, p.end_stops.damping
@@ -67,9 +67,9 @@ def make_derivative(p: PlantParams) -> Derivative:
         p2 = z2 if z2 > pcav else pcav
         # psi1, psi2 of eq. (4) (rac_core.model) inlined: the two calls were a third of f
         if u >= 0.0:
-            d1, d2 = pp - p1, p2 - ptk
+            d1, d2 = ps - p1, p2 - pt
         else:
-            d1, d2 = p1 - ptk, pp - p2
+            d1, d2 = p1 - pt, ps - p2
         s1 = alpha * (sqrt(d1) if d1 >= 0.0 else -sqrt(-d1))
         s2 = alpha * (sqrt(d2) if d2 >= 0.0 else -sqrt(-d2))
         q1 = eta * s1 * u  # eq. (3)
@@ -115,7 +115,7 @@ def make_derivative(p: PlantParams) -> Derivative:
             void += vol1 / beta * (pcav - z1)
         if z2 < pcav:
             void += vol2 / beta * (pcav - z2)
-        return (a, dz1, dz2, 0.0, 0.0, lam, p1, p2, pp, ptk, q1, q2, qs, qt, 0.0, ff, fst, void)
+        return (a, dz1, dz2, 0.0, 0.0, lam, p1, p2, ps, pt, q1, q2, qs, qt, 0.0, ff, fst, void)
 
     return f
 
@@ -133,12 +133,12 @@ class ControlModelPlant(PlantBase):
 
     def _initial_state(self, y0: float) -> State:
         p = self._params
-        pp, pt = p.supply_pressure, p.tank_pressure
+        ps, pt = p.supply_pressure, p.tank_pressure
         dp = p.mass * p.gravity / p.area  # holds a vertical load, if any
-        pm = 0.5 * (pp + pt)
-        return y0, 0.0, pm + 0.5 * dp, pm - 0.5 * dp, pp, pt
+        pm = 0.5 * (ps + pt)
+        return y0, 0.0, pm + 0.5 * dp, pm - 0.5 * dp, ps, pt
 
     def _retuned_state(self, state: State) -> State:
-        """pp and pT are constants of this model: a new setting applies at once."""
+        """ps and pt are constants of this model: a new setting applies at once."""
         y, v, z1, z2, _, _ = state
         return y, v, z1, z2, self._params.supply_pressure, self._params.tank_pressure

@@ -9,7 +9,7 @@ Compared with the control model (eqs. (1)-(4)) it adds, each for the reason give
   g = eta*alpha*|x| the path drop is dp = (1/g^2 + Rt)*Q*|Q| + Rl*Q, solved in closed form
   (``series_orifice_flow``), regular at Q = 0 and at g = 0.
 - supply pressure ps and return pressure pt are states (pump, relief, accumulator, lines) instead
-  of the constants pp, pT of eq. (4): the supply sags under demand.
+  of the constants of eq. (4): the supply sags under demand.
 - friction: viscous + Coulomb + Stribeck, tanh-smoothed at v = 0 (the paper's "viscous,
   stiction and coulomb" of the simulation model); cross-piston leakage; end stops.
 - chamber pressure floor at cavitation (see ``sim_bus.plant``: mass-conserving void volume).

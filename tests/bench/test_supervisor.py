@@ -150,7 +150,7 @@ def test_tracking_error_beyond_the_limit_for_tracking_ticks_latches_fault() -> N
     e = 1.5 * CFG.tracking_limit
     out = [sup.command(k, 0.0, 1.0, e) for k in range(1, CFG.tracking_ticks + 1)]
     assert out == [1.0] * (CFG.tracking_ticks - 1) + [SAFE_U]
-    assert sup.state is S.FAULT and sup.fault is F.POSITION_LIMIT and "tracking" in sup.message
+    assert sup.state is S.FAULT and sup.fault is F.TRACKING_ERROR and "tracking" in sup.message
 
 
 def test_a_tracking_error_that_comes_and_goes_does_not_trip() -> None:
