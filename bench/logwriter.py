@@ -1,10 +1,11 @@
 """The real-time loop's log, written off the hot path.
 
-The loop appends rows to a preallocated :class:`TickLog` (no allocation, ~0.5 us a row). A
+The loop appends rows to a preallocated :class:`TickLog` (no allocation on the hot path). A
 writer thread copies the rows recorded so far to ``log.bin`` every ``flush_s`` as raw float64
 (one ``tofile``, no per-row Python), so a killed process leaves a log complete to its last
-flush. ``close()`` flushes the rest and writes ``log.csv`` (the offline format plus timing
-columns); :func:`read_bin` recovers a log from ``log.bin`` alone.
+flush. ``close()`` flushes the rest and writes ``log.csv`` (the loop's columns: its timing
+columns in place of the offline truth columns); :func:`read_bin` recovers a log from
+``log.bin`` alone.
 """
 
 from __future__ import annotations

@@ -29,13 +29,13 @@ def recv_foreign(
     With ``spin``, first busy-polls ``bus.recv(0.0)`` for as long as ``spin.budget()`` says
     (never past ``timeout``), then the blocking receive takes the rest of the time; ``spin``
     is told whether the poll caught the frame. A blocking receive sleeps in the
-    kernel (``select``) and the wake-up when the frame comes costs 20-40 us on the VMs this
-    was measured on; polling sees the frame as soon as it is queued, at the cost of a CPU
-    kept busy while waiting. It pays off in lockstep, where the peer answers within one
-    tick's work (100-140 us a side): each tick hands over twice; best with each process on a
-    CPU of its own (docs/benchmarks.md). Not for a fixed-rate loop, whose waits are timed by
-    its clock, nor for two nodes as threads of one process (the spinning one competes for
-    the GIL that the other needs to answer). ``now``: the clock of the timeout [s].
+    kernel (``select``) and pays a wake-up when the frame comes; polling sees the frame as
+    soon as it is queued, at the cost of a CPU kept busy while waiting. It pays off in
+    lockstep, where the peer answers within one tick's work and each tick hands over twice;
+    best with each process on a CPU of its own (docs/benchmarks.md). Not for a fixed-rate
+    loop, whose waits are timed by its clock, nor for two nodes as threads of one process
+    (the spinning one competes for the GIL that the other needs to answer). ``now``: the
+    clock of the timeout [s].
     """
     start = now()
     deadline = None if timeout is None else start + timeout

@@ -19,7 +19,7 @@ class AdaptiveSpin:
     ``MAX_BACKOFF`` while spins keep missing; a spin that sees its frame halves it. With each
     process on a CPU of its own the peer answers within the spin and nothing is skipped;
     beside other busy work spinning stops after a few misses instead of starving the peer
-    (measured: 6x slower unpinned beside one busy process with a fixed spin).
+    (docs/benchmarks.md).
     """
 
     MAX_BACKOFF = 1024
@@ -54,9 +54,8 @@ class AdaptiveSpin:
 def lockstep_spin(spin_s: float) -> AdaptiveSpin:
     """The spin of a lockstep node: ``spin_s`` when this process is pinned to some of the
     machine's CPUs (``--cpu``, taskset), else none. Unpinned, beside other busy work, a
-    spinning node takes the CPU its peer needs to answer: measured 1.2-1.6x slower with the
-    back-off, 6x with a fixed spin (docs/benchmarks.md); two nodes as threads of one process
-    would fight over the GIL the same way."""
+    spinning node takes the CPU its peer needs to answer (docs/benchmarks.md); two nodes as
+    threads of one process would fight over the GIL the same way."""
     try:
         pinned = len(os.sched_getaffinity(0)) < (os.cpu_count() or 1)
     except (AttributeError, OSError):

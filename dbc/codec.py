@@ -1,8 +1,9 @@
 """The one codec: SI signal values <-> ``can.Message``, with E2E protection, from the DBC.
 
 Nothing else in the project builds or parses frame bytes. The DBC (``rac_bench.dbc``) is the
-truth: it is loaded once with ``strict=True``, each frame's cantools message (whose codec
-cantools builds at load) is looked up once, and the per-frame E2E constants are derived from it.
+truth: it is loaded once with ``strict=True`` and each frame's constants derived from it
+(``dbc.frames``). This module: ``Codec``, the frames and the sending side; the receiving side
+is ``dbc.receiver``; bus load and the tables of docs/can.md ``dbc.busload``.
 
 Sending (``Codec``, one per sending node: it owns the per-frame alive counters):
 
@@ -22,13 +23,8 @@ whose low 4 bits are the alive counter); ``SECOC_SYNC`` tells receivers where FV
 receiver with the key rebuilds FV from the counter and checks the MAC (``AUTH_ERROR``); without
 a key the ``mac`` signal is ignored and the frame is handled as before.
 
-Receiving (``Receiver``, one per receiving node: it keeps the last counter per frame ID) never
-raises; it returns ``Decoded(name, status, counter, signals, frame_id)`` with a ``Status``.
-Physical values in the DBC are SI (m, Pa, V, s), so there is no unit conversion here: scaled
+Physical values in the DBC are SI (m, Pa, V, s), so there is no unit conversion: scaled
 signals decode to ``float``, enumerations, flags and counts to ``int``.
-
-Here: ``Codec`` (the frames, and the sending side); the receiving side is ``dbc.receiver``,
-the per-frame checks and constants ``dbc.frames``, bus load and tables ``dbc.busload``.
 """
 
 from __future__ import annotations

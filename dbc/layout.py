@@ -1,7 +1,7 @@
 """Precompiled bit layouts of the DBC's frames: the codec's fast encode and decode.
 
 cantools' generic path (signal dicts through ``bitstruct``, choices, multiplexers, padding
-masks) costs 10-15 us per frame, most of a 1 kHz tick's budget. A classic frame whose signals
+masks) is too slow for the 1 kHz path (docs/can.md). A classic frame whose signals
 are all little-endian integers (every frame of ``rac_bench.dbc``) is one integer of at most 64
 bits, so ``Layout`` keeps, per signal, what cantools derived from the DBC at load (start bit,
 length, sign, scale, offset, range) and packs or unpacks with shifts and masks.
