@@ -77,3 +77,18 @@ def test_adaptation_holds_after_a_command_that_never_went_out(event: str) -> Non
     holding = {k for k, h in held if h}
     n = round(hold_s / DT)  # 20 ticks; the 21st too where t rounds below the hold's end
     assert set(range(k_event, k_event + n)) <= holding <= set(range(k_event, k_event + n + 1))
+
+
+def test_the_step_and_the_loop_know_a_controller_only_through_its_protocol() -> None:
+    """No Any, hasattr or getattr in ControlStep or the loop: rac_core.controller.Controller."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2] / "bench"
+    for name in ("control_step.py", "loop.py", "slow_frames.py", "realtime.py", "lockstep.py"):
+        tree = ast.parse((root / name).read_text())
+        called = {n.func.id for n in ast.walk(tree)
+                  if isinstance(n, ast.Call) and isinstance(n.func, ast.Name)}
+        names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
+        assert not called & {"hasattr", "getattr"}, name
+        assert "Any" not in names, name
