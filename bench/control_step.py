@@ -77,6 +77,7 @@ class _Shifted:
 
 
 _B_H = TELEMETRY.index("b_h")
+_new_tuple = tuple.__new__
 
 #: Longest step the estimator and the law take [ticks]: the supervisor's default stale_ticks
 #: (no new sample for that long and the run is SAFE anyway).
@@ -188,8 +189,9 @@ class ControlStep:
             self._ahead.append((t + lead, ref_at))
         else:
             ref = ref_at
-        self.record = TickRecord(t, ref[0], x[0], ref[1], x[1], ref[2], x[2], u,
-                                 p[0], p[1], p[2], p[3], telemetry)
+        # tuple.__new__, as namedtuple's own _make does, without its Python-level __new__
+        self.record = _new_tuple(TickRecord, (t, ref[0], x[0], ref[1], x[1], ref[2], x[2], u,
+                                              p[0], p[1], p[2], p[3], telemetry))  # type: ignore
         return u
 
     def _reference_at(self, t: float) -> tuple[float, float, float, float]:

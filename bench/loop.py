@@ -277,8 +277,8 @@ class ControllerNode:
             sup.stopped(k, t)
         self._send_slow(k, rec)
         compute = self.clock() - t0
-        self.writer.append((*rec.row(), late, compute, self.fb_age, float(sup.state),
-                            float(sup.fault)))
+        self.writer.append((*rec[:-1], *rec.telemetry, late, compute, self.fb_age,
+                            float(sup.state), float(sup.fault)))
         self.result.ticks += 1
 
     # -- start and end -----------------------------------------------------------------------

@@ -93,7 +93,8 @@ def run_offline(
             u = step(k * dt, ym, (tr.p1, tr.p2, tr.ps, tr.pt), (tr.y, tr.v, tr.a))
         else:
             u = step(k * dt, ym, (p1m, p2m, psm, ptm))
-        append((*step.record.row(), tr.y, tr.v, tr.a))
+        rec = step.record
+        append((*rec[:-1], *rec.telemetry, tr.y, tr.v, tr.a))
         plant.step(u if frames is None else frames.command(u), dt)
         if bar is not None and (k & 1023) == 0:
             bar.update(k)

@@ -1,7 +1,8 @@
 """What one control tick logs, named: ``TickRecord``, whose fields are the log's columns.
 
 The first fields are ``bench.logfile.TICK_COLUMNS``; ``telemetry`` holds the controller's
-``rac_core.controller.TELEMETRY`` values, the log's ``CONTROLLER_COLUMNS``.
+``rac_core.controller.TELEMETRY`` values, the log's ``CONTROLLER_COLUMNS``: a log row is
+``(*rec[:-1], *rec.telemetry)``.
 """
 
 from __future__ import annotations
@@ -25,7 +26,3 @@ class TickRecord(NamedTuple):
     ps: float  # supply pressure [Pa]
     pt: float  # tank pressure [Pa]
     telemetry: tuple[float, ...]  # the controller's, in TELEMETRY order (nan: none)
-
-    def row(self) -> tuple[float, ...]:
-        """The log row: the fields in order, the telemetry spread out."""
-        return (*self[:-1], *self.telemetry)
