@@ -48,7 +48,7 @@ def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Controller:
     theta0 = theta_from_physical(cfg.initial.eta, cfg.initial.beta, cfg.initial.b, m)
     return RacController(
         m, gains, bounds, theta0,
-        supply_nominal=cfg.plant.supply_pressure, tank_nominal=cfg.plant.tank_pressure,
+        ps_nominal=cfg.plant.supply_pressure, pt_nominal=cfg.plant.tank_pressure,
     )
 
 
@@ -83,6 +83,7 @@ class _Shifted:
 
 
 _B_H = TELEMETRY.index("b_h")
+_new_tuple = tuple.__new__
 
 #: Longest step the estimator and the law take [ticks]: the supervisor's default stale_ticks
 #: (no new sample for that long and the run is SAFE anyway).
@@ -208,8 +209,9 @@ class ControlStep:
             self._ahead.append((t + lead, ref_at))
         else:
             ref = ref_at
-        self.record = TickRecord(t, ref[0], x[0], ref[1], x[1], ref[2], x[2], u,
-                                 p[0], p[1], p[2], p[3], telemetry)
+        # tuple.__new__, as namedtuple's own _make does, without its Python-level __new__
+        self.record = _new_tuple(TickRecord, (t, ref[0], x[0], ref[1], x[1], ref[2], x[2], u,
+                                              p[0], p[1], p[2], p[3], telemetry))  # type: ignore
         return u
 
     def _reference_at(self, t: float) -> tuple[float, float, float, float]:

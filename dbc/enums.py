@@ -53,6 +53,7 @@ class FaultCode(enum.IntEnum):
     SUPPLY_LOW = 10
     RX_JITTER = 11
     LOG_WRITE = 12  # the run's log could not be written (disk full)
+    TRACKING_ERROR = 13
 
 
 class ValveMode(enum.IntEnum):

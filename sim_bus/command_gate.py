@@ -1,7 +1,7 @@
 """Which VALVE_CMD the valve takes: the codec's checks, one alive-counter stream, SecOC sessions.
 
 Source rule (one controller, one alive-counter stream): a command is accepted only if its
-counter continues the last *accepted* command (``dbc.codec.counter_status``: delta
+counter continues the last *accepted* command (``dbc.receiver.counter_status``: delta
 1..E2EMaxDeltaCounter), so a second sender on the same ID (``sim_bus.faults`` "rogue") is
 rejected as COUNTER_REPEAT/JUMP while the controller's frames keep acting. After a real loss the
 gate resynchronises on a new stream only when the codec's Receiver sees it continue itself
@@ -22,7 +22,9 @@ from __future__ import annotations
 
 import can
 
-from dbc.codec import Codec, Decoded, Status, counter_status
+from dbc.codec import Codec
+from dbc.enums import Status
+from dbc.receiver import Decoded, counter_status
 
 RESYNC_AFTER = 2  # VALVE_CMD counter rejections in a row before a new stream may take over
 _COUNTER_CHECKED = frozenset({Status.OK, Status.COUNTER_REPEAT, Status.COUNTER_JUMP})

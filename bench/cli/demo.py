@@ -27,8 +27,9 @@ from bench.cli.common import (
     seed_arg,
 )
 from bench.config import BenchConfig, load_config
+from bench.console import print_status
 from bench.control_step import CONTROLLERS
-from bench.loop import BUS_LOG_COLUMNS, ControllerNode, LoopOptions, print_status
+from bench.loop import BUS_LOG_COLUMNS, ControllerNode, LoopOptions
 from bench.records import LiveRun, check_ticks
 from bench.rt import NoGc
 from canbus.factory import open_bus

@@ -36,9 +36,10 @@ from bench.cli.common import (
     seconds,
 )
 from bench.config import GAIN_SETS, BenchConfig, load_config
+from bench.console import print_status
 from bench.control_step import CONTROLLERS
 from bench.errors import BenchError, ConfigError
-from bench.loop import BUS_LOG_COLUMNS, MODES, ControllerNode, LoopOptions, print_status
+from bench.loop import BUS_LOG_COLUMNS, MODES, ControllerNode, LoopOptions
 from bench.records import LiveRun, NoSpaceError, RecordWriteError, check_ticks, write_json
 from bench.report import report
 from bench.rt import NoGc, describe, set_affinity, setup_realtime
