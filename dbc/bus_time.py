@@ -4,7 +4,7 @@ Each tick the sensors queue their 1 kHz feedback frames at the sample instant; t
 back to back in arbitration order (lowest ID first), so the controller has the whole sample
 when the last of them ends. Its command frames then cross the bus the same way. A frame's
 time is its bits over the bit rate: ``worst`` counts the most stuff bits a frame can carry
-(``dbc.codec.frame_bits``: 135 bits for 8 bytes, docs/can.md), ``nominal`` none (47 + 8*DLC
+(``dbc.busload.frame_bits``: 135 bits for 8 bytes, docs/can.md), ``nominal`` none (47 + 8*DLC
 bits with an 11-bit ID: 111 for 8 bytes). Not counted: a lower-priority frame already on
 the wire when a loop frame is queued (at most one frame, 135 us at 1 Mbit/s), and the
 SECOC_SYNC before every 100th command (135 us more on that tick).
@@ -14,7 +14,9 @@ from __future__ import annotations
 
 from typing import Literal, NamedTuple
 
-from dbc.codec import Codec, FrameSpec, frame_bits
+from dbc.busload import frame_bits
+from dbc.codec import Codec
+from dbc.frames import FrameSpec
 
 Stuffing = Literal["worst", "nominal"]
 STUFFING: tuple[Stuffing, ...] = ("worst", "nominal")
