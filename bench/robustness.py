@@ -172,6 +172,8 @@ def tune_pid(case: Case, latency: float, duration: float = 4.0) -> tuple[Table, 
     "block" scales the block resistances the feed-forward subtracts (a user can tune that
     too). Returns the override table and the RMS it reached in the tuning run [um]."""
     gains = "control" if case.plant == "control" else "full"
+    # a mid-run change is tuned for too: the tuning run goes 3 s past the last one
+    duration = max([duration, *(t + 3.0 for t, _, _ in case.changes)])
     shipped = config_for(case.over).pid[gains]
     base = {k: getattr(shipped, k) for k in ("kp", "ki", "ka", "kff_a")}
     rl, rt = shipped.block_laminar, shipped.block_turbulent
