@@ -45,6 +45,17 @@ from dataclasses import dataclass
 
 from rac_core.model import CylinderModel
 
+
+def _require(obj: object, positive: tuple[str, ...], nonnegative: tuple[str, ...]) -> None:
+    """ValueError naming the first field of ``obj`` that is not > 0 (``positive``) or not
+    >= 0 (``nonnegative``)."""
+    for names, ok, what in ((positive, lambda v: v > 0.0, "> 0"),
+                            (nonnegative, lambda v: v >= 0.0, ">= 0")):
+        for name in names:
+            if not ok(getattr(obj, name)):
+                raise ValueError(f"{name} must be {what}, got {getattr(obj, name)}")
+
+
 SQRT_FLOOR = 1.0e3  # [Pa] smallest orifice drop the inversion divides by (0.01 bar)
 IDENTIFIABLE_SE = 0.02  # eta, block: relative standard error at most this (10 % is 5 sigma)
 IDENTIFIABLE_TAU = 0.2  # Fc, lag: the gradient's time constant at most this share of the run
@@ -100,18 +111,14 @@ class ArcGains:
     adapt: bool = True
 
     def __post_init__(self) -> None:
-        for name in ("k1", "ki", "sf_velocity", "rls_time_s", "rls_filter_hz", "u_max",
-                     "rls_p0"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
+        _require(self, ("k1", "ki", "sf_velocity", "rls_time_s", "rls_filter_hz", "u_max",
+                        "rls_p0"),
+                 ("k2", "k3", "lead_s", "latency_s", "rest_band", "gamma_fc", "gamma_lag",
+                  "rls_min_opening"))
         if not 0.0 < self.orifice_floor < 1.0:
             raise ValueError(f"orifice_floor must be within (0, 1), got {self.orifice_floor}")
         if not 1 <= self.rls_every <= 50:
             raise ValueError(f"rls_every must be within 1..50, got {self.rls_every}")
-        for name in ("k2", "k3", "lead_s", "latency_s", "rest_band", "gamma_fc", "gamma_lag",
-                     "rls_min_opening"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,12 +139,8 @@ class ArcPrior:
     coulomb: float = 30.0
 
     def __post_init__(self) -> None:
-        for name in ("eta", "beta", "valve_hz", "valve_damping"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)}")
-        for name in ("b", "block_laminar", "block_turbulent", "coulomb"):
-            if not getattr(self, name) >= 0.0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)}")
+        _require(self, ("eta", "beta", "valve_hz", "valve_damping"),
+                 ("b", "block_laminar", "block_turbulent", "coulomb"))
 
 
 @dataclass(frozen=True, slots=True)

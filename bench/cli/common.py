@@ -95,26 +95,26 @@ def seconds(text: str) -> float:
     return x
 
 
-def seed_arg(text: str) -> int:
-    """argparse type of --seed: a whole number >= 0 (numpy's generators take no other)."""
+def whole(text: str, lo: int, hi: int | None, what: str) -> int:
+    """``text`` as a whole number within lo..hi (None: no upper end); argparse's
+    ArgumentTypeError naming ``what`` otherwise."""
     try:
         n = int(text)
     except ValueError:
-        n = -1
-    if n < 0:
-        raise argparse.ArgumentTypeError(f"expected a seed, a whole number >= 0, not {text!r}")
+        n = lo - 1
+    if n < lo or (hi is not None and n > hi):
+        raise argparse.ArgumentTypeError(f"expected {what}, not {text!r}")
     return n
+
+
+def seed_arg(text: str) -> int:
+    """argparse type of --seed: a whole number >= 0 (numpy's generators take no other)."""
+    return whole(text, 0, None, "a seed, a whole number >= 0")
 
 
 def rt_priority(text: str) -> int:
     """argparse type of --rt-priority: a SCHED_FIFO priority, 1..99."""
-    try:
-        n = int(text)
-    except ValueError:
-        n = 0
-    if not 1 <= n <= 99:
-        raise argparse.ArgumentTypeError(f"expected a SCHED_FIFO priority 1..99, not {text!r}")
-    return n
+    return whole(text, 1, 99, "a SCHED_FIFO priority 1..99")
 
 
 def reference_limits(cfg: BenchConfig) -> tuple[float, float]:
@@ -205,13 +205,7 @@ def add_cpu_arg(p: argparse.ArgumentParser, what: str = "") -> None:
 
 def cpu_number(text: str) -> int:
     """argparse type of --cpu: a CPU number (whether this machine has it is checked later)."""
-    try:
-        n = int(text)
-    except ValueError:
-        n = -1
-    if not 0 <= n < 1 << 20:
-        raise argparse.ArgumentTypeError(f"expected a CPU number (0, 1, ...), not {text!r}")
-    return n
+    return whole(text, 0, (1 << 20) - 1, "a CPU number (0, 1, ...)")
 
 
 def add_bus_args(p: argparse.ArgumentParser) -> None:
@@ -258,13 +252,7 @@ def add_record_args(p: argparse.ArgumentParser, flag: str, default: str) -> None
 
 
 def positive_int(text: str) -> int:
-    try:
-        n = int(text)
-    except ValueError:
-        n = 0
-    if n < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, not {text!r}")
-    return n
+    return whole(text, 1, None, "a whole number >= 1")
 
 
 def positive_float(text: str) -> float:

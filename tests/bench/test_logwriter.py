@@ -11,6 +11,7 @@ import numpy as np
 
 from bench.logfile import read_csv
 from bench.logwriter import LogWriter, bin_to_csv, read_bin
+from tests.support.full_disk import FullAfter
 
 
 def test_rows_are_flushed_while_running_and_complete_on_close(tmp_path) -> None:
@@ -90,23 +91,6 @@ def test_a_full_disk_stops_the_writing_and_every_written_byte_stays_readable(tmp
     assert out["rows"] == out["on_disk"] == out["bytes"] // (25 * 8)
     assert out["same"]  # every row that got to disk reads back as written
     assert out["files"] == ["log.bin", "log.columns.json"]  # no partial log.csv
-
-
-class FullAfter:
-    """A file that takes ``limit`` bytes, the last write short, then raises ENOSPC."""
-
-    def __init__(self, f, limit: int) -> None:
-        self.f, self.left = f, limit
-
-    def write(self, data) -> int:
-        if self.left <= 0:
-            raise OSError(28, "No space left on device")
-        n = self.f.write(bytes(data)[: self.left])
-        self.left -= n
-        return n
-
-    def __getattr__(self, name):
-        return getattr(self.f, name)
 
 
 def test_a_short_write_then_enospc_keeps_the_whole_rows(tmp_path) -> None:

@@ -28,25 +28,11 @@ from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
+from tests.support.full_disk import FullAfter
 from tests.support.vclock import virtual_wall_clock
 
 ROW_BYTES = 8 * len(bench.loop.BUS_LOG_COLUMNS)
 ROOM_ROWS = 150  # the disk takes 150 rows and a part of the 151st
-
-
-class FullAfter:
-    def __init__(self, f, limit: int) -> None:
-        self.f, self.left = f, limit
-
-    def write(self, data) -> int:
-        if self.left <= 0:
-            raise OSError(28, "No space left on device")
-        n = self.f.write(bytes(data)[: self.left])
-        self.left -= n
-        return n
-
-    def __getattr__(self, name):
-        return getattr(self.f, name)
 
 
 class FillingWriter(LogWriter):
