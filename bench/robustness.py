@@ -8,7 +8,8 @@ plant and latency by a coordinate search (``tune_pid``): the best PID a user cou
 A latency is when each command acts after its sample (``valve_policy="on-arrival"``): 0, the
 timing model's 0.475 ms and one tick by default.
 The ARC runs with its gains' ``latency_s`` set to the run's latency (gains say what they were
-tuned for); the others with their shipped gains. `rac robustness` is the command.
+tuned for); the RAC and the PID with their shipped sets: for the plant at latency 0, the
+``bench`` set (tuned for one tick) otherwise. `rac robustness` is the command.
 """
 
 from __future__ import annotations
@@ -122,11 +123,19 @@ def _truth(cfg: BenchConfig, case: Case) -> dict[str, float]:
     }
 
 
+def gain_set(case: Case, controller: str, latency: float) -> str:
+    """The gains a controller runs with: its set for the plant, and for the RAC and the PID at
+    a latency their ``bench`` set (tuned for one tick); the ARC's set is told the latency."""
+    if case.plant == "control":
+        return "control"
+    return "bench" if latency > 0.0 and controller in ("rac", "pid") else "full"
+
+
 def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
             extra: Table | None = None) -> dict[str, Any]:
     """One closed-loop run: second-half RMS and max error [um], max |u| [V], estimates."""
     over = merge_tables(case.over, extra or {})
-    gains = "control" if case.plant == "control" else "full"
+    gains = gain_set(case, controller, latency)
     if controller == "arc":
         over = merge_tables(over, {"arc": {gains: {"latency_s": latency}}})
     cfg = config_for(over)
@@ -171,7 +180,7 @@ def tune_pid(case: Case, latency: float, duration: float = 4.0) -> tuple[Table, 
     shorter run.
     "block" scales the block resistances the feed-forward subtracts (a user can tune that
     too). Returns the override table and the RMS it reached in the tuning run [um]."""
-    gains = "control" if case.plant == "control" else "full"
+    gains = gain_set(case, "pid", latency)
     # a mid-run change is tuned for too: the tuning run goes 3 s past the last one
     duration = max([duration, *(t + 3.0 for t, _, _ in case.changes)])
     shipped = config_for(case.over).pid[gains]
