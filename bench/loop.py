@@ -47,8 +47,6 @@ from rac_core.controller import TELEMETRY
 TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state", "fault")
 BUS_LOG_COLUMNS = (*TICK_COLUMNS, *CONTROLLER_COLUMNS, *TIMING_COLUMNS)
 MODES = ("realtime", "lockstep")
-_THETAS = ("th1", "th2", "th3")
-_TH1 = TELEMETRY.index("th1")
 _NAN_TELEMETRY = (math.nan,) * len(TELEMETRY)
 
 
@@ -248,10 +246,8 @@ class ControllerNode:
                 realtime=self.opts.mode == "realtime", t0=t,
                 latency_s=self.opts.latency_s if self.opts.mode == "lockstep" else 0.0,
             )
-            bounds = self.step.controller.bounds()
-            if all(n in bounds for n in _THETAS):
-                sup.theta_bounds = (tuple(bounds[n][0] for n in _THETAS),
-                                    tuple(bounds[n][1] for n in _THETAS))
+            sup.estimate_bounds = tuple((n, TELEMETRY.index(n), lo, hi)
+                                        for n, (lo, hi) in self.step.controller.bounds().items())
         if control and self.step is not None:
             # an old sample (position or pressures) is not measured again, nor adapted on
             repeat = fb.pos_counter == self.used_counter or fb.t_pres < self._t_pres_used
@@ -266,7 +262,7 @@ class ControllerNode:
                 u = self.step(t, fb.y, p, repeat=repeat)
             rec = self.step.record
             tel = rec.telemetry
-            u_ok = sup.command(k, t, u, rec.y - rec.y_d, tel[_TH1], tel[_TH1 + 1], tel[_TH1 + 2])
+            u_ok = sup.command(k, t, u, rec.y - rec.y_d, tel)
             if u_ok != u:  # tripped on this tick's output: log what was sent
                 u = u_ok
                 rec = rec._replace(u=u)

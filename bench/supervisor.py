@@ -116,13 +116,14 @@ class Supervisor:
     """States, detections and the command gate of one run; see the module docstring."""
 
     def __init__(self, cfg: SupervisorConfig | None = None, safe_command: float = 0.0,
-                 theta_bounds: tuple[tuple[float, ...], tuple[float, ...]] | None = None
-                 ) -> None:
+                 estimate_bounds: tuple[tuple[str, int, float, float], ...] = ()) -> None:
         if not math.isfinite(safe_command):
             raise ValueError("safe_command must be finite")
         self.cfg = cfg or SupervisorConfig()
         self.safe_command = safe_command  # [V] outside RUNNING (LoopConfig.safe_command)
-        self.theta_bounds = theta_bounds  # (lower, upper) of the estimates, for the warning
+        # (name, index in the controller's telemetry, lower, upper) of each adapted estimate's
+        # projection box (``Controller.bounds()``), for the warning
+        self.estimate_bounds = estimate_bounds
         self.state = ControllerState.INIT
         self.fault = FaultCode.NONE
         self.message = ""
@@ -397,10 +398,11 @@ class Supervisor:
             total += ring[(i + j) % len(ring)]
         return total >= n * c.freeze_u_min
 
-    def command(self, tick: int, t: float, u: float, e_y: float, th1: float = math.nan,
-                th2: float = math.nan, th3: float = math.nan) -> float:
+    def command(self, tick: int, t: float, u: float, e_y: float,
+                telemetry: tuple[float, ...] = ()) -> float:
         """After the control step: check its output, the tracking error e_y = y - y_d [m] and
-        the estimates (projection-bound warning); return the command to send."""
+        the estimates in ``telemetry`` (projection-bound warning); return the command to
+        send."""
         c = self.cfg
         if u != u or u in (math.inf, -math.inf):
             self.trip(tick, t, FaultCode.NOT_FINITE, f"controller output {u}")
@@ -414,19 +416,20 @@ class Supervisor:
                 return self.safe_command
         else:
             self._track_over = 0
-        b = self.theta_bounds
-        if b is not None:
-            lo, hi = b
-            tol = 1e-9
-            if (th1 <= lo[0] * (1.0 + tol) or th1 >= hi[0] * (1.0 - tol)
-                    or th2 <= lo[1] * (1.0 + tol) or th2 >= hi[1] * (1.0 - tol)
-                    or th3 <= lo[2] * (1.0 + tol) or th3 >= hi[2] * (1.0 - tol)):
+        if self.estimate_bounds and telemetry:
+            at = ""
+            for name, i, lo, hi in self.estimate_bounds:
+                x = telemetry[i]
+                tol = 1e-9 * (hi - lo)
+                if x <= lo + tol or x >= hi - tol:
+                    at = f"{at}, {name} {x:.4g}" if at else f"{name} {x:.4g}"
+            if at:
                 self._at_bound += 1
                 if self._at_bound == c.bound_warn_ticks:
                     self.warnings.append(Transition(
                         tick, t, self.state, self.state, FaultCode.NONE,
                         f"an estimate has sat at its projection bound for {c.bound_warn_ticks}"
-                        f" ticks: theta_hat ({th1:.4g}, {th2:.4g}, {th3:.4g})"))
+                        f" ticks: {at}"))
             else:
                 self._at_bound = 0
         if self.state is not ControllerState.RUNNING:

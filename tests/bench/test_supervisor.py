@@ -209,14 +209,26 @@ def test_stop_then_stopped_ends_in_safe() -> None:
 
 
 def test_estimates_at_a_projection_bound_for_long_give_one_warning_not_a_fault() -> None:
-    sup = Supervisor(CFG, SAFE_U, theta_bounds=((1.0, 1.0, 1.0), (3.0, 3.0, 3.0)))
+    box = (("th1", 0, 1.0, 3.0), ("th2", 1, 1.0, 3.0), ("th3", 2, 1.0, 3.0))
+    sup = Supervisor(CFG, SAFE_U, estimate_bounds=box)
     feed(sup, 0, 1)
     for k in range(CFG.bound_warn_ticks + 10):
-        sup.command(k, 0.0, 1.0, 0.0, 2.0, 3.0, 2.0)  # theta2 at its upper bound
+        sup.command(k, 0.0, 1.0, 0.0, (2.0, 3.0, 2.0))  # theta2 at its upper bound
     assert sup.state is S.RUNNING and len(sup.warnings) == 1
     assert sup.warnings[0].tick == CFG.bound_warn_ticks - 1
-    sup.command(0, 0.0, 1.0, 0.0, 2.0, 2.0, 2.0)
+    assert "th2 3" in sup.warnings[0].message
+    sup.command(0, 0.0, 1.0, 0.0, (2.0, 2.0, 2.0))
     assert len(sup.warnings) == 1
+
+
+def test_an_estimate_at_a_zero_or_negative_bound_is_seen_too() -> None:
+    """The ARC's boxes: the block scale from 0, the lumped disturbance symmetric about 0."""
+    box = (("block_h", 0, 0.0, 5.0), ("d_h", 1, -2e-5, 2e-5))
+    sup = Supervisor(CFG, SAFE_U, estimate_bounds=box)
+    feed(sup, 0, 1)
+    for k in range(CFG.bound_warn_ticks):
+        sup.command(k, 0.0, 1.0, 0.0, (1.0, -2e-5))
+    assert len(sup.warnings) == 1 and "d_h" in sup.warnings[0].message
 
 
 # -- operator requests (OPERATOR_CMD) -------------------------------------------------------
