@@ -11,7 +11,8 @@ moves on); or, after the first second, the simulator stalls for a tick with prob
 p_stall (it neither reads the bus nor publishes: the controller gets the previous sample
 again, a repeated sample, and the valve holds its command; the plant moves on, as a real one
 does and as `rac sim` does by catching up). The controller gets t_sample and t_now as on the
-bus, so its delay predictor works from the same command timeline as in `rac run`.
+bus, so its delay predictor works from the same command timeline as in `rac run`; the ARC
+gets its gain set with ``latency_s`` = one tick, the latency of this emulation.
 Second-half RMS error, 10 s, paper sine, estimated state.
 """
 
@@ -32,6 +33,9 @@ def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None
         seconds: float = 10.0, seed: int = 1, p_skip: float = 0.0,
         p_stall: float = 0.0) -> float:
     cfg = cfg or load_config()
+    if controller == "arc":  # the ARC's gains told the latency here: a command acts a tick on
+        arc = dataclasses.replace(cfg.arc[gain_set], latency_s=cfg.loop.dt)
+        cfg = dataclasses.replace(cfg, arc={**cfg.arc, gain_set: arc})
     rng = random.Random(seed)
     plant = make_plant(plant_kind, cfg.plant, seed=0)
     step = ControlStep(cfg, controller, gain_set, plant.measure()[0], realtime=True)
