@@ -5,8 +5,9 @@
 Each run: `rac demo --plant full` (real time, simulator and controller on the virtual bus; the
 valve as ``[timing] valve_policy`` says), reading from its summary the median latency the
 simulator measured from each sample to its command's arrival; then `rac simulate --plant
-full --latency <that> --valve-policy <the demo's>` with the demo's gain set (the command then
-acts at arrival or at the next sample instant, as in the demo); prints both second-half RMS
+full --latency <that> --valve-policy <the demo's> --bus-frames` with the demo's gain set (the
+command then acts at arrival or at the next sample instant, and every sample and command
+passes through its frame's resolution, as in the demo); prints both second-half RMS
 errors and their
 ratio. Target (issue 15): within 20 %. The demo is real time on a shared machine, hence
 several runs; a demo that the supervisor stopped (e.g. OVERRUN under load) is shown and not
@@ -63,7 +64,7 @@ def main() -> None:
             off = Path(tmp) / f"sim{i}"
             rac("simulate", "--plant", args.plant, "--controller", args.controller,
                 "--gains", gains, "--latency", repr(latency), "--valve-policy",
-                d["valve_policy"], "--duration", str(args.duration), "--no-plots",
+                d["valve_policy"], "--duration", str(args.duration), "--no-plots", "--bus-frames",
                 "--out", str(off), *cfg)
             s = summary(off)
             ratio = s["rms_error_second_half_um"] / d["rms_error_second_half_um"]

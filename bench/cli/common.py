@@ -47,6 +47,9 @@ def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None
     p.add_argument("--valve-policy", choices=VALVE_POLICIES, default=None,
                    help="the command acts on arrival or at the valve's next cycle (the next "
                    "sample instant; default: [timing] valve_policy)")
+    p.add_argument("--bus-frames", action="store_true",
+                   help="pass every sample and command through its CAN frame's resolution, "
+                   "as on the bus (compare with lockstep or a real-time run)")
     add_config_arg(p)
 
 

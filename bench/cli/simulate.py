@@ -51,6 +51,7 @@ def spec_from_args(args: argparse.Namespace, cfg: BenchConfig,
         latency=run_latency(cfg, args.latency),
         valve_policy=args.valve_policy or cfg.timing.valve_policy,
         gains=args.gains,
+        bus_frames=args.bus_frames,
     )
 
 
