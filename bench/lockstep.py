@@ -1,8 +1,9 @@
 """The controller node's lockstep driver: one step per simulator tick, in virtual time.
 
 The tick is the one after the last, unless a SIM_STATUS came before the pair: then it is its
-sim_time (on the status cycle, and on every re-send). A re-send of the tick already stepped
-is answered with the same command, without stepping (docs/architecture.md).
+sim_time (on the status cycle, and on every re-send). The first tick is a pair that follows a
+SIM_STATUS. A re-send of the tick already stepped is answered with the same command, without
+stepping (docs/architecture.md).
 """
 
 from __future__ import annotations
@@ -22,8 +23,12 @@ def run_lockstep(node: ControllerNode) -> None:
     sup = node.sup
     t_first: float | None = None
     last_time: float | None = None
-    pending = intake.sim_time  # the time a SIM_STATUS gave the pair that follows it
-    got_pos = got_pres = pending is not None
+    # The first pair stepped is one that follows a SIM_STATUS here: what the wait read may
+    # mix two bursts (a PRES_FB of one re-send with the POS_FB of the next), and stepping on
+    # it would pair every later POS_FB with the PRES_FB of the tick before. The simulator
+    # re-sends its first tick, SIM_STATUS first, until it is answered.
+    pending: float | None = None  # the time a SIM_STATUS gave the pair that follows it
+    got_pos = got_pres = False
     k = 0
     node.next_status = node.clock()
     timeout = node.opts.lockstep_timeout_s
