@@ -122,12 +122,9 @@ class ControlStep:
         self.estimator.reset(y0)
         ref = build_reference(cfg, trajectory, y0)
         self.reference: Reference = _Shifted(ref, t0) if t0 else ref
-        self.lag_ticks = cfg.predictor[gain_set].valve_lag_ticks
-        # the ARC works on the sample as it is and leads its own feed-forward by the latency
-        # its gains name (rac_core/arc.py): no prediction, no reference lead
-        self.predicts = controller != "arc"
-        if not self.predicts:
-            self.lag_ticks = 0
+        # a law that leads its own feed-forward (Controller.PREDICTED false) gets no prediction
+        self.predicts = self.controller.PREDICTED
+        self.lag_ticks = cfg.predictor[gain_set].valve_lag_ticks if self.predicts else 0
         # latency_s: where no timestamps say it (offline, lockstep), the command acts this long
         # after its sample (bench.timing.run_latency); the timeline then counts it in flight
         # as on the bus

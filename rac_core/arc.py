@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 from rac_core.model import CylinderModel
 
@@ -206,8 +207,7 @@ class FlowRegression:
     Q^2 = a1*x^2*dp - a2*x^2*(Rl*|Q| + Rt*Q^2) with a1 = (eta*alpha)^2, a2 = a1*s (eqs. 3-4
     with the block in series), normalised so that the prior is theta = (1, 1):
     target Q^2/Qn^2, regressors a1n*x^2*dp/Qn^2 and -a1n*x^2*(Rl*|Q| + Rt*Q^2)/Qn^2.
-    ``sample`` gives (phi1, phi2, target) for one path; the RLS and the batch identifiability
-    check (``information``) share it.
+    ``sample`` gives (phi1, phi2, target) for one path.
     """
 
     __slots__ = ("a1n", "inv_qn2", "rl", "rt")
@@ -224,16 +224,6 @@ class FlowRegression:
         return x2 * dp, -x2 * (self.rl * aq + self.rt * aq * aq), q * q * self.inv_qn2
 
 
-def information(phis: list[tuple[float, float]]) -> tuple[float, float, float]:
-    """The 2x2 information matrix sum(phi phi^T) of the flow regression: (r11, r12, r22)."""
-    r11 = r12 = r22 = 0.0
-    for p1, p2 in phis:
-        r11 += p1 * p1
-        r12 += p1 * p2
-        r22 += p2 * p2
-    return r11, r12, r22
-
-
 class ArcController:
     """The ARC (module docstring), one call per sample; implements ``rac_core.controller``'s
     ``Controller``.
@@ -242,6 +232,8 @@ class ArcController:
     tick, or n + 1 after n skipped ones); ``hold_adaptation`` pauses every estimate (a sample
     already used, a late tick): adapting on a command that never acted drives them away.
     """
+
+    PREDICTED: ClassVar[bool] = False  # rac_core.controller.Controller.PREDICTED
 
     def __init__(self, model: CylinderModel, gains: ArcGains, prior: ArcPrior,
                  bounds: ArcBounds, dt: float = 1.0e-3) -> None:
@@ -284,7 +276,6 @@ class ArcController:
         self.block_h = 1.0
         self.fc_h = pr.coulomb
         self.lag_h = self._lag0  # the valve's group delay 2*zeta/wv [s], led on the ff
-        self.u = 0.0
         self._sat = 0
         self.hold_adaptation = False
         self._xv = self._xvd = 0.0  # nominal spool model [V, V/s]
@@ -303,8 +294,8 @@ class ArcController:
         self._n_adapt = 0
         p0 = self.gains.rls_p0
         self._p11, self._p12, self._p22 = p0, 0.0, p0
-        self._hfc = (0.0, 0.0)  # H[phi] states (value, rate) of the Fc and lag regressors
-        self._hlag = (0.0, 0.0)
+        self._hfc = [0.0, 0.0]  # H[phi] states (value, rate) of the Fc and lag regressors
+        self._hlag = [0.0, 0.0]
 
     def update(
         self,
@@ -361,41 +352,39 @@ class ArcController:
         else:
             self._sat = 0
         n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), 10)
-        self._filter(y, p1, p2, ps, pt)
-        for _ in range(n - 1):
+        for _ in range(n):
             self._filter(y, p1, p2, ps, pt)
         self._tick += 1
         if g.adapt and not self.hold_adaptation:
             self._n_adapt += 1
             if self._tick % self._every == 0:
                 self._adapt_flow()
-            # gradients eps*H[phi], H(s) = (k1 s + ki)/(s^2 + k1 s + ki) the filter that eps
-            # sees (semi-implicit Euler): Fc's velocity error per N is phi_fc/S, the lag's a_d
-            k1, ki = g.k1, g.ki
+            # gradients eps*H[phi] (``_spr``): Fc's velocity error per N is phi_fc/S, the lag's a_d
             if g.gamma_fc > 0.0:
-                hp, hpd = self._hfc
-                hpd += dt * (ki * (phi_fc / s - hp) - k1 * hpd)
-                hp += dt * hpd
-                self._hfc = hp, hpd
-                hphi = hp + k1 / ki * hpd
+                hphi = self._spr(self._hfc, phi_fc / s, dt)
                 self._hfc2 += hphi * hphi
                 fc = self.fc_h - g.gamma_fc * dt * eps * hphi
                 lo, hi = self.box.coulomb
                 self.fc_h = lo if fc < lo else (hi if fc > hi else fc)
             if g.gamma_lag > 0.0:
-                hp, hpd = self._hlag
-                hpd += dt * (ki * (ad - hp) - k1 * hpd)
-                hp += dt * hpd
-                self._hlag = hp, hpd
-                hphi = hp + k1 / ki * hpd
+                hphi = self._spr(self._hlag, ad, dt)
                 self._hlag2 += hphi * hphi
                 lag = self.lag_h - g.gamma_lag * dt * eps * hphi
                 lo, hi = self.box.valve_lag
                 self.lag_h = lo if lag < lo else (hi if lag > hi else lag)
         self._spool(u, n)
         self.eps = eps
-        self.u = u
         return u
+
+    def _spr(self, st: list[float], phi: float, dt: float) -> float:
+        """H[phi], H(s) = (k1 s + ki)/(s^2 + k1 s + ki) the filter eps sees: one semi-implicit
+        Euler step of its state ``st`` = [value, rate] (updated in place)."""
+        k1, ki = self.gains.k1, self.gains.ki
+        hp, hpd = st
+        hpd += dt * (ki * (phi - hp) - k1 * hpd)
+        hp += dt * hpd
+        st[0], st[1] = hp, hpd
+        return hp + k1 / ki * hpd
 
     def _spool(self, u: float, n: int) -> None:
         """Move the spool model on by n ticks, u sent now (acting latency_s after the sample)."""

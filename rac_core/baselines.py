@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 from .model import BAR, CylinderModel
 
@@ -102,6 +103,8 @@ class PidController:
     command back, so it recovers as soon as the error reverses. Chosen over back-calculation
     because it has no extra gain to tune and never lets the integral grow while saturated.
     """
+
+    PREDICTED: ClassVar[bool] = True  # rac_core.controller.Controller.PREDICTED
 
     __slots__ = ("_e", "_integral", "_load", "_supply", "_u_unsat", "gains", "hold_adaptation",
                  "model")

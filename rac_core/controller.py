@@ -8,7 +8,7 @@ controller columns and the telemetry frames come from it.
 
 from __future__ import annotations
 
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 #: What ``Controller.telemetry()`` returns, in order:
 #: sigma (eq. 11; the PID: e_y = y - y_d [m]), the RAC's theta1..3_hat (eq. 17) and the
@@ -28,6 +28,10 @@ class Controller(Protocol):
     """
 
     hold_adaptation: bool
+    #: True: the law wants the state its command will meet (the bench's delay predictor over
+    #: the commands in flight, and the reference that far ahead); False: it takes the sample
+    #: as it is and leads its own feed-forward (the ARC).
+    PREDICTED: ClassVar[bool]
 
     def reset(self, y0: float) -> None:
         """Back to the initial state for a run starting at position y0 [m]."""

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import ClassVar
 
 from rac_core.model import CylinderModel, big_psi, physical_from_theta
 
@@ -101,6 +102,8 @@ class RacController:
     - ``hold_adaptation`` lets the bench pause eq. (17) on ticks whose data is late or
       incomplete: adapting on a sample that does not match the plant drives theta_hat away.
     """
+
+    PREDICTED: ClassVar[bool] = True  # rac_core.controller.Controller.PREDICTED
 
     def __init__(
         self,

@@ -35,6 +35,7 @@ def test_telemetry_names_are_unique_and_the_lead_s_list() -> None:
 def test_every_controller_keeps_the_protocol(ctrl: Controller) -> None:
     ctrl.reset(0.01)
     assert ctrl.hold_adaptation is False
+    assert type(ctrl.PREDICTED) is bool
     u = ctrl.update((0.011, 0.02, 0.0, 0.0), (0.01, 0.0, 0.0), P0, DT)
     assert type(u) is float and abs(u) <= 10.0
     tel = ctrl.telemetry()
