@@ -3,7 +3,10 @@
 The tick is the one after the last, unless a SIM_STATUS came before the pair: then it is its
 sim_time (on the status cycle, and on every re-send). The first tick is a pair that follows a
 SIM_STATUS. A re-send of the tick already stepped is answered with the same command, without
-stepping (docs/architecture.md).
+stepping (docs/architecture.md). A command is sent only once nothing more is queued: it answers
+the newest burst. A backlog of re-sends (a controller that started, or stalled, after 16 or
+more of them) would otherwise be answered burst by burst, and with a 4-bit alive counter some
+of those answers carry the counter of a later tick's POS_FB, which the simulator would step on.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ def run_lockstep(node: ControllerNode) -> None:
     timeout = node.opts.lockstep_timeout_s
     spin = node.lockstep_spin
     dt = node.dt
+    owe = False  # the newest burst's command is still to be sent
     while k < node.n_ticks:
         if got_pos and got_pres:
             got_pos = got_pres = False
@@ -46,19 +50,25 @@ def run_lockstep(node: ControllerNode) -> None:
                 sup.apply_pending(node.k, node.k * dt)  # faults in the burst
                 if sup.state is not ControllerState.RUNNING:
                     node.u = sup.safe_command
-                node.send_command(node.u)
+                node.used_counter = node.fb.pos_counter  # the same sample, already used
             else:
                 if t_first is None:
                     t_first = pending
                 # virtual time: the feedback is as fresh as the simulator's tick
                 node.fb.t_pos = node.fb.t_pres = node.clock()
-                node._tick(round((pending - t_first) / dt), 0.0)
+                node._tick(round((pending - t_first) / dt), 0.0, send=False)
                 last_time = pending
                 k += 1
+            owe = True
             pending = None
             node.maybe_status()
             continue
-        msg = intake.recv(timeout, spin)
+        msg = intake.recv(0.0) if owe else None  # a backlog: the command waits for its end
+        if msg is None:
+            if owe:
+                node.send_command(node.u)
+                owe = False
+            msg = intake.recv(timeout, spin)
         if msg is None:  # a bus error (FAULT), or the simulator is gone (SAFE): no clock
             t = node.k * dt
             sup.apply_pending(node.k, t)
@@ -76,3 +86,5 @@ def run_lockstep(node: ControllerNode) -> None:
             got_pos = True
         elif r.name == "PRES_FB":
             got_pres = True
+    if owe:
+        node.send_command(node.u)

@@ -225,7 +225,8 @@ class ControllerNode:
 
     # -- one tick ----------------------------------------------------------------------------
 
-    def _tick(self, k: int, late: float) -> None:
+    def _tick(self, k: int, late: float, send: bool = True) -> None:
+        """Control tick ``k``; ``send=False`` leaves its command to the caller (lockstep)."""
         t0 = self.clock()
         t = k * self.dt
         self.k = k
@@ -273,7 +274,8 @@ class ControllerNode:
             rec = TickRecord(t, yd, fb.y, vd, nan, ad, nan, u, fb.p1, fb.p2, fb.ps, fb.pt,
                              _NAN_TELEMETRY)
         self.u = u
-        self.send_command(u)
+        if send:
+            self.send_command(u)
         if sup.state is ControllerState.STOPPING and not self.closing:  # an operator STOP
             sup.stopped(k, t)
         self._send_slow(k, rec)
