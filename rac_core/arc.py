@@ -87,6 +87,8 @@ class ArcGains:
     rest_band [m]: while the reference rests (v_d = a_d = 0), int(e) holds inside this band:
         integrating static friction's last micrometres gives stick-slip hunting.
     u_max [V]: command saturation. adapt: False fixes every estimate at its prior.
+    skip_makeup: after skipped ticks (no command went out, the valve held the last one) the
+        next command makes up the volume the held one missed, from the command's trend.
     """
 
     k1: float = 100.0
@@ -110,6 +112,7 @@ class ArcGains:
     rest_band: float = 2.0e-6
     u_max: float = 10.0
     adapt: bool = True
+    skip_makeup: bool = True
 
     def __post_init__(self) -> None:
         _require(self, ("k1", "ki", "sf_velocity", "rls_time_s", "rls_filter_hz", "u_max",
@@ -280,6 +283,7 @@ class ArcController:
         self.hold_adaptation = False
         self._xv = self._xvd = 0.0  # nominal spool model [V, V/s]
         self._u_past = [0.0] * (self._n_lat + 1)  # the commands sent, newest last
+        self._u_law = 0.0  # the law's last command, before a skip's make-up
         # low-passed (value, rate) of y, p1, p2 and the spool model; None until the first sample
         self._fy = self._fyd = self._f1 = self._f1d = self._f2 = self._f2d = 0.0
         self._fx = self._fxd = self._fs = self._fsd = self._ft = self._ftd = 0.0
@@ -344,6 +348,12 @@ class ArcController:
             pld = (m * dve + self.prior.b * v + self.fc_h * sfd - g.k2 * (v - ve)) / s
             q -= c_h * g.k3 * ((p1 - p2) - pld)
         u = self._invert(q, y, p1, p2, ps, pt)
+        n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), 10)
+        u_law, self._u_law = self._u_law, u
+        if n > 1 and g.skip_makeup:
+            # n - 1 skipped ticks held the last command where the law, on its trend
+            # r = (u - u_law)/n, wanted r, 2r ...: their sum, r*n*(n-1)/2, goes out now
+            u += (u - u_law) * (n - 1) / 2
         umax = g.u_max
         if u > umax:
             u, self._sat = umax, 1
@@ -351,7 +361,6 @@ class ArcController:
             u, self._sat = -umax, -1
         else:
             self._sat = 0
-        n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), 10)
         for _ in range(n):
             self._filter(y, p1, p2, ps, pt)
         self._tick += 1
@@ -387,13 +396,14 @@ class ArcController:
         return hp + k1 / ki * hpd
 
     def _spool(self, u: float, n: int) -> None:
-        """Move the spool model on by n ticks, u sent now (acting latency_s after the sample)."""
+        """Move the spool model on by n ticks, u sent now (acting latency_s after the sample);
+        over the n - 1 skipped ticks before it the valve held the last command sent."""
         past = self._u_past
         f11, f12, f21, f22, g1, g2 = self._valve
         xv, xvd = self._xv, self._xvd
         vr = self._valve_r
-        for _ in range(n):
-            past.append(u)
+        for i in range(n):
+            past.append(u if i == n - 1 else past[-1])
             u_old = past.pop(0)  # the command n_lat + 1 back: it acts until r into the tick
             if vr is not None:
                 r11, r12, r21, r22, h1, h2 = vr

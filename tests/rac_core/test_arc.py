@@ -139,3 +139,26 @@ def test_bad_gains_are_refused(kw: dict) -> None:
 def test_bad_bounds_are_refused(kw: dict) -> None:
     with pytest.raises(ValueError):
         ArcBounds(**kw)
+
+
+@pytest.mark.parametrize("skipped", [1, 2])
+def test_after_skipped_ticks_the_command_makes_up_the_volume_the_held_one_missed(
+        skipped: int) -> None:
+    """n - 1 skipped ticks held u_last where the law, on its trend r = (u - u_last)/n, wanted
+    u_last + r, + 2r ...: the next command adds their sum, r*n*(n-1)/2 = (u - u_last)(n-1)/2."""
+    p = (40 * BAR, 30 * BAR, 70 * BAR, 1 * BAR)
+    runs = []
+    for makeup in (False, True):
+        ctrl = ArcController(MODEL, bare_gains(skip_makeup=makeup), PRIOR, ArcBounds(), DT)
+        ctrl.reset(0.0)
+        u_last = 0.0
+        for k in range(20):  # a ramp reference: the command has a trend
+            t = k * DT
+            u_last = ctrl.update((0.01 * t, 0.01, 0.0, 0.0), (0.01 * t, 0.01, 0.0), p, DT)
+        n = skipped + 1
+        t = (19 + n) * DT
+        runs.append(ctrl.update((0.01 * t, 0.01, 0.0, 0.0), (0.01 * t - 1e-6, 0.01, 0.0), p,
+                                n * DT))
+    plain, made_up = runs
+    assert plain != u_last  # the law's command moved over the skip
+    assert made_up == pytest.approx(plain + (plain - u_last) * skipped / 2, rel=1e-12)
