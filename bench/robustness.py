@@ -4,7 +4,8 @@ Each case changes only the plant (``[plant]``, mid-run ``--change`` steps, or th
 every controller keeps the data sheet as its prior. Each (case, controller, latency) is one
 offline run (``bench.offline.run_offline``, 10 s, seed 0, estimated state); the figure of merit
 is the second-half RMS of y_true - y_d. ``pid-tuned`` is the shipped PID re-tuned on that very
-plant and latency by a coordinate search (``tune_pid``): the best PID a user could tune there.
+plant and latency by a coordinate search (``tune_pid``) on shorter runs, or the shipped PID where
+that does better over the whole run (``pick_tuned``): the best PID a user could tune there.
 A latency is when each command acts after its sample (``valve_policy="on-arrival"``): 0, the
 timing model's 0.475 ms and one tick by default.
 The ARC runs with its gains' ``latency_s`` set to the run's latency (gains say what they were
@@ -179,7 +180,8 @@ def tune_pid(case: Case, latency: float, duration: float = 4.0) -> tuple[Table, 
     multiplied by a sweep's steps, the best kept), judged by the second-half RMS of a
     shorter run.
     "block" scales the block resistances the feed-forward subtracts (a user can tune that
-    too). Returns the override table and the RMS it reached in the tuning run [um]."""
+    too). Returns the override table and the RMS it reached in the tuning run [um]; the
+    caller (``pick_tuned``) checks it against the shipped gains on the whole run."""
     gains = gain_set(case, "pid", latency)
     # a mid-run change is tuned for too: the tuning run goes 3 s past the last one
     duration = max([duration, *(t + 3.0 for t, _, _ in case.changes)])
@@ -212,13 +214,25 @@ def tune_pid(case: Case, latency: float, duration: float = 4.0) -> tuple[Table, 
     return table(factors), best
 
 
+def pick_tuned(case: Case, latency: float, duration: float) -> dict[str, Any]:
+    """``pid-tuned``: the tuner's gains, or the shipped ones where those do better over the
+    whole run (a short tuning run need not stand for it: a reference with dwells, a slow
+    drift); a user keeps the better of the two."""
+    over, tuned_rms = tune_pid(case, latency)
+    out = run_one(case, "pid", latency, duration, over)
+    shipped = run_one(case, "pid", latency, duration)
+    if shipped["rms_um"] <= out["rms_um"]:
+        out = shipped
+        out["tuned"] = "shipped"
+    else:
+        out["tuned"] = over["pid"]
+    out["tuning_rms_um"] = tuned_rms
+    return out
+
+
 def _job(job: Job) -> tuple[Job, dict[str, Any]]:
     if job.controller == "pid-tuned":
-        over, tuned_rms = tune_pid(job.case, job.latency)
-        out = run_one(job.case, "pid", job.latency, job.duration, over)
-        out["tuned"] = over["pid"]
-        out["tuning_rms_um"] = tuned_rms
-        return job, out
+        return job, pick_tuned(job.case, job.latency, job.duration)
     return job, run_one(job.case, job.controller, job.latency, job.duration)
 
 

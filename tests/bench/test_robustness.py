@@ -1,0 +1,31 @@
+"""The robustness suite's rule for the auto-tuned PID column (the runs themselves are a command,
+`rac robustness`, not a test)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import pytest
+
+from bench import robustness
+from bench.robustness import case_by_name, pick_tuned
+
+
+@pytest.mark.parametrize(("tuned_rms", "shipped_rms", "picked"),
+                         [(1.0, 2.0, "tuned"), (3.0, 2.0, "shipped"), (2.0, 2.0, "shipped")])
+def test_pid_tuned_keeps_the_shipped_gains_where_they_do_better_over_the_whole_run(
+        monkeypatch, tuned_rms, shipped_rms, picked) -> None:
+    gains = {"kp": 1.0}
+    runs: list[tuple[float, Any]] = []
+
+    def run_one(case, controller, latency, duration=10.0, extra=None):
+        runs.append((duration, extra))
+        return {"rms_um": tuned_rms if extra else shipped_rms}
+
+    monkeypatch.setattr(robustness, "tune_pid", lambda case, latency: ({"pid": gains}, 0.5))
+    monkeypatch.setattr(robustness, "run_one", run_one)
+    out = pick_tuned(case_by_name("moves"), 1e-3, 10.0)
+    assert [d for d, _ in runs] == [10.0, 10.0]  # both judged on the whole run
+    assert out["rms_um"] == min(tuned_rms, shipped_rms)
+    assert out["tuned"] == (gains if picked == "tuned" else "shipped")
+    assert out["tuning_rms_um"] == 0.5
