@@ -124,7 +124,8 @@ class ControlStep:
         self.reference: Reference = _Shifted(ref, t0) if t0 else ref
         # a law that leads its own feed-forward (Controller.PREDICTED false) gets no prediction
         self.predicts = self.controller.PREDICTED
-        self.lag_ticks = cfg.predictor[gain_set].valve_lag_ticks if self.predicts else 0
+        lag = self.predicts and self.controller.predicts_valve_lag
+        self.lag_ticks = cfg.predictor[gain_set].valve_lag_ticks if lag else 0
         # latency_s: where no timestamps say it (offline, lockstep), the command acts this long
         # after its sample (bench.timing.run_latency); the timeline then counts it in flight
         # as on the bus

@@ -237,6 +237,7 @@ class ArcController:
     """
 
     PREDICTED: ClassVar[bool] = False  # rac_core.controller.Controller.PREDICTED
+    predicts_valve_lag: ClassVar[bool] = False  # no prediction at all
 
     def __init__(self, model: CylinderModel, gains: ArcGains, prior: ArcPrior,
                  bounds: ArcBounds, dt: float = 1.0e-3) -> None:

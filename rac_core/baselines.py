@@ -58,6 +58,8 @@ class PidGains:
         nominal_drop: per-orifice drop at which kff_v holds [Pa] ((70 - 1)/2 bar by default).
         max_ff_scale: upper limit of that scale (a collapsing drop would demand unbounded u).
         drop_filter_tau: time constant of that low-pass [s], far slower than 1/omega_h.
+        predict_valve_lag: the bench's delay predictor also predicts over the valve's lag
+            ([predictor] valve_lag_ticks); False where kff_a leads the valve instead.
         block_laminar, block_turbulent: known resistance Rl [Pa*s/m^3], Rt [Pa*s^2/m^6] of a
             pipe (the intermediate block) in series with each orifice: its drop
             Rl*Q + Rt*Q^2 at the demanded flow Q = S*|v_d| is subtracted from the orifice drop
@@ -83,6 +85,7 @@ class PidGains:
     drop_filter_tau: float = 0.02
     block_laminar: float = 0.0
     block_turbulent: float = 0.0
+    predict_valve_lag: bool = True
 
     def __post_init__(self) -> None:
         if not self.u_max > 0.0:
@@ -124,6 +127,11 @@ class PidController:
         self._load = math.nan  # low-passed p1 - p2 [Pa]; starts at the first measurement
         self._supply = math.nan  # low-passed ps - pt [Pa]
         self.hold_adaptation = False  # the PID adapts nothing: set by the bench, ignored
+
+    @property
+    def predicts_valve_lag(self) -> bool:
+        """rac_core.controller.Controller.predicts_valve_lag: as the gains say."""
+        return self.gains.predict_valve_lag
 
     @property
     def integral(self) -> float:

@@ -33,6 +33,12 @@ class Controller(Protocol):
     #: as it is and leads its own feed-forward (the ARC).
     PREDICTED: ClassVar[bool]
 
+    @property
+    def predicts_valve_lag(self) -> bool:
+        """With PREDICTED: the prediction also runs over the valve's lag ([predictor]
+        valve_lag_ticks), for a law that does not lead the valve itself."""
+        ...
+
     def reset(self, y0: float) -> None:
         """Back to the initial state for a run starting at position y0 [m]."""
         ...

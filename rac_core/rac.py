@@ -104,6 +104,7 @@ class RacController:
     """
 
     PREDICTED: ClassVar[bool] = True  # rac_core.controller.Controller.PREDICTED
+    predicts_valve_lag: ClassVar[bool] = True  # it cancels the stiffness: over the lag too
 
     def __init__(
         self,
