@@ -6,11 +6,13 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 from typing import Any
 
-from bench.config import load_config
+from bench.cli.common import add_record_args
+from bench.cli.simulate import retain
+from bench.config import BenchConfig, load_config
 from bench.errors import ConfigError
+from bench.records import Target, choose, finish_record, staged, start_record
 from bench.robustness import (
     CASES,
     CONTROLLERS,
@@ -32,7 +34,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         description="Runs each controller on each plant case at each latency (10 s of the "
         "paper sine unless the case says otherwise, estimated state, data-sheet priors) and "
         "prints one markdown table per latency; writes robustness.md, results.json and "
-        "robustness.png to --out.",
+        "robustness.png, with run.json, to a run directory (--out, as `rac simulate`'s).",
     )
     p.add_argument("--controllers", default=",".join(CONTROLLERS),
                    help=f"comma-separated subset of {','.join(CONTROLLERS)} (default all)")
@@ -42,14 +44,15 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="comma-separated latencies: seconds, 'model' ([timing], 0.475 ms by "
                    "default) or 'tick' (default 0,model,tick)")
     p.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
-    p.add_argument("--out", metavar="DIR", default="runs/robustness")
+    add_record_args(p, "--out", "runs/robustness/")
     p.add_argument("--list", action="store_true", help="list the cases and exit")
     p.set_defaults(func=run)
 
 
-def prepare(args: argparse.Namespace) -> tuple[list[str], list[Case], list[float]]:
-    """Controllers, cases and latencies [s] from the arguments; a ConfigError before anything
-    runs if one is not known."""
+def prepare(args: argparse.Namespace
+            ) -> tuple[list[str], list[Case], list[float], BenchConfig, Target]:
+    """Controllers, cases, latencies [s], the config and where the results go, from the
+    arguments; a ConfigError (or RecordError) before anything runs."""
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
     if not controllers or any(c not in CONTROLLERS for c in controllers):
         raise ConfigError(f"--controllers: expected a comma-separated subset of "
@@ -72,7 +75,7 @@ def prepare(args: argparse.Namespace) -> tuple[list[str], list[Case], list[float
         lats.append(run_latency(cfg, value))
     if args.jobs < 1:
         raise ConfigError("--jobs must be >= 1")
-    return controllers, cases, lats
+    return controllers, cases, lats, cfg, choose(args.out, args.overwrite)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -80,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
         for c in CASES:
             print(f"{c.name:20s} {c.what}")
         return 0
-    controllers, cases, lats = prepare(args)
+    controllers, cases, lats, cfg, target = prepare(args)
     total = len(cases) * len(controllers) * len(lats)
     count = [0]
 
@@ -98,15 +101,20 @@ def run(args: argparse.Namespace) -> int:
         misses += [f"latency {lat * 1e3:.3g} ms: {m}" for m in target_misses(results, cases, lat)]
     text += "\nTargets (docs/controller.md): " + ("all met." if not misses else
                                                   "missed:\n- " + "\n- ".join(misses)) + "\n"
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "robustness.md").write_text(text, encoding="utf-8")
     rows = [{"case": k[0], "controller": k[1], "latency_s": k[2], **_jsonable(v)}
             for k, v in results.items()]
-    (out / "results.json").write_text(json.dumps(rows, indent=1), encoding="utf-8")
-    figure(results, cases, controllers, lats, str(out / "robustness.png"))
+    with staged(target) as (out, final):
+        rec = start_record(out, "robustness", cfg, getattr(args, "command_line", None),
+                           controller=",".join(controllers), plant=f"{len(cases)} cases",
+                           cases=[c.name for c in cases],
+                           latencies_s=lats)
+        (out / "robustness.md").write_text(text, encoding="utf-8")
+        (out / "results.json").write_text(json.dumps(rows, indent=1), encoding="utf-8")
+        figure(results, cases, controllers, lats, str(out / "robustness.png"))
+        finish_record(out, rec, exit_code=0, targets_missed=len(misses))
+    retain(target, args)
     print(text)
-    print(f"-> {out}/robustness.md, {out}/results.json, {out}/robustness.png")
+    print(f"-> {final}/robustness.md, {final}/results.json, {final}/robustness.png")
     return 0
 
 

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import pytest
@@ -29,3 +30,25 @@ def test_pid_tuned_keeps_the_shipped_gains_where_they_do_better_over_the_whole_r
     assert out["rms_um"] == min(tuned_rms, shipped_rms)
     assert out["tuned"] == (gains if picked == "tuned" else "shipped")
     assert out["tuning_rms_um"] == 0.5
+
+
+def test_rac_robustness_keeps_every_run_record(tmp_path, capsys) -> None:
+    """--out follows the run-record rules: a parent gets one timestamped run per call, with
+    run.json complete; a run directory is not replaced without --overwrite (exit 2)."""
+    from bench.cli.main import main
+    from bench.records import read_record
+
+    args = ["robustness", "--controllers", "pid", "--cases", "nominal", "--latencies", "0",
+            "--jobs", "1"]
+    parent = tmp_path / "rob"
+    assert main([*args, "--out", f"{parent}/"]) == 0
+    assert main([*args, "--out", str(parent)]) == 0
+    runs = sorted(p for p in parent.iterdir() if p.name != "latest")
+    assert len(runs) == 2
+    for run in runs:
+        rec = read_record(run)
+        assert rec is not None and rec["complete"] and rec["kind"] == "robustness"
+        assert json.loads((run / "results.json").read_text())[0]["case"] == "nominal"
+        assert (run / "robustness.md").is_file() and (run / "robustness.png").is_file()
+    assert main([*args, "--out", str(runs[0])]) == 2
+    assert "holds a run already" in capsys.readouterr().err
