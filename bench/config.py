@@ -28,6 +28,7 @@ from rac_core.model import CylinderModel
 from rac_core.rac import RacGains
 from sim_bus.faults import FaultSpec
 from sim_bus.faults import from_config as faults_from_config
+from sim_bus.fmu_plant import FmuMapping
 from sim_bus.latency import VALVE_POLICIES
 from sim_bus.params import PlantParams
 
@@ -232,6 +233,7 @@ class BenchConfig:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     secoc: SecocConfig = field(default_factory=SecocConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
+    fmu: FmuMapping = field(default_factory=FmuMapping)  # [fmu]: an FMU plant's variables
     faults: tuple[FaultSpec, ...] = ()  # [[faults]]: what `rac sim` injects (sim_bus/faults.py)
     source: str = "defaults"
 
@@ -260,6 +262,7 @@ _SECTIONS: dict[str, type] = {
     "datasheet": Datasheet,
     "arc_bounds": ArcBounds,
     "timing": TimingConfig,
+    "fmu": FmuMapping,
 }
 _PER_PLANT: dict[str, type] = {
     "rac": RacGains, "pid": PidGains, "arc": ArcGains, "predictor": PredictorConfig,

@@ -21,7 +21,7 @@ from bench.logfile import LOG_COLUMNS, TickLog
 from dbc.codec import Codec
 from sim_bus.latency import VALVE_POLICIES, DelayedCommand, applied_latency
 from sim_bus.params import PlantParams
-from sim_bus.plant import PLANT_KINDS, make_plant
+from sim_bus.plant import check_plant_kind, make_plant
 
 STATE_MODES = ("full", "estimated")
 
@@ -43,8 +43,11 @@ class RunSpec:
     gains: str | None = None  # gain set (bench.config.GAIN_SETS); None: the plant's
 
     def __post_init__(self) -> None:
+        try:
+            check_plant_kind(self.plant)
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         for name, allowed in (
-            ("plant", PLANT_KINDS),
             ("controller", CONTROLLERS),
             ("state", STATE_MODES),
         ):
@@ -83,7 +86,7 @@ class RunResult:
     """The log of a run plus what the report needs to judge it."""
 
     log: TickLog
-    truth: dict[str, float]
+    truth: dict[str, float | None]
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -95,9 +98,12 @@ def run_offline(
     """Run the closed loop for spec.duration seconds of virtual time."""
     dt = cfg.loop.dt
     n = round(spec.duration / dt)
-    plant = make_plant(spec.plant, cfg.plant, seed=spec.seed)
+    try:
+        plant = make_plant(spec.plant, cfg.plant, seed=spec.seed, fmu=cfg.fmu)
+    except ValueError as exc:  # FmuError: an FMU that does not fit, named
+        raise ConfigError(str(exc)) from exc
     meas = plant.measure()  # tick 0's sample: the blend starts from it, as on the bus
-    gains = spec.gains or spec.plant
+    gains = spec.gains or default_gains(spec.plant)
     step = ControlStep(cfg, spec.controller, gains, meas[0], spec.trajectory,
                        latency_s=spec.latency)
     try:
@@ -134,8 +140,12 @@ def run_offline(
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close(n)
-    pp = plant.params  # as the plant ran: after any --change
-    truth = {"eta": pp.eta, "beta": pp.beta, "b": pp.b}
+    if getattr(plant, "KIND", "") == "fmu":  # its parameters are the FMU's, unknown here
+        plant.close()
+        truth: dict[str, float | None] = dict.fromkeys(("eta", "beta", "b"))
+    else:
+        pp = plant.params  # as the plant ran: after any --change
+        truth = {"eta": pp.eta, "beta": pp.beta, "b": pp.b}
     extra = {
         "plant": spec.plant,
         "controller": spec.controller,
@@ -154,6 +164,12 @@ def run_offline(
         "controller_report": step.controller.report(),
     }
     return RunResult(log, truth, extra)
+
+
+def default_gains(plant: str) -> str:
+    """The gain set of a plant: its own; an FMU plant takes the full model's (it stands for a
+    real bench, as the full model does)."""
+    return plant if plant in GAIN_SETS else "full"
 
 
 class BusFrames:

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Iterable
-from typing import Literal, Protocol, runtime_checkable
+from typing import Any, Literal, Protocol, runtime_checkable
 
 from sim_bus.integrator import (
     CROSSING_GAIN,
@@ -26,8 +26,8 @@ from sim_bus.params import PlantParams
 
 __all__ = [
     "CROSSING_GAIN", "MAX_SPLIT", "STIFF_LIMIT", "Derivative", "Plant", "PlantBase",
-    "PlantTruth", "State", "convergence_study", "end_stop_force", "make_plant", "rk4_step",
-    "run_open_loop", "spool_transition", "study_command",
+    "PlantTruth", "State", "check_plant_kind", "convergence_study", "end_stop_force",
+    "make_plant", "rk4_step", "run_open_loop", "spool_transition", "study_command",
 ]
 
 
@@ -44,17 +44,31 @@ class Plant(Protocol):
     def set_param(self, name: str, value: float) -> None: ...
 
 
-#: The plant models ``make_plant`` builds.
+#: The plant models ``make_plant`` builds (and any ``fmu:FILE.fmu``).
 PLANT_KINDS = ("full", "control")
 
 
-def make_plant(kind: Literal["full", "control"] = "full", params: PlantParams | None = None,
-               seed: int = 0, substeps: int | None = None) -> PlantBase:
-    """Build a plant: 'full' (full nonlinear model) or 'control' (the paper's model, eqs. 1-4).
+def check_plant_kind(kind: str) -> str:
+    """``kind`` if ``make_plant`` takes it (one of PLANT_KINDS, or fmu:FILE.fmu); ValueError."""
+    if kind in PLANT_KINDS or (kind.startswith("fmu:") and kind.endswith(".fmu")):
+        return kind
+    raise ValueError(f"plant must be one of {', '.join(PLANT_KINDS)} or fmu:FILE.fmu, "
+                     f"not {kind!r}")
+
+
+def make_plant(kind: str = "full", params: PlantParams | None = None,
+               seed: int = 0, substeps: int | None = None, fmu: Any = None) -> PlantBase:
+    """Build a plant: 'full' (full nonlinear model), 'control' (the paper's model, eqs. 1-4),
+    or 'fmu:FILE.fmu' (an FMI 2.0 co-simulation FMU through the ``FmuMapping`` ``fmu``,
+    ``sim_bus.fmu_plant``; fmpy is loaded only then).
 
     substeps: RK4 sub-steps per 1 ms (None: the model's DEFAULT_SUBSTEPS from the study in
     docs/plant.md); seed: sensor noise seed.
     """
+    if kind.startswith("fmu:"):
+        from sim_bus.fmu_plant import FmuPlant
+
+        return FmuPlant(kind[4:], fmu, params, seed=seed)  # type: ignore[return-value]
     from sim_bus.control_model import ControlModelPlant
     from sim_bus.full_model import FullModelPlant
 

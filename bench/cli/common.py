@@ -12,7 +12,7 @@ from bench.errors import ConfigError
 from bench.offline import CONTROLLERS, STATE_MODES
 from rac_core.trajectory import TRAJECTORIES
 from sim_bus.latency import VALVE_POLICIES
-from sim_bus.plant import PLANT_KINDS
+from sim_bus.plant import check_plant_kind
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
@@ -21,8 +21,7 @@ def add_config_arg(p: argparse.ArgumentParser) -> None:
 
 def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None:
     """Options that choose an offline closed-loop run."""
-    p.add_argument("--plant", choices=PLANT_KINDS, default="full",
-                   help="plant model (default full)")
+    add_plant_arg(p)
     if controller:
         p.add_argument("--controller", choices=CONTROLLERS, default="rac")
     p.add_argument(
@@ -51,6 +50,21 @@ def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None
                    help="pass every sample and command through its CAN frame's resolution, "
                    "as on the bus (compare with lockstep or a real-time run)")
     add_config_arg(p)
+
+
+def plant_arg(text: str) -> str:
+    """argparse type of --plant: full, control, or fmu:FILE.fmu (the config's [fmu] maps it)."""
+    try:
+        return check_plant_kind(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def add_plant_arg(p: argparse.ArgumentParser) -> None:
+    """--plant full|control|fmu:FILE.fmu."""
+    p.add_argument("--plant", type=plant_arg, default="full", metavar="full|control|fmu:FILE",
+                   help="plant model (default full); fmu:FILE.fmu: an FMI 2.0 co-simulation "
+                   "FMU, its variables mapped by the config's [fmu] (docs/interop.md)")
 
 
 def parse_latency(text: str) -> float | str:

@@ -12,7 +12,14 @@ from collections.abc import Iterator
 from typing import Any, TextIO
 
 import rac_native
-from bench.cli.common import add_config_arg, add_cpu_arg, bus_mapping, parse_latency, seed_arg
+from bench.cli.common import (
+    add_config_arg,
+    add_cpu_arg,
+    add_plant_arg,
+    bus_mapping,
+    parse_latency,
+    seed_arg,
+)
 from bench.config import load_config
 from bench.errors import ConfigError
 from bench.rt import describe, set_affinity
@@ -22,7 +29,7 @@ from dbc.codec import Codec
 from sim_bus.faults import FAULT_NAMES, FaultInjector, FaultSpec, FaultSpecError, parse_fault
 from sim_bus.latency import VALVE_POLICIES
 from sim_bus.node import MODES, SimNode
-from sim_bus.plant import PLANT_KINDS, make_plant
+from sim_bus.plant import make_plant
 
 STATUS_PERIOD_TTY_S = 0.2  # the '\r' status line on a terminal (~5 Hz)
 STATUS_PERIOD_LOG_S = 5.0  # one full line every so often when stderr is a file or a pipe
@@ -53,7 +60,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_config_arg(p)
     p.add_argument("--mode", choices=MODES, default="realtime",
                    help="realtime: own 1 kHz clock; lockstep: one tick per answered command")
-    p.add_argument("--plant", choices=PLANT_KINDS, default="full", help="plant model")
+    add_plant_arg(p)
     p.add_argument("--duration", type=_seconds(0.0, True), default=None, metavar="S",
                    help="simulated time to run (default: until Ctrl-C / SIGTERM)")
     p.add_argument("--seed", type=seed_arg, default=0, help="sensor-noise seed")
@@ -141,7 +148,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
     if args.cpu:
         print("rac sim: " + describe([set_affinity(args.cpu)]), file=sys.stderr, flush=True)
-    plant = make_plant(args.plant, cfg.plant, seed=args.seed)
+    try:
+        plant = make_plant(args.plant, cfg.plant, seed=args.seed, fmu=cfg.fmu)
+    except ValueError as exc:  # FmuError: an FMU that does not fit, named
+        raise ConfigError(str(exc)) from exc
     codec = Codec.load(secoc_key=cfg.secoc.key_bytes)
     policy = args.valve_policy or cfg.timing.valve_policy
     latency = (acting_latency(cfg, run_latency(cfg, args.latency), policy)
