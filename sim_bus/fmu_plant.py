@@ -17,9 +17,11 @@ from __future__ import annotations
 import contextlib
 import math
 import shutil
+import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
+from xml.etree import ElementTree
 
 from sim_bus.integrator import PlantTruth
 from sim_bus.params import ParamError, PlantParams
@@ -113,18 +115,30 @@ def _fmpy() -> Any:
     return fmpy
 
 
+def fmi_version(path: Path) -> str:
+    """The ``fmiVersion`` of the FMU's modelDescription.xml (read before fmpy parses it: its
+    parsers differ per version); FmuError when there is none."""
+    try:
+        with zipfile.ZipFile(path) as z:
+            root = ElementTree.fromstring(z.read("modelDescription.xml"))
+    except (zipfile.BadZipFile, KeyError, ElementTree.ParseError) as exc:
+        raise FmuError(f"{path}: not an FMU (a zip with a modelDescription.xml): {exc}") from None
+    return root.get("fmiVersion", "unknown")
+
+
 def check_fmu(path: Path, mapping: FmuMapping) -> tuple[Any, dict[str, int]]:
     """The FMU's model description and the value reference of every mapped variable; FmuError
     naming the first thing that does not fit."""
     fmpy = _fmpy()
     if not path.is_file():
         raise FmuError(f"{path}: no such FMU file")
+    version = fmi_version(path)
+    if version != "2.0":
+        raise FmuError(f"{path}: FMI {version}; the plant takes FMI 2.0 co-simulation")
     try:
         md = fmpy.read_model_description(str(path), validate=False)
-    except Exception as exc:  # a zip without modelDescription.xml, bad XML, ...
+    except Exception as exc:  # bad XML, missing attributes, ...
         raise FmuError(f"{path}: not a readable FMU: {exc}") from None
-    if md.fmiVersion != "2.0":
-        raise FmuError(f"{path}: FMI {md.fmiVersion}; the plant takes FMI 2.0 co-simulation")
     if md.coSimulation is None:
         raise FmuError(f"{path}: model exchange only; the plant needs an FMI 2.0 "
                        "co-simulation FMU (export it with a solver, as co-simulation)")
