@@ -18,6 +18,7 @@ from typing import Any
 
 from bench.config_ranges import check_ranges
 from bench.errors import ConfigError
+from bench.mf4log import LOG_FORMATS
 from bench.supervisor import SupervisorConfig
 from dbc import secoc
 from dbc.bus_time import STUFFING
@@ -212,6 +213,17 @@ class SecocConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class LogConfig:
+    """[log]: the run directory's log format: log.csv, log.mf4 (docs/interop.md), or both."""
+
+    format: str = "csv"
+
+    def __post_init__(self) -> None:
+        if self.format not in LOG_FORMATS:
+            raise ValueError(f"format must be one of {LOG_FORMATS}, not {self.format!r}")
+
+
+@dataclass(frozen=True, slots=True)
 class BenchConfig:
     """Everything a run needs; built only through :func:`load_config`."""
 
@@ -234,6 +246,7 @@ class BenchConfig:
     secoc: SecocConfig = field(default_factory=SecocConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     fmu: FmuMapping = field(default_factory=FmuMapping)  # [fmu]: an FMU plant's variables
+    log: LogConfig = field(default_factory=LogConfig)  # [log]: csv, mf4 or both
     faults: tuple[FaultSpec, ...] = ()  # [[faults]]: what `rac sim` injects (sim_bus/faults.py)
     source: str = "defaults"
 
@@ -263,6 +276,7 @@ _SECTIONS: dict[str, type] = {
     "arc_bounds": ArcBounds,
     "timing": TimingConfig,
     "fmu": FmuMapping,
+    "log": LogConfig,
 }
 _PER_PLANT: dict[str, type] = {
     "rac": RacGains, "pid": PidGains, "arc": ArcGains, "predictor": PredictorConfig,

@@ -34,7 +34,7 @@ from bench.errors import BenchError
 RUN_FILE = "run.json"
 LATEST = "latest"
 #: Files that make a directory a run's: one of them there, and it is not a parent.
-RUN_FILES = (RUN_FILE, "meta.json", "log.csv", "log.bin", "summary.json", "compare.md")
+RUN_FILES = (RUN_FILE, "meta.json", "log.csv", "log.mf4", "log.bin", "summary.json", "compare.md")
 RUN_NAME = re.compile(r"^\d{8}T\d{6}Z-\d{4,}$")
 FORMAT = 1
 #: The log's bytes per tick and column: log.bin 8 (float64), log.csv at most 18 ('%.10g' is

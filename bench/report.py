@@ -1,6 +1,7 @@
 """Run summary (``summary.json``) and the report of a run directory (``rac report DIR``).
 
-A run directory holds ``log.csv`` (``bench.logfile``) and optionally ``meta.json``:
+A run directory holds ``log.csv`` (``bench.logfile``) or ``log.mf4`` (``bench.mf4log``) and
+optionally ``meta.json``:
 ``{"truth": {"eta": ..., "beta": ..., "b": ...}, "extra": {"controller": ..., "seed": ...,
 "wall_time_s": ..., "real_time_factor": ..., ...}}`` (scalar top-level items count as extra too).
 ``report(DIR)`` writes ``DIR/summary.json`` and the paper's Figs. 1-10 as ``DIR/figNN_*.png``.
@@ -171,17 +172,28 @@ def read_meta(run_dir: StrPath) -> dict[str, Any]:
     return meta
 
 
+def read_run_log(run_dir: Path) -> tuple[Any, str]:
+    """The run's log and its file name: ``log.csv``, or ``log.mf4`` where there is no CSV
+    (``bench.mf4log``: asammdf only then)."""
+    if not (run_dir / "log.csv").is_file() and (run_dir / "log.mf4").is_file():
+        from bench.mf4log import read_mf4
+
+        return read_mf4(run_dir / "log.mf4")[0], "log.mf4"
+    return read_csv(run_dir / "log.csv"), "log.csv"
+
+
 def report(run_dir: StrPath, plots: bool = True) -> dict[str, Any]:
-    """Read ``DIR/log.csv`` (+ ``meta.json``), write ``summary.json`` and Figs. 1-10; return it.
+    """Read ``DIR/log.csv`` or ``log.mf4`` (+ ``meta.json``), write ``summary.json`` and
+    Figs. 1-10; return it.
 
     From ``meta.json``: ``truth`` gives the true values; the items of its ``extra`` dict and
     its other scalar top-level items (str, number, bool, null) go into the summary as
     ``extra``; other nested items are skipped. ``plots=False`` writes the summary only.
     """
     run_dir = Path(run_dir)
-    log = read_csv(run_dir / "log.csv")
+    log, name = read_run_log(run_dir)
     if len(log) == 0:
-        raise ValueError(f"{run_dir / 'log.csv'}: a header and no rows: nothing to report")
+        raise ValueError(f"{run_dir / name}: a header and no rows: nothing to report")
     meta = read_meta(run_dir)
     truth = meta.get("truth") or {}
     extra = {

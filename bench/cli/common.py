@@ -254,6 +254,15 @@ def bus_settings(cfg: BenchConfig, args: argparse.Namespace) -> dict[str, Any]:
     return bus_mapping(cfg.bus, args.interface, args.channel, getattr(args, "bitrate", None))
 
 
+def add_log_format_arg(p: argparse.ArgumentParser) -> None:
+    """--log-format csv|mf4|both (default: the config's [log] format)."""
+    from bench.mf4log import LOG_FORMATS
+
+    p.add_argument("--log-format", choices=LOG_FORMATS, default=None,
+                   help="the run's log: log.csv, log.mf4 (ASAM MDF 4, asammdf: the [mf4] "
+                   "extra) or both (default: [log] format, csv)")
+
+
 def add_record_args(p: argparse.ArgumentParser, flag: str, default: str) -> None:
     """Where the run goes (``bench.records``): ``flag`` DIR, --overwrite, retention."""
     p.add_argument(flag, metavar="DIR", default=default,

@@ -19,16 +19,16 @@ from bench.report import report
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
-    p = sub.add_parser("report", help="redraw figures and summary.json from DIR/log.csv "
+    p = sub.add_parser("report", help="redraw figures and summary.json from DIR/log.csv or log.mf4 "
                        "(recovering it from log.bin after a killed run)")
-    p.add_argument("dir", metavar="DIR", help="a run directory holding log.csv or log.bin")
+    p.add_argument("dir", metavar="DIR", help="a run directory holding log.csv, log.mf4 or log.bin")
     p.add_argument("--no-plots", action="store_true", help="the summary only")
     p.set_defaults(func=run)
 
 
 def recover(out: Path) -> int | None:
     """log.csv from log.bin when log.csv is missing; the rows recovered (None: nothing to do)."""
-    if (out / "log.csv").is_file() or not (out / "log.bin").is_file():
+    if any((out / f).is_file() for f in ("log.csv", "log.mf4")) or not (out / "log.bin").is_file():
         return None
     try:
         log = read_bin(out)
@@ -69,8 +69,8 @@ def run(args: argparse.Namespace) -> int:
     if rows is not None:
         print(f"rac report: recovered {rows} rows from {out}/log.bin into log.csv",
               file=sys.stderr)
-    if not (out / "log.csv").is_file():
-        raise BenchError(f"{out}/log.csv not found (nor log.bin to recover it from)")
+    if not any((out / f).is_file() for f in ("log.csv", "log.mf4")):
+        raise BenchError(f"{out}/log.csv not found (nor log.mf4, nor log.bin to recover it from)")
     try:
         summary = report(out, plots=not args.no_plots)
     except json.JSONDecodeError as exc:

@@ -28,6 +28,7 @@ from bench.cli.common import (
     add_bus_args,
     add_config_arg,
     add_cpu_arg,
+    add_log_format_arg,
     add_record_args,
     bus_settings,
     check_reference,
@@ -40,6 +41,7 @@ from bench.console import print_status
 from bench.control_step import CONTROLLERS
 from bench.errors import BenchError, ConfigError
 from bench.loop import BUS_LOG_COLUMNS, MODES, ControllerNode, LoopOptions
+from bench.mf4log import apply_log_format, require_for
 from bench.records import LiveRun, NoSpaceError, RecordWriteError, check_ticks, write_json
 from bench.report import report
 from bench.rt import NoGc, describe, set_affinity, setup_realtime
@@ -67,6 +69,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    "`rac ctl arm` (default: [supervisor] auto_arm of the config)")
     add_record_args(p, "--log", "runs/run/")
     p.add_argument("--trace", metavar="FILE", help="raw CAN trace (.log candump, .asc, .blf)")
+    add_log_format_arg(p)
     p.add_argument("--no-rt", action="store_true",
                    help="skip SCHED_FIFO/mlockall set-up (--cpu still pins)")
     p.add_argument("--rt-priority", type=rt_priority, default=80,
@@ -137,6 +140,7 @@ def prepare(args: argparse.Namespace) -> tuple[BenchConfig, LoopOptions, LiveRun
     n_ticks = check_ticks(opts.duration_s, cfg.loop.dt, len(BUS_LOG_COLUMNS))
     if args.trace:
         check_trace_path(args.trace)
+    require_for(args.log_format or cfg.log.format)
     live = LiveRun(args.log, overwrite=args.overwrite, n_ticks=n_ticks,
                    n_columns=len(BUS_LOG_COLUMNS), report=not args.no_report,
                    keep_runs=args.keep_runs, keep_gib=args.keep_gib)
@@ -217,6 +221,8 @@ def run(args: argparse.Namespace) -> int:
           f"{result.reason}: {result.ticks} ticks, {result.overruns} overruns, "
           f"{result.stale_ticks} ticks without fresh feedback, rx errors {result.rx_bad or 0}"
           f" -> {log_dir}")
+    if meta_ok and node.writer.error is None:
+        apply_log_format(log_dir, args.log_format or cfg.log.format, trace=args.trace)
     return finish_live(live, node, code, meta_ok, report_wanted=not args.no_report)
 
 

@@ -5,10 +5,17 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from bench.cli.common import add_record_args, add_run_args, check_reference, load_run_config
+from bench.cli.common import (
+    add_log_format_arg,
+    add_record_args,
+    add_run_args,
+    check_reference,
+    load_run_config,
+)
 from bench.config import BenchConfig
 from bench.logfile import LOG_COLUMNS
 from bench.logwriter import write_csv_whole
+from bench.mf4log import apply_log_format, require_for
 from bench.offline import RunResult, RunSpec, run_offline
 from bench.records import (
     Target,
@@ -34,6 +41,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     )
     add_run_args(p)
     add_record_args(p, "--out", "runs/simulate/")
+    add_log_format_arg(p)
     p.add_argument("--no-plots", action="store_true", help="skip the figures")
     p.set_defaults(func=run)
 
@@ -55,11 +63,13 @@ def spec_from_args(args: argparse.Namespace, cfg: BenchConfig,
     )
 
 
-def save_run(result: RunResult, out: Path, plots: bool = True) -> dict:
-    """Write log.csv and meta.json, then summary.json and the figures; return the summary."""
+def save_run(result: RunResult, out: Path, plots: bool = True, log_format: str = "csv") -> dict:
+    """Write log.csv (and/or log.mf4) and meta.json, then summary.json and the figures; return
+    the summary."""
     out.mkdir(parents=True, exist_ok=True)
     write_csv_whole(out / "log.csv", result.log.columns, result.log.array())
     write_json(out / "meta.json", {"truth": result.truth, "extra": result.extra})
+    apply_log_format(out, log_format)
     return report(out, plots=plots)
 
 
@@ -68,6 +78,7 @@ def prepare(args: argparse.Namespace, runs: int = 1):
     (cfg, target)."""
     cfg = load_run_config(args)
     check_reference(cfg, args.trajectory, args.duration)
+    require_for(getattr(args, "log_format", None) or cfg.log.format)
     n = check_ticks(args.duration, cfg.loop.dt, len(LOG_COLUMNS))
     target = choose(args.out, args.overwrite)
     retain(target, args)  # first: the room it makes counts
@@ -97,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
         rec = start_record(stage, "simulate", cfg, getattr(args, "command_line", None),
                            controller=spec.controller,
                            **record_fields(args, cfg))
-        summary = save_run(result, stage, plots=not args.no_plots)
+        summary = save_run(result, stage, plots=not args.no_plots,
+                           log_format=args.log_format or cfg.log.format)
         finish_record(stage, rec, exit_code=0)
     retain(target, args)
     print(
