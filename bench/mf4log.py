@@ -116,7 +116,7 @@ def write_mf4(path: StrPath, columns: Sequence[str], data: np.ndarray,
               dbc: StrPath | None = None, start: float | None = None) -> Path:
     """Write ``log.mf4``: the columns on the ``t`` master, the meta as header, the CAN trace
     (any python-can log file) as a bus-logging group with ``dbc`` attached."""
-    asammdf = _asammdf()
+    _asammdf()
     from asammdf import MDF, Signal
 
     meta = dict(meta or {})
@@ -138,14 +138,14 @@ def write_mf4(path: StrPath, columns: Sequence[str], data: np.ndarray,
                               comment=comment))
     mdf.append(signals, acq_name=GROUP, comment="the per-tick log (bench.logfile)")
     if trace is not None:
-        _append_trace(mdf, asammdf, Path(trace), dbc)
+        _append_trace(mdf, Path(trace), dbc)
     out = Path(path)
     mdf.save(out, overwrite=True, compression=2)
     mdf.close()
     return out
 
 
-def _append_trace(mdf: Any, asammdf: Any, trace: Path, dbc: StrPath | None) -> None:
+def _append_trace(mdf: Any, trace: Path, dbc: StrPath | None) -> None:
     """The trace's data frames as one ``CAN_DataFrame`` bus-logging group (ASAM bus logging,
     the layout of python-can's MF4Writer), timestamps from the trace's first frame."""
     import can
@@ -270,3 +270,33 @@ def apply_log_format(run_dir: StrPath, fmt: str, trace: StrPath | None = None) -
     if fmt == "mf4":
         (d / "log.csv").unlink()
     return out
+
+
+def convert_trace(trace: StrPath, out: StrPath, dbc: StrPath | None = None,
+                  raw: bool = False) -> tuple[Path, int]:
+    """A python-can trace (.blf, .asc, .log, ...) as an MF4: its frames decoded with the DBC
+    into physical signals (``CAN1.POS_FB.position`` ... with the DBC's units), or with
+    ``raw`` the bus-logging group itself (the DBC attached). Returns (path, channels)."""
+    _asammdf()
+    from asammdf import MDF
+
+    from dbc.codec import DEFAULT_DBC
+
+    dbc = Path(dbc or DEFAULT_DBC)
+    trace = Path(trace)
+    if not trace.is_file():
+        raise Mf4Error(f"{trace}: no such trace file")
+    mdf = MDF(version="4.10")
+    mdf.header.comment = header_comment({"extra": {"trace": str(trace), "dbc": dbc.name}})
+    try:
+        _append_trace(mdf, trace, dbc)
+    except (ValueError, OSError, EOFError) as exc:
+        raise Mf4Error(f"{trace}: not a CAN trace python-can reads: {exc}") from None
+    result = mdf if raw else mdf.extract_bus_logging({"CAN": [(str(dbc), 0)]})
+    channels = sum(len(g.channels) for g in result.groups)
+    path = Path(out)
+    result.save(path, overwrite=True, compression=2)
+    if result is not mdf:
+        result.close()
+    mdf.close()
+    return path, channels

@@ -9,10 +9,12 @@ from collections.abc import Sequence
 from bench.cli import (
     check,
     compare,
+    convert,
     ctl,
     demo,
     fmu,
     report,
+    resim,
     robustness,
     run,
     runs,
@@ -21,7 +23,8 @@ from bench.cli import (
 )
 from bench.errors import BenchError
 
-SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check, fmu)
+SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check, fmu,
+               resim, convert)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -14,7 +14,7 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.cli import compare, demo, fmu, robustness, run, simulate
+from bench.cli import compare, convert, demo, fmu, resim, robustness, run, simulate
 from bench.cli.common import bus_settings
 from bench.cli.main import build_parser
 from bench.config import load_config
@@ -44,6 +44,8 @@ PREPARE = {
     "runs": lambda a: None,
     "robustness": lambda a: robustness.prepare(a),
     "fmu": lambda a: fmu.prepare(a),
+    "resim": lambda a: resim.prepare(a),
+    "convert": lambda a: convert.prepare(a),
 }
 
 numbers = st.one_of(
