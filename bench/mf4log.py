@@ -67,6 +67,17 @@ CHANNELS: dict[str, tuple[str, str]] = {
 }
 
 
+#: One CAN data frame of an ASAM MDF bus-logging group (the layout python-can's MF4Writer
+#: writes and asammdf's ``extract_bus_logging`` reads).
+CAN_FRAME_DTYPE = np.dtype([
+    ("CAN_DataFrame.BusChannel", "<u1"), ("CAN_DataFrame.ID", "<u4"),
+    ("CAN_DataFrame.IDE", "<u1"), ("CAN_DataFrame.DLC", "<u1"),
+    ("CAN_DataFrame.DataLength", "<u1"), ("CAN_DataFrame.DataBytes", "(64,)u1"),
+    ("CAN_DataFrame.Dir", "<u1"), ("CAN_DataFrame.EDL", "<u1"), ("CAN_DataFrame.BRS", "<u1"),
+    ("CAN_DataFrame.ESI", "<u1"),
+])
+
+
 class Mf4Error(BenchError):
     """asammdf is missing, or a log.mf4 that cannot be read (the message says why)."""
 
@@ -151,11 +162,9 @@ def _append_trace(mdf: Any, trace: Path, dbc: StrPath | None) -> None:
     import can
     from asammdf import Signal
     from asammdf.blocks.source_utils import Source
-    from can.io.mf4 import STD_DTYPE
-
     frames = [m for m in can.LogReader(str(trace))
               if not (m.is_error_frame or m.is_remote_frame)]
-    rows = np.zeros(len(frames), dtype=STD_DTYPE)
+    rows = np.zeros(len(frames), dtype=CAN_FRAME_DTYPE)
     stamps = np.zeros(len(frames))
     t0 = frames[0].timestamp if frames else 0.0
     for i, m in enumerate(frames):

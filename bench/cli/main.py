@@ -6,6 +6,7 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+import bench.cli.can_first  # noqa: F401  (first: python-can without asammdf's import)
 from bench.cli import (
     check,
     compare,
