@@ -76,8 +76,8 @@ def argvs(draw, tmp: Path) -> list[str]:
     for a in actions:
         if not a.option_strings:  # a positional: sometimes a real choice, sometimes not
             argv.append(draw(value_for(a)))
-    for a in draw(st.lists(st.sampled_from([a for a in actions if a.option_strings]),
-                           max_size=5)):
+    options = [a for a in actions if a.option_strings]  # none: a parser of actions (rac fmu)
+    for a in draw(st.lists(st.sampled_from(options), max_size=5)) if options else ():
         flag = a.option_strings[0]
         if a.nargs == 0:
             argv.append(flag)
