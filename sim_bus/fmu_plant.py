@@ -102,11 +102,6 @@ class FmuMapping:
             raise ValueError("steps_per_tick must be within 1..1000")
 
 
-def fmu_path(kind: str) -> Path | None:
-    """The file of a ``fmu:FILE.fmu`` plant kind; None for our own plants."""
-    return Path(kind[len(PREFIX):]) if kind.startswith(PREFIX) else None
-
-
 def _fmpy() -> Any:
     try:
         import fmpy
