@@ -102,6 +102,10 @@ def run_offline(
         plant = make_plant(spec.plant, cfg.plant, seed=spec.seed, fmu=cfg.fmu)
     except ValueError as exc:  # FmuError: an FMU that does not fit, named
         raise ConfigError(str(exc)) from exc
+    tr0 = plant.truth()
+    if spec.state == "full" and (math.isnan(tr0.v) or math.isnan(tr0.a)):
+        raise ConfigError(f"--state full needs the true velocity and acceleration: {spec.plant} "
+                          "gives none ([fmu] velocity, acceleration)")
     meas = plant.measure()  # tick 0's sample: the blend starts from it, as on the bus
     gains = spec.gains or default_gains(spec.plant)
     step = ControlStep(cfg, spec.controller, gains, meas[0], spec.trajectory,

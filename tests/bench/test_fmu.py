@@ -12,6 +12,7 @@ import pytest
 
 from bench.cli.main import main
 from bench.config import load_config
+from bench.errors import ConfigError
 from bench.fmu_export import declare_units, export_fmu, validate
 from bench.logfile import read_csv
 from bench.offline import RunSpec, run_offline
@@ -145,6 +146,9 @@ def test_an_fmu_that_is_not_ours_runs_with_its_own_mapping(other, tmp_path) -> N
     assert np.max(np.abs(log["y_true"] - ours["y_true"])) < 1e-9
     assert np.max(np.abs(log["p1"] - ours["p1"])) < 1e-3  # [Pa]
     assert np.max(np.abs(log["u"] - ours["u"])) < 1e-6
+
+    with pytest.raises(ConfigError, match="--state full needs the true velocity"):
+        run_offline(cfg, RunSpec(plant=f"fmu:{fmu}", state="full", **spec))
 
     out = tmp_path / "run"
     assert main(["simulate", "--plant", f"fmu:{fmu}", "--config", str(cfg_file),
