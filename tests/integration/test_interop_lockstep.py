@@ -10,6 +10,7 @@ from __future__ import annotations
 import json
 import shutil
 
+import can
 import numpy as np
 import pytest
 
@@ -19,7 +20,7 @@ from bench.fmu_export import export_fmu
 from bench.logfile import read_csv
 from bench.mf4log import CHANNELS, read_mf4, units
 from bench.offline import RunSpec, run_offline
-from dbc.codec import DEFAULT_DBC
+from dbc.codec import DEFAULT_DBC, Codec
 from tests.support.hil import sim_and_run
 
 pytestmark = pytest.mark.integration
@@ -59,9 +60,11 @@ def test_rac_sim_with_an_fmu_plant_in_lockstep_equals_the_offline_full_plant(rec
 
 def test_the_runs_mf4_has_every_column_with_its_unit_the_meta_and_the_decodable_trace(
         recorded, tmp_path):
-    _, run_dir, _ = recorded
+    _, run_dir, trace = recorded
     csv = read_csv(run_dir / "log.csv")
     mf4 = run_dir / "log.mf4"
+    valve_id = Codec.load().frame("VALVE_CMD").frame_id
+    n_cmd = sum(m.arbitration_id == valve_id for m in can.LogReader(str(trace)))
     with asammdf.MDF(str(mf4)) as mdf:  # asammdf itself, not our reader
         for name in csv.columns:
             if name == "t":
@@ -76,7 +79,8 @@ def test_the_runs_mf4_has_every_column_with_its_unit_the_meta_and_the_decodable_
         pos = decoded.get("CAN1.POS_FB.position")
         assert pos.unit == "m" and len(pos) >= len(csv)
         cmd = decoded.get("CAN1.VALVE_CMD.command")
-        assert cmd.unit == "V" and len(cmd) == len(csv) + 1  # a command a tick, the safe one
+        # every command of the trace: one a tick, one a re-sent tick, the safe one at the end
+        assert cmd.unit == "V" and len(cmd) == n_cmd >= len(csv) + 1
         decoded.close()
     assert set(units(mf4)) >= set(csv.columns) - {"t"}
     log, meta = read_mf4(mf4)
@@ -116,7 +120,8 @@ def test_resim_with_the_recorded_controller_reproduces_its_commands_frame_for_fr
     assert main(["resim", str(trace), "--out", str(out), "--no-plots"]) == 0
     s = json.loads((out / "resim.json").read_text())
     assert s["identical"] and s["commands_differing"] == 0
-    assert s["commands_recorded"] == s["commands_resim"] == round(DURATION * 1000) + 1
+    # a command a tick, one a re-sent tick (the simulator's timeout), the safe one at the end
+    assert s["commands_recorded"] == s["commands_resim"] >= round(DURATION * 1000) + 1
     again = read_csv(out / "log.csv")
     rec = read_csv(run_dir / "log.csv")
     assert np.array_equal(again["u"], rec["u"])  # and the log's commands, tick for tick
