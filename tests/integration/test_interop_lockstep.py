@@ -141,3 +141,19 @@ def test_resim_with_another_controller_or_gains_shows_the_difference(recorded, c
     rows = (out / "commands.csv").read_text().splitlines()
     assert len(rows) == s["commands_recorded"] + 1
     assert (out / "commands.png").stat().st_size > 10_000
+
+
+def test_a_blf_copy_of_the_trace_converts_and_resimulates_alike(recorded):
+    """The trace as a Vector .blf (python-can's writer): `rac convert` decodes it, and
+    `rac resim` on it reproduces the recorded commands as on the candump .log."""
+    tmp, _, trace = recorded
+    blf = tmp / "trace.blf"
+    with can.Logger(str(blf)) as out:
+        for msg in can.LogReader(str(trace)):
+            out.on_message_received(msg)
+    assert main(["convert", str(blf), str(tmp / "blf.mf4")]) == 0
+    with asammdf.MDF(str(tmp / "blf.mf4")) as mdf:
+        assert mdf.get("CAN1.POS_FB.position").unit == "m"
+    out_dir = tmp / "resim-blf"
+    assert main(["resim", str(blf), "--out", str(out_dir), "--no-plots"]) == 0
+    assert json.loads((out_dir / "resim.json").read_text())["identical"]
