@@ -15,7 +15,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                        "plant, outcome, RMS, overruns; newest first")
     p.add_argument("dir", metavar="DIR", help="a parent of run directories (or one run)")
     p.add_argument("--json", action="store_true", help="one JSON list instead of lines")
-    p.add_argument("--kind", choices=("run", "demo", "simulate", "compare"),
+    p.add_argument("--kind", choices=("run", "demo", "simulate", "compare", "resim"),
                    help="only runs of this command")
     p.add_argument("--controller", help="only runs of this controller")
     p.add_argument("--state", help="only runs that ended in this state (SAFE, FAULT, ...)")
