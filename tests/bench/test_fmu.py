@@ -219,3 +219,23 @@ def test_a_file_that_is_no_fmu_is_refused(tmp_path) -> None:
     junk.write_bytes(b"not a zip")
     with pytest.raises(FmuError, match="not an FMU"):
         FmuPlant(junk, FmuMapping())
+
+
+def test_the_export_carries_the_configs_plant_parameters(tmp_path) -> None:
+    """--config: the FMU integrates the config's [plant], step for step as make_plant does."""
+    from sim_bus.plant import make_plant
+
+    cfg_file = tmp_path / "cfg.toml"
+    cfg_file.write_text("[plant]\nbeta = 1.1e9\nb = 700.0\nsupply_pressure = 90.0e5\n")
+    out = tmp_path / "cfg.fmu"
+    assert main(["fmu", "export", str(out), "--plant", "control", "--config", str(cfg_file)]) == 0
+    cfg = load_config(cfg_file)
+    fmu, ours = FmuPlant(out, FmuMapping()), make_plant("control", cfg.plant)
+    for k in range(300):
+        u = 2.0 if (k // 50) % 2 else -1.5
+        fmu.step(u, 1e-3)
+        ours.step(u, 1e-3)
+    a, b = fmu.truth(), ours.truth()
+    assert (a.y, a.v, a.p1, a.ps) == (b.y, b.v, b.p1, b.ps)
+    assert b.ps == pytest.approx(90.0e5, rel=0.05)  # the config's supply, not the default's
+    fmu.close()
