@@ -6,10 +6,26 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench.cli import check, compare, ctl, demo, report, robustness, run, runs, sim, simulate
+import bench.cli.can_first  # noqa: F401  (first: python-can without asammdf's import)
+from bench.cli import (
+    check,
+    compare,
+    convert,
+    ctl,
+    demo,
+    fmu,
+    report,
+    resim,
+    robustness,
+    run,
+    runs,
+    sim,
+    simulate,
+)
 from bench.errors import BenchError
 
-SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check)
+SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check, fmu,
+               resim, convert)
 
 
 def build_parser() -> argparse.ArgumentParser:

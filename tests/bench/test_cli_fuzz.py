@@ -14,7 +14,7 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.cli import compare, demo, robustness, run, simulate
+from bench.cli import compare, convert, demo, fmu, resim, robustness, run, simulate
 from bench.cli.common import bus_settings
 from bench.cli.main import build_parser
 from bench.config import load_config
@@ -43,6 +43,9 @@ PREPARE = {
     "report": lambda a: None,
     "runs": lambda a: None,
     "robustness": lambda a: robustness.prepare(a),
+    "fmu": lambda a: fmu.prepare(a),
+    "resim": lambda a: resim.prepare(a),
+    "convert": lambda a: convert.prepare(a),
 }
 
 numbers = st.one_of(
@@ -73,8 +76,8 @@ def argvs(draw, tmp: Path) -> list[str]:
     for a in actions:
         if not a.option_strings:  # a positional: sometimes a real choice, sometimes not
             argv.append(draw(value_for(a)))
-    for a in draw(st.lists(st.sampled_from([a for a in actions if a.option_strings]),
-                           max_size=5)):
+    options = [a for a in actions if a.option_strings]  # none: a parser of actions (rac fmu)
+    for a in draw(st.lists(st.sampled_from(options), max_size=5)) if options else ():
         flag = a.option_strings[0]
         if a.nargs == 0:
             argv.append(flag)
