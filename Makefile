@@ -9,13 +9,13 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev]'
+	$(BIN)/pip install -q -e '.[dev,fit]'
 	touch $(STAMP)
 
 NATIVE_STAMP := $(VENV)/.installed-native
 
 $(NATIVE_STAMP): $(STAMP)
-	$(BIN)/pip install -q -e '.[dev,native]'
+	$(BIN)/pip install -q -e '.[dev,fit,native]'
 	touch $(NATIVE_STAMP)
 
 # The 1 kHz path's modules compiled with mypyc into build/native (rac_native; needs a C

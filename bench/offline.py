@@ -41,6 +41,9 @@ class RunSpec:
     latency: float = 0.0  # [s] each command reaches the valve this long after its sample
     valve_policy: str = "on-arrival"  # ... and acts then, or at the next sample ("next-cycle")
     gains: str | None = None  # gain set (bench.config.GAIN_SETS); None: the plant's
+    # added to the command (identification, `rac excite`): (amplitude [V], frequency [Hz],
+    # phase [rad]) per component; the log's u is the command the valve was sent
+    dither: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         for name, allowed in (
@@ -112,6 +115,8 @@ def run_offline(
     bar = _Progress(n) if progress else None
     t0 = time.perf_counter()
     changes = sorted(spec.changes)
+    dither = [(a, 2.0 * math.pi * f, ph) for a, f, ph in spec.dither]
+    sin = math.sin
     for k in range(n):
         while changes and changes[0][0] <= k * dt + 1e-12:  # robustness studies (set_param)
             _, name, value = changes.pop(0)
@@ -127,6 +132,10 @@ def run_offline(
         else:
             u = step(k * dt, ym, (p1m, p2m, psm, ptm))
         rec = step.record
+        if dither:
+            tk = k * dt
+            u += sum(a * sin(w * tk + ph) for a, w, ph in dither)
+            rec = rec._replace(u=u)
         append((*rec[:-1], *rec.telemetry, tr.y, tr.v, tr.a))
         delay.step(plant, u if frames is None else frames.command(u))
         if bar is not None and (k & 1023) == 0:

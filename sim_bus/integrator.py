@@ -318,6 +318,18 @@ class PlantBase:
             x0 = x1
             kk = f(y, v, z1, z2, zs, zt, x0, 1)
 
+    def state(self) -> State:
+        """The integrator's state (y, v, z1, z2, zs, zt) (z: volume-equivalent pressures)."""
+        return self._state
+
+    def set_state(self, state: State, spool: float = 0.0, spool_rate: float = 0.0) -> None:
+        """Restart from ``state`` (y, v, p1, p2, ps, pt) and the spool (x, dx/dt) (multiple
+        shooting: each segment of a fit starts from the measured state)."""
+        y, v, z1, z2, zs, zt = (float(x) for x in state)
+        self._state = (y, v, z1, z2, zs, zt)
+        self._xs = float(spool)
+        self._xsd = float(spool_rate)
+
     def spool(self) -> float:
         """Effective spool position [V-equiv.], saturated at +-u_max (u for the ideal valve)."""
         if self.IDEAL_VALVE:

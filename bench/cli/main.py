@@ -6,10 +6,24 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench.cli import check, compare, ctl, demo, report, robustness, run, runs, sim, simulate
+from bench.cli import (
+    check,
+    compare,
+    ctl,
+    demo,
+    excite,
+    identify,
+    report,
+    robustness,
+    run,
+    runs,
+    sim,
+    simulate,
+)
 from bench.errors import BenchError
 
-SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check)
+SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check, excite,
+               identify)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -63,10 +63,10 @@ def save_run(result: RunResult, out: Path, plots: bool = True) -> dict:
     return report(out, plots=plots)
 
 
-def prepare(args: argparse.Namespace, runs: int = 1):
-    """An offline command's config, checked inputs and output place, before anything runs:
-    (cfg, target)."""
-    cfg = load_run_config(args)
+def prepare(args: argparse.Namespace, runs: int = 1, cfg: BenchConfig | None = None):
+    """An offline command's config (``cfg``, or the arguments'), checked inputs and output
+    place, before anything runs: (cfg, target)."""
+    cfg = load_run_config(args) if cfg is None else cfg
     check_reference(cfg, args.trajectory, args.duration)
     n = check_ticks(args.duration, cfg.loop.dt, len(LOG_COLUMNS))
     target = choose(args.out, args.overwrite)

@@ -1,0 +1,449 @@
+"""Fit the full plant model's uncertain parameters to a recorded run (`rac identify`).
+
+Method: multiple shooting with the project's own plant (``sim_bus.full_model``, the same
+integrator the simulator runs). The record is cut into segments of ``segment_s``; each segment
+restarts the model from the logged state at its first tick (y, v, p1, p2, ps, pt as the loop
+logged them; the spool at the previous command, at rest) and replays the logged valve command
+(ZOH, as the loop applied it). The residuals are the predicted minus logged y, p1 and p2 over
+each segment, divided by the channel's noise level; ``scipy.optimize.least_squares`` (trust
+region reflective, 2-point Jacobian) fits theta_i = ln(p_i / p_i,0), so each step is relative.
+Short segments keep the position integrator from drifting: output error over the whole record
+is one segment of the record's length.
+
+Uncertainty: the Gauss-Newton covariance at the optimum, cov(theta) = s^2 (J^T J)^-1 with
+s^2 = cost / (N - n) (the residuals' own scale), pseudo-inverted through the SVD so that a
+direction the data do not see gets an infinite variance instead of a numerical one. In
+theta, the standard deviation is the relative one of the parameter. A parameter is called
+identifiable when its 95 % interval is within +-``IDENTIFIABLE_HALF_WIDTH`` (5 %); the fit is
+then repeated with the others fixed at their starting values, so the report's intervals are
+those of the parameters it states.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from bench.errors import ConfigError
+from bench.logfile import Log, read_csv
+from sim_bus.params import PlantParams
+from sim_bus.plant import make_plant
+
+#: What `rac identify` fits by default: the issue's list of the bench's uncertain parameters.
+FIT_PARAMS: tuple[str, ...] = (
+    "eta", "beta", "b", "friction.coulomb", "friction.static", "block.laminar",
+    "block.turbulent", "valve.natural_frequency_hz", "valve.damping", "leakage",
+)
+IDENTIFIABLE_HALF_WIDTH = 0.05  # 95 % interval within +-5 % of the value: identifiable
+Z95 = 1.96
+VERBOSE = 0
+LOG_BOUND = math.log(20.0)  # the search stays within 1/20 .. 20 x the starting value
+NEEDED = ("t", "u", "y", "v", "p1", "p2", "ps", "pt")
+#: Units of the shooting nodes' corrections (dy [m], dv [m/s], dp1, dp2 [Pa]) in the search.
+NODE_SCALE = (1.0e-6, 1.0e-2, 1.0e5, 1.0e5)
+
+
+def _least_squares() -> Any:
+    try:
+        from scipy.optimize import least_squares
+    except ImportError:
+        raise ConfigError("rac identify needs scipy: pip install -e '.[fit]'") from None
+    return least_squares
+
+
+@dataclass(frozen=True)
+class Record:
+    """The columns of a run a fit uses, as numpy arrays [SI], one row per tick."""
+
+    t: np.ndarray
+    u: np.ndarray
+    y: np.ndarray
+    v: np.ndarray
+    p1: np.ndarray
+    p2: np.ndarray
+    ps: np.ndarray
+    pt: np.ndarray
+
+    @classmethod
+    def from_log(cls, log: Log) -> Record:
+        missing = [c for c in NEEDED if c not in log.columns]
+        if missing:
+            raise ConfigError(f"the log lacks the columns {missing} a fit needs")
+        cols = {c: np.asarray(log[c], dtype=float) for c in NEEDED}
+        if not all(np.all(np.isfinite(a)) for a in cols.values()):
+            raise ConfigError("the log has non-finite samples in " + ", ".join(NEEDED))
+        return cls(**cols)
+
+    def head(self, seconds: float) -> Record:
+        """The first ``seconds`` of the record."""
+        n = max(2, round(seconds / self.dt) + 1)
+        return Record(*(getattr(self, f)[:n] for f in NEEDED))
+
+    @property
+    def dt(self) -> float:
+        return float(np.median(np.diff(self.t)))
+
+    def __len__(self) -> int:
+        return len(self.t)
+
+
+def load_record(path: str | Path) -> Record:
+    """A run directory's ``log.csv`` (or the CSV itself) as a :class:`Record`."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / "log.csv"
+    if p.suffix.lower() in (".blf", ".asc"):
+        raise ConfigError(f"{p}: CAN traces are not read yet; give the run's log.csv")
+    if not p.is_file():
+        raise ConfigError(f"{p}: no such log")
+    try:
+        return Record.from_log(read_csv(p))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from None
+
+
+def segments(n: int, length: int, skip: int) -> list[tuple[int, int]]:
+    """Consecutive (k0, k1) tick ranges of ``length`` from ``skip`` on (the last one whole)."""
+    if length < 2:
+        raise ConfigError("a segment needs at least 2 ticks")
+    return [(k0, k0 + length) for k0 in range(skip, n - length, length)]
+
+
+def simulate(params: PlantParams, rec: Record, segs: Sequence[tuple[int, int]],
+             kind: str = "full", offsets: np.ndarray | None = None,
+             substeps: int | None = None) -> np.ndarray:
+    """Predicted (y, p1, p2) at ticks k0+1..k1 of every segment, shape (3, sum of lengths).
+
+    Each segment starts from the logged state at k0 plus ``offsets[i]`` = (dy, dv, dp1, dp2)
+    [m, m/s, Pa, Pa] (the shooting nodes' corrections; None: zero) and replays u[k0:k1].
+    """
+    plant = make_plant(kind, params, substeps=substeps)  # type: ignore[arg-type]
+    dt = rec.dt
+    pcav = params.cavitation_pressure
+    out = np.empty((3, sum(k1 - k0 for k0, k1 in segs)))
+    u = rec.u.tolist()
+    y, v, p1, p2, ps, pt = (a.tolist() for a in (rec.y, rec.v, rec.p1, rec.p2, rec.ps, rec.pt))
+    off = np.zeros((len(segs), 4)) if offsets is None else np.asarray(offsets, dtype=float)
+    i = 0
+    row_y, row_p1, row_p2 = out
+    for (k0, k1), (dy, dv, dp1, dp2) in zip(segs, off.tolist(), strict=True):
+        plant.set_state((y[k0] + dy, v[k0] + dv, p1[k0] + dp1, p2[k0] + dp2, ps[k0], pt[k0]),
+                        spool=u[k0 - 1] if k0 else 0.0)
+        step, state = plant.step, plant.state
+        for k in range(k0, k1):
+            step(u[k], dt)
+            s = state()
+            row_y[i] = s[0]
+            row_p1[i] = s[2] if s[2] > pcav else pcav
+            row_p2[i] = s[3] if s[3] > pcav else pcav
+            i += 1
+    return out
+
+
+def measured(rec: Record, segs: Sequence[tuple[int, int]]) -> np.ndarray:
+    """The logged (y, p1, p2) at the ticks :func:`simulate` predicts."""
+    idx = np.concatenate([np.arange(k0 + 1, k1 + 1) for k0, k1 in segs])
+    return np.vstack([rec.y[idx], rec.p1[idx], rec.p2[idx]])
+
+
+@dataclass
+class FitResult:
+    """What a fit found: values, relative standard deviations, correlations, verdicts."""
+
+    names: tuple[str, ...]
+    start: dict[str, float]  # the starting (data-sheet) values
+    values: dict[str, float]
+    rel_std: dict[str, float]  # relative standard deviation (of ln p), inf: not seen
+    corr: np.ndarray  # correlation of ln p (final fit's free parameters: identifiable names)
+    corr_all: np.ndarray  # ... of every fitted name, from the first fit
+    rel_std_all: dict[str, float]  # first fit, every name free
+    identifiable: tuple[str, ...]
+    rms: dict[str, float]  # residual RMS per channel [m, Pa, Pa]
+    rms_start: dict[str, float]
+    nfev: int
+    segments: list[tuple[int, int]]
+    prediction: np.ndarray  # (3, n) final model, for the figure
+    data: np.ndarray
+    params: PlantParams
+    info: dict[str, Any] = field(default_factory=dict)
+
+    def interval(self, name: str) -> tuple[float, float]:
+        """95 % interval of the parameter (log-normal: exp(ln p +- 1.96 sigma))."""
+        s = self.rel_std[name]
+        v = self.values[name]
+        if not math.isfinite(s):
+            return (0.0, math.inf)
+        return (v * math.exp(-Z95 * s), v * math.exp(Z95 * s))
+
+
+def _with(base: PlantParams, names: Sequence[str], theta: np.ndarray,
+          start: dict[str, float]) -> PlantParams:
+    p = base
+    for name, th in zip(names, theta, strict=True):
+        p = p.with_value(name, start[name] * math.exp(float(th)))
+    return p
+
+
+def correlation_time(r: np.ndarray, channels: int = 3, max_lag: int = 50) -> float:
+    """Integrated autocorrelation time of the residuals, 1 + 2*sum(rho_k) up to the first
+    lag where rho_k < 0.05 (at most ``max_lag``), the largest over the channels: the factor
+    by which coloured residuals (the logged y is the estimator's, filtered) carry fewer
+    independent samples than they have rows."""
+    tau = 1.0
+    for x in np.asarray(r, dtype=float).reshape(channels, -1):
+        x = x - x.mean()
+        var = float(x @ x)
+        if var <= 0.0 or x.size <= max_lag:
+            continue
+        t = 1.0
+        for k in range(1, max_lag + 1):
+            rho = float(x[:-k] @ x[k:]) / var
+            if rho < 0.05:
+                break
+            t += 2.0 * rho
+        tau = max(tau, t)
+    return tau
+
+
+def _covariance(jac: np.ndarray, cost2: float, n_res: int, tau: float = 1.0
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """(standard deviations, correlation) of theta from the Jacobian at the optimum; tau
+    inflates the variance for correlated residuals (``correlation_time``)."""
+    n = jac.shape[1]
+    s2 = tau * cost2 / max(1, n_res - n)
+    _, sv, vt = np.linalg.svd(jac, full_matrices=False)
+    tol = sv[0] * max(jac.shape) * np.finfo(float).eps * 1e3 if sv.size else 0.0
+    inv = np.where(sv > tol, 1.0 / np.where(sv > tol, sv, 1.0) ** 2, np.inf)
+    # a direction with a (numerically) zero singular value: infinite variance on every
+    # parameter it involves
+    with np.errstate(invalid="ignore"):
+        cov = (vt.T * np.where(np.isinf(inv), 0.0, inv)) @ vt * s2
+    blind = np.isinf(inv)
+    std = np.sqrt(np.diag(cov))
+    if blind.any():
+        touched = np.any(np.abs(vt[blind]) > 1e-6, axis=0)
+        std = np.where(touched, np.inf, std)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(std, std)
+    corr[~np.isfinite(corr)] = np.nan
+    np.fill_diagonal(corr, 1.0)
+    return std, corr
+
+
+def fit(rec: Record, base: PlantParams, names: Sequence[str] = FIT_PARAMS,
+        segment_s: float = 0.2, skip_s: float = 0.5, kind: str = "full",
+        weights: tuple[float, float] | None = None, max_nfev: int = 60,
+        refit: bool = True) -> FitResult:
+    """Fit ``names`` (dotted PlantParams names) to ``rec``, starting at ``base``.
+
+    weights: noise levels of (position [m], pressure [Pa]) dividing the residuals (None:
+    from ``base.sensors``, at least 1 um and 0.05 bar). The covariance is rescaled by the
+    residuals anyway, so the weights only balance the channels.
+    """
+    least_squares = _least_squares()
+    names = tuple(names)
+    bad = [n for n in names if n not in PlantParams.param_names()]
+    if bad:
+        raise ConfigError(f"unknown plant parameters {bad}")
+    start = {n: base.get(n) for n in names}
+    zero = [n for n, v in start.items() if v <= 0.0]
+    if zero:
+        raise ConfigError(f"cannot fit {zero}: a fit is relative and needs a value > 0")
+    dt = rec.dt
+    segs = segments(len(rec), max(2, round(segment_s / dt)), max(1, round(skip_s / dt)))
+    if not segs:
+        raise ConfigError(f"the record ({len(rec) * dt:g} s) is shorter than the skipped "
+                          f"{skip_s:g} s plus one {segment_s:g} s segment")
+    data = measured(rec, segs)
+    if weights is None:
+        sp = base.sensors
+        weights = (max(1e-6, sp.position_resolution / math.sqrt(12.0), sp.position_noise_std),
+                   max(0.05e5, sp.pressure_noise_std))
+    w = np.array([1.0 / weights[0], 1.0 / weights[1], 1.0 / weights[1]])[:, None]
+
+    nseg = len(segs)
+    lengths = [k1 - k0 for k0, k1 in segs]
+    seg_of_col = np.repeat(np.arange(nseg), lengths)  # the segment of each residual column
+    node_scale = np.array(NODE_SCALE)
+
+    def run(free: Sequence[str], fixed: PlantParams) -> tuple[Any, np.ndarray, np.ndarray]:
+        nf = len(free)
+
+        def residual(x: np.ndarray) -> np.ndarray:
+            theta, nodes = x[:nf], x[nf:].reshape(nseg, 4) * node_scale
+            pred = simulate(_with(fixed, free, theta, start), rec, segs, kind, nodes)
+            r = ((pred - data) * w).ravel()
+            return np.where(np.isfinite(r), r, 1e6)
+
+        # Jacobian pattern: a parameter moves every residual, a shooting node only its
+        # segment's (so one simulation perturbs all segments' nodes of one kind at once)
+        rows = np.tile(seg_of_col, 3)
+        pattern = np.zeros((rows.size, nf + 4 * nseg), dtype=bool)
+        pattern[:, :nf] = True
+        for j in range(4):
+            pattern[np.arange(rows.size), nf + 4 * rows + j] = True
+        x0 = np.zeros(nf + 4 * nseg)
+        lo = np.concatenate([np.full(nf, -LOG_BOUND), np.full(4 * nseg, -np.inf)])
+        sol = least_squares(residual, x0, bounds=(lo, -lo), method="trf", x_scale=1.0,
+                            diff_step=1e-3, max_nfev=max_nfev, jac_sparsity=pattern, ftol=1e-4,
+                            tr_solver="lsmr", verbose=VERBOSE)
+        jac = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
+        std, corr = _covariance(jac, 2.0 * sol.cost, sol.fun.size, correlation_time(sol.fun))
+        return sol, std[:nf], corr[:nf, :nf]
+
+    sol, std_all, corr_all = run(names, base)
+    nfev = sol.nfev
+    rel_all = {n: float(s) for n, s in zip(names, std_all, strict=True)}
+    ident = tuple(n for n in names if Z95 * rel_all[n] <= IDENTIFIABLE_HALF_WIDTH)
+    theta = dict(zip(names, sol.x[:len(names)], strict=True))
+    nodes = sol.x[len(names):]
+    if refit and ident and len(ident) < len(names):
+        sol2, std2, corr = run(ident, base)
+        nfev += sol2.nfev
+        theta = dict.fromkeys(names, 0.0) | dict(zip(ident, sol2.x[:len(ident)], strict=True))
+        nodes = sol2.x[len(ident):]
+        rel = dict.fromkeys(names, math.inf) | {
+            n: float(s) for n, s in zip(ident, std2, strict=True)}
+        # a refit can only narrow what was seen; keep the verdict of the first fit
+    else:
+        rel = rel_all if ident == names else (
+            {n: (rel_all[n] if n in ident else math.inf) for n in names})
+        idx = [names.index(n) for n in ident]
+        corr = corr_all[np.ix_(idx, idx)]
+        if not ident:
+            theta = dict.fromkeys(names, 0.0)
+    values = {n: start[n] * math.exp(float(theta[n])) for n in names}
+    params = _with(base, names, np.array([theta[n] for n in names]), start)
+    pred = simulate(params, rec, segs, kind, nodes.reshape(nseg, 4) * node_scale)
+    pred0 = simulate(base, rec, segs, kind)
+    chans = ("y", "p1", "p2")
+    rms = {c: float(np.sqrt(np.mean((pred[i] - data[i]) ** 2))) for i, c in enumerate(chans)}
+    rms0 = {c: float(np.sqrt(np.mean((pred0[i] - data[i]) ** 2))) for i, c in enumerate(chans)}
+    return FitResult(names, start, values, rel, corr, corr_all, rel_all, ident, rms, rms0,
+                     nfev, segs, pred, data, params,
+                     {"segment_s": segment_s, "skip_s": skip_s, "kind": kind,
+                      "weights": list(weights), "ticks": int(data.shape[1]),
+                      "first_fit_values": {
+                          n: start[n] * math.exp(float(x))
+                          for n, x in zip(names, sol.x[:len(names)], strict=True)}})
+
+
+def _section(name: str) -> tuple[str, str]:
+    head, _, leaf = name.rpartition(".")
+    return ("plant." + head if head else "plant"), leaf
+
+
+def toml_fragment(res: FitResult, source: str = "") -> str:
+    """A config fragment `--config` takes: the identifiable parameters set, the others as
+    comments (kept at the data sheet)."""
+    lines = [f"# rac identify {source}".rstrip(),
+             "# identifiable (95 % interval within +-5 %): set; the rest: kept, commented", ""]
+    sections: dict[str, list[str]] = {}
+    for n in res.names:
+        sec, leaf = _section(n)
+        lo, hi = res.interval(n)
+        if n in res.identifiable:
+            sections.setdefault(sec, []).append(
+                f"{leaf} = {res.values[n]:.6g}  # 95 %: {lo:.4g} .. {hi:.4g}")
+        else:
+            sections.setdefault(sec, []).append(
+                f"# {leaf} = {res.start[n]:.6g}  # not identifiable from this run")
+    for sec in sorted(sections, key=lambda s: (s.count("."), s)):
+        lines.append(f"[{sec}]")
+        lines.extend(sections[sec])
+        lines.append("")
+    return "\n".join(lines)
+
+
+def markdown(res: FitResult, truth: PlantParams | None = None) -> str:
+    """The report: one row per parameter, the verdict, residual RMS before and after."""
+    head = ["parameter", "data sheet", "fit", "95 % interval", "rel. std", "identifiable"]
+    if truth is not None:
+        head += ["true", "error"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for n in res.names:
+        lo, hi = res.interval(n)
+        s = res.rel_std[n] if n in res.identifiable else res.rel_std_all[n]
+        row = [n, f"{res.start[n]:.4g}", f"{res.values[n]:.4g}",
+               f"{lo:.4g} .. {hi:.4g}" if n in res.identifiable else "-",
+               f"{100 * s:.2g} %" if math.isfinite(s) else "inf",
+               "yes" if n in res.identifiable else "no"]
+        if truth is not None:
+            tv = truth.get(n)
+            row += [f"{tv:.4g}", f"{100 * (res.values[n] / tv - 1):+.1f} %"]
+        lines.append("| " + " | ".join(row) + " |")
+    lines.append("")
+    lines.append("Residual RMS, data sheet -> fit: " + ", ".join(
+        f"{c} {_fmt_rms(c, res.rms_start[c])} -> {_fmt_rms(c, res.rms[c])}" for c in res.rms))
+    ident = ", ".join(res.identifiable) or "none"
+    lines.append(f"Identifiable from this run: {ident}.")
+    if len(res.identifiable) > 1:
+        lines.append("")
+        lines.append("Correlation of the identifiable parameters (ln p):")
+        lines.append("")
+        lines.append("| | " + " | ".join(res.identifiable) + " |")
+        lines.append("|" + "---|" * (len(res.identifiable) + 1))
+        for i, n in enumerate(res.identifiable):
+            lines.append(f"| {n} | " + " | ".join(f"{c:+.2f}" for c in res.corr[i]) + " |")
+    strong = _strong_pairs(res)
+    if strong:
+        lines.append("")
+        lines.append("Strongly correlated in the fit of all parameters (|r| > 0.9): "
+                     + ", ".join(strong) + ".")
+    return "\n".join(lines) + "\n"
+
+
+def _strong_pairs(res: FitResult) -> list[str]:
+    out = []
+    c = res.corr_all
+    for i in range(len(res.names)):
+        for j in range(i + 1, len(res.names)):
+            if math.isfinite(c[i, j]) and abs(c[i, j]) > 0.9:
+                out.append(f"{res.names[i]}/{res.names[j]} {c[i, j]:+.2f}")
+    return out
+
+
+def _fmt_rms(chan: str, x: float) -> str:
+    return f"{x * 1e6:.3g} um" if chan == "y" else f"{x / 1e5:.3g} bar"
+
+
+def figure(res: FitResult, rec: Record, path: str | Path, seconds: float = 2.0) -> None:
+    """The fit against the data: y and p1 - p2, logged and predicted, and the residuals, over
+    the first ``seconds`` of fitted segments."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    idx = np.concatenate([np.arange(k0 + 1, k1 + 1) for k0, k1 in res.segments])
+    t = rec.t[idx]
+    keep = t <= t[0] + seconds
+    t = t[keep]
+    d = res.data[:, keep]
+    p = res.prediction[:, keep]
+    fig, axes = plt.subplots(4, 1, figsize=(11, 9), sharex=True)
+    axes[0].plot(t, d[0] * 1e3, ".", ms=1.5, label="logged")
+    axes[0].plot(t, p[0] * 1e3, "-", lw=0.8, label="model (fit)")
+    axes[0].set_ylabel("y [mm]")
+    axes[1].plot(t, (d[0] - p[0]) * 1e6, lw=0.6)
+    axes[1].set_ylabel("y residual [um]")
+    axes[2].plot(t, (d[1] - d[2]) / 1e5, ".", ms=1.5, label="logged")
+    axes[2].plot(t, (p[1] - p[2]) / 1e5, "-", lw=0.8, label="model (fit)")
+    axes[2].set_ylabel("p1 - p2 [bar]")
+    axes[3].plot(t, (d[1] - p[1]) / 1e5, lw=0.6, label="p1")
+    axes[3].plot(t, (d[2] - p[2]) / 1e5, lw=0.6, label="p2")
+    axes[3].set_ylabel("p residual [bar]")
+    axes[3].set_xlabel("t [s]")
+    for ax in axes:
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="upper right") if ax.get_legend_handles_labels()[0] else None
+    fig.suptitle(f"multiple shooting, {res.info['segment_s']:g} s segments; identifiable: "
+                 + (", ".join(res.identifiable) or "none"), fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)

@@ -1,0 +1,105 @@
+"""`rac identify`: the multiple-shooting fit recovers a plant that is not its data sheet, says
+what it cannot see, and writes a fragment --config takes (bench.identify, bench.excite)."""
+
+from __future__ import annotations
+
+import math
+import tomllib
+
+import numpy as np
+import pytest
+
+from bench.config import load_config
+from bench.excite import Design
+from bench.identify import (
+    Record,
+    _covariance,
+    correlation_time,
+    fit,
+    segments,
+    toml_fragment,
+)
+from bench.offline import RunSpec, run_offline
+from bench.robustness import config_for
+from sim_bus.params import PlantParams
+
+#: The bench that is not its data sheet: several parameters off at once, and a position
+#: sensor with noise besides its 1 um quantisation (pressure noise 0.05 bar: the default).
+TRUE = {"eta": 2.8e-7, "beta": 1.3e9, "b": 520.0,
+        "friction": {"coulomb": 40.0, "static": 55.0},
+        "block": {"laminar": 1.4e9, "turbulent": 4.5e13},
+        "valve": {"natural_frequency_hz": 120.0, "damping": 0.8}, "leakage": 3.0e-13,
+        "sensors": {"position_noise_std": 0.5e-6}}
+
+
+def excite_record(design: Design, duration: float, plant: dict = TRUE, seed: int = 3
+                  ) -> tuple[Record, PlantParams]:
+    """What `rac excite` records on that plant: (record, true parameters)."""
+    cfg = config_for({"plant": plant, **design.config_table()})
+    spec = RunSpec(plant="full", controller="pid", trajectory=design.trajectory(),
+                   duration=duration, gains="full", seed=seed, dither=design.dither())
+    return Record.from_log(run_offline(cfg, spec).log.to_log()), cfg.plant
+
+
+def data_sheet() -> PlantParams:
+    return load_config().plant
+
+
+def test_segments_tile_the_record_after_the_skip() -> None:
+    assert segments(1000, 200, 150) == [(150, 350), (350, 550), (550, 750), (750, 950)]
+    assert segments(951, 200, 150)[-1] == (750, 950)  # k1 is a row of the record
+    assert segments(300, 200, 150) == []
+
+
+def test_a_direction_the_data_do_not_see_has_infinite_variance() -> None:
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(200, 1))
+    jac = np.hstack([a, 2.0 * a, rng.normal(size=(200, 1))])  # columns 0, 1: one direction
+    std, corr = _covariance(jac, 200.0, 200)
+    assert math.isinf(std[0]) and math.isinf(std[1])
+    assert math.isfinite(std[2]) and 0.05 < std[2] < 0.1  # 1/sqrt(200) = 0.071
+    assert corr[2, 2] == 1.0
+
+
+def test_correlation_time_of_white_and_of_smoothed_noise() -> None:
+    rng = np.random.default_rng(1)
+    white = rng.normal(size=(3, 5000))
+    assert correlation_time(white) < 1.3
+    smooth = np.apply_along_axis(lambda x: np.convolve(x, np.ones(10) / 10, "same"), 1, white)
+    assert 8.0 < correlation_time(smooth) < 12.0  # a 10-sample moving average: tau = 10
+
+
+def test_fit_recovers_flow_gain_bulk_modulus_and_friction_within_10_percent() -> None:
+    """Four parameters off by 10-33 % at once, fitted from 1 s of the excitation (the others
+    at their true values: this checks the fit, the slow test the whole list)."""
+    rec, true = excite_record(Design(), 2.0)
+    names = ("eta", "beta", "b", "friction.coulomb")
+    base = data_sheet()
+    for n in PlantParams.param_names():
+        if n not in names and n != "sensors.position_noise_std":
+            base = base.with_value(n, true.get(n))
+    res = fit(rec.head(1.5), base, names, skip_s=0.5)
+    assert set(res.identifiable) == set(names)
+    for n in names:
+        assert abs(res.values[n] / true.get(n) - 1.0) < 0.10, (n, res.values[n], true.get(n))
+        assert abs(res.start[n] / true.get(n) - 1.0) > 0.09  # it had something to find
+    assert res.rms["y"] < 0.1 * res.rms_start["y"]
+    # the fragment: identifiable values set, loadable by --config, values as fitted
+    table = tomllib.loads(toml_fragment(res, "test"))
+    assert table["plant"]["eta"] == pytest.approx(res.values["eta"], rel=1e-5)
+    assert table["plant"]["friction"]["coulomb"] == pytest.approx(
+        res.values["friction.coulomb"], rel=1e-5)
+
+
+def test_fragment_comments_out_what_is_not_identifiable(tmp_path) -> None:
+    rec, _ = excite_record(Design(), 1.5)
+    res = fit(rec.head(1.1), data_sheet(), ("eta", "leakage"), skip_s=0.5, max_nfev=8)
+    assert "leakage" not in res.identifiable
+    text = toml_fragment(res, "test")
+    assert "# leakage = 2e-13  # not identifiable from this run" in text
+    path = tmp_path / "identified.toml"
+    path.write_text(text)
+    cfg = load_config(path)
+    assert cfg.plant.leakage == data_sheet().leakage
+    if "eta" in res.identifiable:
+        assert cfg.plant.eta == pytest.approx(res.values["eta"], rel=1e-5)
