@@ -14,9 +14,11 @@ Uncertainty: the Gauss-Newton covariance at the optimum, cov(theta) = s^2 (J^T J
 s^2 = cost / (N - n) (the residuals' own scale), pseudo-inverted through the SVD so that a
 direction the data do not see gets an infinite variance instead of a numerical one. In
 theta, the standard deviation is the relative one of the parameter. A parameter is called
-identifiable when its 95 % interval is within +-``IDENTIFIABLE_HALF_WIDTH`` (5 %); the fit is
-then repeated with the others fixed at their starting values, so the report's intervals are
-those of the parameters it states.
+identifiable when its 95 % interval is within +-``IDENTIFIABLE_HALF_WIDTH`` (5 %). Every value
+is the one fitted with all parameters free (a refit with the unidentifiable ones fixed at the
+data sheet would bias the others); the fragment sets the identifiable ones only.
+Correlated residuals (the logged y is the estimator's, filtered) inflate the variance by
+their integrated autocorrelation time (``correlation_time``).
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ Z95 = 1.96
 VERBOSE = 0
 LOG_BOUND = math.log(20.0)  # the search stays within 1/20 .. 20 x the starting value
 NEEDED = ("t", "u", "y", "v", "p1", "p2", "ps", "pt")
+CHANNELS = ("y", "p1", "p2")  # what the residuals compare
 #: Units of the shooting nodes' corrections (dy [m], dv [m/s], dp1, dp2 [Pa]) in the search.
 NODE_SCALE = (1.0e-6, 1.0e-2, 1.0e5, 1.0e5)
 
@@ -159,15 +162,15 @@ class FitResult:
     start: dict[str, float]  # the starting (data-sheet) values
     values: dict[str, float]
     rel_std: dict[str, float]  # relative standard deviation (of ln p), inf: not seen
-    corr: np.ndarray  # correlation of ln p (final fit's free parameters: identifiable names)
-    corr_all: np.ndarray  # ... of every fitted name, from the first fit
-    rel_std_all: dict[str, float]  # first fit, every name free
+    corr: np.ndarray  # correlation of ln p among the identifiable names
+    corr_all: np.ndarray  # ... among every fitted name
+    rel_std_all: dict[str, float]  # relative standard deviation of every name
     identifiable: tuple[str, ...]
     rms: dict[str, float]  # residual RMS per channel [m, Pa, Pa]
     rms_start: dict[str, float]
     nfev: int
     segments: list[tuple[int, int]]
-    prediction: np.ndarray  # (3, n) final model, for the figure
+    prediction: np.ndarray  # (3, n) the fitted model, for the figure
     data: np.ndarray
     params: PlantParams
     info: dict[str, Any] = field(default_factory=dict)
@@ -238,7 +241,7 @@ def _covariance(jac: np.ndarray, cost2: float, n_res: int, tau: float = 1.0
 def fit(rec: Record, base: PlantParams, names: Sequence[str] = FIT_PARAMS,
         segment_s: float = 0.2, skip_s: float = 0.5, kind: str = "full",
         weights: tuple[float, float] | None = None, max_nfev: int = 60,
-        refit: bool = True) -> FitResult:
+        channels: Sequence[str] = CHANNELS) -> FitResult:
     """Fit ``names`` (dotted PlantParams names) to ``rec``, starting at ``base``.
 
     weights: noise levels of (position [m], pressure [Pa]) dividing the residuals (None:
@@ -264,7 +267,10 @@ def fit(rec: Record, base: PlantParams, names: Sequence[str] = FIT_PARAMS,
         sp = base.sensors
         weights = (max(1e-6, sp.position_resolution / math.sqrt(12.0), sp.position_noise_std),
                    max(0.05e5, sp.pressure_noise_std))
-    w = np.array([1.0 / weights[0], 1.0 / weights[1], 1.0 / weights[1]])[:, None]
+    sel = [CHANNELS.index(c) for c in channels]
+    if not sel or len(set(sel)) != len(sel):
+        raise ConfigError(f"channels: a subset of {CHANNELS}, not {tuple(channels)}")
+    w = np.array([1.0 / weights[0], 1.0 / weights[1], 1.0 / weights[1]])[sel, None]
 
     nseg = len(segs)
     lengths = [k1 - k0 for k0, k1 in segs]
@@ -277,12 +283,12 @@ def fit(rec: Record, base: PlantParams, names: Sequence[str] = FIT_PARAMS,
         def residual(x: np.ndarray) -> np.ndarray:
             theta, nodes = x[:nf], x[nf:].reshape(nseg, 4) * node_scale
             pred = simulate(_with(fixed, free, theta, start), rec, segs, kind, nodes)
-            r = ((pred - data) * w).ravel()
+            r = ((pred[sel] - data[sel]) * w).ravel()
             return np.where(np.isfinite(r), r, 1e6)
 
         # Jacobian pattern: a parameter moves every residual, a shooting node only its
         # segment's (so one simulation perturbs all segments' nodes of one kind at once)
-        rows = np.tile(seg_of_col, 3)
+        rows = np.tile(seg_of_col, len(sel))
         pattern = np.zeros((rows.size, nf + 4 * nseg), dtype=bool)
         pattern[:, :nf] = True
         for j in range(4):
@@ -290,33 +296,24 @@ def fit(rec: Record, base: PlantParams, names: Sequence[str] = FIT_PARAMS,
         x0 = np.zeros(nf + 4 * nseg)
         lo = np.concatenate([np.full(nf, -LOG_BOUND), np.full(4 * nseg, -np.inf)])
         sol = least_squares(residual, x0, bounds=(lo, -lo), method="trf", x_scale=1.0,
-                            diff_step=1e-3, max_nfev=max_nfev, jac_sparsity=pattern, ftol=1e-4,
-                            tr_solver="lsmr", verbose=VERBOSE)
+                            diff_step=1e-3, max_nfev=max_nfev, jac_sparsity=pattern,
+                            ftol=1e-4, tr_solver="lsmr", verbose=VERBOSE)
         jac = sol.jac.toarray() if hasattr(sol.jac, "toarray") else np.asarray(sol.jac)
-        std, corr = _covariance(jac, 2.0 * sol.cost, sol.fun.size, correlation_time(sol.fun))
+        tau = correlation_time(sol.fun, len(sel))
+        std, corr = _covariance(jac, 2.0 * sol.cost, sol.fun.size, tau)
         return sol, std[:nf], corr[:nf, :nf]
 
     sol, std_all, corr_all = run(names, base)
     nfev = sol.nfev
     rel_all = {n: float(s) for n, s in zip(names, std_all, strict=True)}
     ident = tuple(n for n in names if Z95 * rel_all[n] <= IDENTIFIABLE_HALF_WIDTH)
+    # every value is the fit's with all names free: fixing the unidentifiable ones at the
+    # data sheet and refitting biases the rest (measured: beta -74 % from the paper sine)
     theta = dict(zip(names, sol.x[:len(names)], strict=True))
     nodes = sol.x[len(names):]
-    if refit and ident and len(ident) < len(names):
-        sol2, std2, corr = run(ident, base)
-        nfev += sol2.nfev
-        theta = dict.fromkeys(names, 0.0) | dict(zip(ident, sol2.x[:len(ident)], strict=True))
-        nodes = sol2.x[len(ident):]
-        rel = dict.fromkeys(names, math.inf) | {
-            n: float(s) for n, s in zip(ident, std2, strict=True)}
-        # a refit can only narrow what was seen; keep the verdict of the first fit
-    else:
-        rel = rel_all if ident == names else (
-            {n: (rel_all[n] if n in ident else math.inf) for n in names})
-        idx = [names.index(n) for n in ident]
-        corr = corr_all[np.ix_(idx, idx)]
-        if not ident:
-            theta = dict.fromkeys(names, 0.0)
+    rel = {n: (rel_all[n] if n in ident else math.inf) for n in names}
+    idx = [names.index(n) for n in ident]
+    corr = corr_all[np.ix_(idx, idx)]
     values = {n: start[n] * math.exp(float(theta[n])) for n in names}
     params = _with(base, names, np.array([theta[n] for n in names]), start)
     pred = simulate(params, rec, segs, kind, nodes.reshape(nseg, 4) * node_scale)
@@ -328,9 +325,7 @@ def fit(rec: Record, base: PlantParams, names: Sequence[str] = FIT_PARAMS,
                      nfev, segs, pred, data, params,
                      {"segment_s": segment_s, "skip_s": skip_s, "kind": kind,
                       "weights": list(weights), "ticks": int(data.shape[1]),
-                      "first_fit_values": {
-                          n: start[n] * math.exp(float(x))
-                          for n, x in zip(names, sol.x[:len(names)], strict=True)}})
+                      "channels": list(channels)})
 
 
 def _section(name: str) -> tuple[str, str]:
@@ -349,10 +344,13 @@ def toml_fragment(res: FitResult, source: str = "") -> str:
         lo, hi = res.interval(n)
         if n in res.identifiable:
             sections.setdefault(sec, []).append(
-                f"{leaf} = {res.values[n]:.6g}  # 95 %: {lo:.4g} .. {hi:.4g}")
+                f"{leaf} = {res.values[n]:.6g}  # 95 %: {lo:.5g} .. {hi:.5g}")
         else:
+            s = res.rel_std_all[n]
+            spread = f"+-{100 * Z95 * s:.2g} %" if math.isfinite(s) else "unbounded"
             sections.setdefault(sec, []).append(
-                f"# {leaf} = {res.start[n]:.6g}  # not identifiable from this run")
+                f"# {leaf} = {res.start[n]:.6g}  # not identifiable from this run (fit "
+                f"{res.values[n]:.4g}, 95 % {spread}): the data sheet's kept")
     for sec in sorted(sections, key=lambda s: (s.count("."), s)):
         lines.append(f"[{sec}]")
         lines.extend(sections[sec])
@@ -370,7 +368,7 @@ def markdown(res: FitResult, truth: PlantParams | None = None) -> str:
         lo, hi = res.interval(n)
         s = res.rel_std[n] if n in res.identifiable else res.rel_std_all[n]
         row = [n, f"{res.start[n]:.4g}", f"{res.values[n]:.4g}",
-               f"{lo:.4g} .. {hi:.4g}" if n in res.identifiable else "-",
+               f"{lo:.5g} .. {hi:.5g}" if n in res.identifiable else "-",
                f"{100 * s:.2g} %" if math.isfinite(s) else "inf",
                "yes" if n in res.identifiable else "no"]
         if truth is not None:

@@ -180,32 +180,42 @@ def tune_pid(case: Case, latency: float, duration: float = 4.0) -> tuple[Table, 
     shorter run.
     "block" scales the block resistances the feed-forward subtracts (a user can tune that
     too). Returns the override table and the RMS it reached in the tuning run [um]."""
-    gains = gain_set(case, "pid", latency)
+    return tune_pid_cases((case,), latency, duration)
+
+
+def tune_pid_cases(cases: Sequence[Case], latency: float, duration: float = 4.0,
+                   quantile: float = 1.0, base: Table | None = None,
+                   ) -> tuple[Table, float]:
+    """``tune_pid`` over several plant cases at once (`rac tune`): the cost of a gain set is
+    the ``quantile`` (1: the worst case) of the cases' second-half RMS. base: the PID gains
+    to start from (an override table like the result; None: the shipped set)."""
+    gains = gain_set(cases[0], "pid", latency)
     # a mid-run change is tuned for too: the tuning run goes 3 s past the last one
-    duration = max([duration, *(t + 3.0 for t, _, _ in case.changes)])
-    shipped = config_for(case.over).pid[gains]
-    base = {k: getattr(shipped, k) for k in ("kp", "ki", "ka", "kff_a")}
+    duration = max([duration, *(t + 3.0 for c in cases for t, _, _ in c.changes)])
+    shipped = config_for(merge_tables(cases[0].over, base or {})).pid[gains]
+    start = {k: getattr(shipped, k) for k in ("kp", "ki", "ka", "kff_a")}
     rl, rt = shipped.block_laminar, shipped.block_turbulent
     factors = dict.fromkeys(TUNED, 1.0)
 
     def table(f: dict[str, float]) -> Table:
-        g = {k: base[k] * f[k] for k in base}
+        g = {k: start[k] * f[k] for k in start}
         g["block_laminar"], g["block_turbulent"] = rl * f["block"], rt * f["block"]
         return {"pid": {gains: g}}
 
     def cost(f: dict[str, float]) -> float:
-        return run_one(case, "pid", latency, duration, table(f))["rms_um"]
+        rms = [run_one(c, "pid", latency, duration, table(f))["rms_um"] for c in cases]
+        return float(np.quantile(rms, quantile)) if len(rms) > 1 else rms[0]
 
     best = cost(factors)
     for steps in SWEEPS:
         for name in TUNED:
             if name == "block" and rl == 0.0 and rt == 0.0:
                 continue
-            if base.get(name, 1.0) == 0.0:
+            if start.get(name, 1.0) == 0.0:
                 continue
-            start = factors[name]
+            first = factors[name]
             for step in steps:
-                trial = dict(factors, **{name: start * step})
+                trial = dict(factors, **{name: first * step})
                 c = cost(trial)
                 if c < best:
                     best, factors = c, trial

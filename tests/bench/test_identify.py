@@ -12,6 +12,7 @@ import pytest
 from bench.config import load_config
 from bench.excite import Design
 from bench.identify import (
+    FIT_PARAMS,
     Record,
     _covariance,
     correlation_time,
@@ -103,3 +104,60 @@ def test_fragment_comments_out_what_is_not_identifiable(tmp_path) -> None:
     assert cfg.plant.leakage == data_sheet().leakage
     if "eta" in res.identifiable:
         assert cfg.plant.eta == pytest.approx(res.values["eta"], rel=1e-5)
+
+
+def test_excite_then_identify_on_the_command_line(tmp_path, capsys) -> None:
+    """`rac excite` on a plant changed with --change, then `rac identify` on its run: the
+    fragment, report, figure and json are written and the fragment loads with --config."""
+    from bench.cli.main import main
+
+    run = tmp_path / "excite"
+    assert main(["excite", "--duration", "1.5", "--out", str(run), "--no-plots",
+                 "--change", "0:eta=2.8e-7", "--change", "0:b=520"]) == 0
+    assert (run / "log.csv").is_file() and (run / "excite.json").is_file()
+    out = tmp_path / "fit" / "plant.toml"
+    assert main(["identify", str(run), "--params", "eta,b", "--max-seconds", "0.6",
+                 "--out", str(out)]) == 0
+    for suffix in (".toml", ".md", ".png", ".json"):
+        assert out.with_suffix(suffix).is_file()
+    report = out.with_suffix(".md").read_text()
+    assert "| eta |" in report and "2.8e-07" in report  # the 'true' column from run.json
+    cfg = load_config(out)
+    assert cfg.plant.eta == pytest.approx(2.8e-7, rel=0.02)
+    assert "Identifiable from this run: eta" in capsys.readouterr().out
+
+
+def test_excite_refuses_a_design_that_leaves_the_stroke() -> None:
+    from bench.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="end stops"):
+        Design(y_max=0.16).check(0.33, 10.0)
+    with pytest.raises(ConfigError, match="dither"):
+        Design(dither_v=1.0).check(0.33, 10.0)
+
+
+@pytest.mark.slow
+def test_the_excitation_identifies_the_bench_within_10_percent() -> None:
+    """Every parameter of the issue's list off at once, position noise and quantisation, the
+    pressures' noise: each parameter the fit calls identifiable is within 10 % of the truth,
+    and the excitation makes at least these identifiable (measured: docs/commissioning.md)."""
+    rec, true = excite_record(Design(), 3.0)
+    res = fit(rec, data_sheet(), FIT_PARAMS, skip_s=0.5)
+    errors = {n: res.values[n] / true.get(n) - 1.0 for n in FIT_PARAMS}
+    for n in res.identifiable:
+        assert abs(errors[n]) < 0.10, (n, errors)
+    assert {"eta", "beta", "b", "friction.coulomb", "block.turbulent",
+            "valve.natural_frequency_hz", "valve.damping"} <= set(res.identifiable), (
+        res.identifiable, res.rel_std_all)
+    assert res.rms["y"] < 2e-6 and res.rms["p1"] < 0.1e5  # the noise level, not a bias
+
+
+@pytest.mark.slow
+def test_the_paper_sine_makes_only_the_flow_gain_identifiable_from_position() -> None:
+    """The paper's single sine (10 mm, 10 rad/s, no dither), position only (what the paper's
+    adaptation sees): only eta is identifiable; the rest is said to be unknown, not
+    pretended."""
+    rec, true = excite_record(Design(design="paper-sine"), 4.0)
+    res = fit(rec, data_sheet(), FIT_PARAMS, skip_s=0.5, channels=("y",))
+    assert res.identifiable == ("eta",), (res.identifiable, res.rel_std_all)
+    assert abs(res.values["eta"] / true.eta - 1.0) < 0.10

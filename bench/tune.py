@@ -1,0 +1,161 @@
+"""`rac tune`: a controller's gains chosen over the identified plant's remaining uncertainty.
+
+The plant is an identified fragment (``rac identify``'s TOML: its ``[plant]``) and, when it
+lies next to it, the fit's report (``identified.json``): each fitted parameter's relative
+standard deviation. The uncertainty box: +-``sigmas`` standard deviations of a parameter the
+fit called identifiable (at least ``floor``), +-``unknown`` for one it did not. The cases are
+the identified plant itself and ``samples`` Latin-hypercube draws from the box (seeded,
+log-uniform per parameter); the tuner is ``bench.robustness.tune_pid_cases``, judged by the
+``quantile`` (1: worst case) of the cases' second-half RMS.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import random
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from bench.config import merge_tables
+from bench.errors import ConfigError
+from bench.robustness import Case, Table, run_one, tune_pid_cases
+from sim_bus.params import ParamError, PlantParams
+
+TUNABLE = ("pid",)
+
+
+@dataclass(frozen=True)
+class Box:
+    """Per fitted parameter: (value, relative half-width of the box)."""
+
+    ranges: dict[str, tuple[float, float]]
+
+
+def nested(name: str, value: float) -> Table:
+    """``block.scale`` = 2 as the table ``{"block": {"scale": 2}}``."""
+    head, _, rest = name.partition(".")
+    return {head: nested(rest, value) if rest else value}
+
+
+def load_plant(path: str | Path) -> Table:
+    """The ``[plant]`` table of a fragment (checked: every key a plant parameter)."""
+    p = Path(path)
+    try:
+        table = tomllib.loads(p.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
+    plant = table.get("plant", {})
+    try:
+        PlantParams.from_dict(plant)
+    except (ParamError, TypeError) as exc:
+        raise ConfigError(f"{p}: [plant]: {exc}") from None
+    return plant
+
+
+def uncertainty(plant_file: str | Path, sigmas: float = 2.0, floor: float = 0.02,
+                unknown: float = 0.3) -> Box:
+    """The box around the identified values (module docstring); without the fit's json,
+    every parameter the fragment sets gets +-``floor`` and nothing else varies."""
+    plant = PlantParams.from_dict(load_plant(plant_file))
+    report = Path(plant_file).with_suffix(".json")
+    ranges: dict[str, tuple[float, float]] = {}
+    if report.is_file():
+        try:
+            fitted = json.loads(report.read_text(encoding="utf-8"))["parameters"]
+        except (OSError, ValueError, KeyError) as exc:
+            raise ConfigError(f"{report}: not a `rac identify` report: {exc}") from None
+        ident = set(json.loads(report.read_text(encoding="utf-8")).get("identifiable", []))
+        for name, entry in fitted.items():
+            std = entry.get("rel_std")
+            half = (max(floor, sigmas * std) if name in ident and std is not None
+                    else unknown)
+            ranges[name] = (plant.get(name), half)
+    else:
+        for name in _leaves(load_plant(plant_file)):
+            ranges[name] = (plant.get(name), floor)
+    return Box(ranges)
+
+
+def _leaves(table: Table, prefix: str = "") -> list[str]:
+    out = []
+    for k, v in table.items():
+        if isinstance(v, dict):
+            out += _leaves(v, f"{prefix}{k}.")
+        else:
+            out.append(prefix + k)
+    return out
+
+
+def cases(plant_file: str | Path, box: Box, samples: int = 6, seed: int = 0,
+          trajectory: str | None = None) -> list[Case]:
+    """The identified plant and ``samples`` Latin-hypercube draws from the box."""
+    plant = load_plant(plant_file)
+    out = [Case("identified", "the identified plant", {"plant": plant}, trajectory=trajectory)]
+    rng = random.Random(seed)
+    names = sorted(box.ranges)
+    strata = {n: rng.sample(range(samples), samples) for n in names}
+    for i in range(samples):
+        over: Table = dict(plant)
+        what = []
+        for n in names:
+            value, half = box.ranges[n]
+            u = (strata[n][i] + rng.random()) / samples  # one draw per stratum
+            x = value * math.exp((2.0 * u - 1.0) * math.log1p(half))
+            over = merge_tables(over, nested(n, x))
+            what.append(f"{n}={x:.4g}")
+        out.append(Case(f"sample {i + 1}", ", ".join(what), {"plant": over},
+                        trajectory=trajectory))
+    return out
+
+
+def tune(controller: str, plant_file: str | Path, samples: int = 6, seed: int = 0,
+         quantile: float = 1.0, latency: float = 0.0, duration: float = 4.0,
+         check_duration: float = 10.0, trajectory: str | None = None,
+         **box_kw: Any) -> dict[str, Any]:
+    """Tune, then check the tuned and the shipped gains on every case (longer runs)."""
+    if controller not in TUNABLE:
+        raise ConfigError(f"rac tune: --controller {controller}: only {', '.join(TUNABLE)} "
+                          "is tuned so far (docs/commissioning.md)")
+    box = uncertainty(plant_file, **box_kw)
+    cs = cases(plant_file, box, samples, seed, trajectory)
+    over, cost = tune_pid_cases(cs, latency, duration, quantile)
+    check = {c.name: {"shipped": run_one(c, "pid", latency, check_duration)["rms_um"],
+                      "tuned": run_one(c, "pid", latency, check_duration, over)["rms_um"]}
+             for c in cs}
+    return {"gains": over, "tuning_cost_um": cost, "cases": [(c.name, c.what) for c in cs],
+            "check": check, "box": {n: list(r) for n, r in box.ranges.items()},
+            "quantile": quantile, "latency_s": latency}
+
+
+def toml_fragment(result: dict[str, Any], source: str) -> str:
+    """The tuned gains as a ``--config`` fragment, with the figures that justify them."""
+    lines = [f"# rac tune on {source}: quantile {result['quantile']:g} of the second-half RMS "
+             f"over {len(result['cases'])} plant cases",
+             f"# worst case [um]: shipped {_worst(result, 'shipped'):.3g}, tuned "
+             f"{_worst(result, 'tuned'):.3g}", ""]
+    for ctrl, sets in result["gains"].items():
+        for name, gains in sets.items():
+            lines.append(f"[{ctrl}.{name}]")
+            lines += [f"{k} = {v:.6g}" for k, v in gains.items()]
+            lines.append("")
+    return "\n".join(lines)
+
+
+def _worst(result: dict[str, Any], which: str) -> float:
+    return max(v[which] for v in result["check"].values())
+
+
+def markdown(result: dict[str, Any]) -> str:
+    lines = ["| case | shipped [um] | tuned [um] | plant |", "|---|---|---|---|"]
+    for name, what in result["cases"]:
+        c = result["check"][name]
+        lines.append(f"| {name} | {c['shipped']:.3g} | {c['tuned']:.3g} | {what} |")
+    lines.append("")
+    lines.append(f"Worst case: shipped {_worst(result, 'shipped'):.3g} um, tuned "
+                 f"{_worst(result, 'tuned'):.3g} um (second-half RMS of y_true - y_d).")
+    return "\n".join(lines) + "\n"
