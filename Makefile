@@ -9,13 +9,13 @@ STAMP := $(VENV)/.installed
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
 	$(BIN)/pip install -q --upgrade pip
-	$(BIN)/pip install -q -e '.[dev,fit]'
+	$(BIN)/pip install -q -e '.[dev,fit,scale]'
 	touch $(STAMP)
 
 NATIVE_STAMP := $(VENV)/.installed-native
 
 $(NATIVE_STAMP): $(STAMP)
-	$(BIN)/pip install -q -e '.[dev,fit,native]'
+	$(BIN)/pip install -q -e '.[dev,fit,scale,native]'
 	touch $(NATIVE_STAMP)
 
 # The 1 kHz path's modules compiled with mypyc into build/native (rac_native; needs a C

@@ -132,8 +132,10 @@ def gain_set(case: Case, controller: str, latency: float) -> str:
 
 
 def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
-            extra: Table | None = None) -> dict[str, Any]:
-    """One closed-loop run: second-half RMS and max error [um], max |u| [V], estimates."""
+            extra: Table | None = None, seed: int = 0, state: str = "estimated",
+            ) -> dict[str, Any]:
+    """One closed-loop run: second-half RMS and max error [um], max |u| [V], estimates.
+    seed: the sensor noise's; state: the controller's (bench.offline.STATE_MODES)."""
     over = merge_tables(case.over, extra or {})
     gains = gain_set(case, controller, latency)
     if controller == "arc":
@@ -141,7 +143,8 @@ def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
     cfg = config_for(over)
     spec = RunSpec(plant=case.plant, controller=controller, trajectory=case.trajectory,
                    duration=duration, changes=case.changes, latency=latency, gains=gains,
-                   valve_policy="on-arrival")  # each command acts `latency` after its sample
+                   valve_policy="on-arrival",  # each command acts `latency` after its sample
+                   seed=seed, state=state)
     try:
         res = run_offline(cfg, spec)
     except (ArithmeticError, ValueError) as exc:  # a diverged plant: the case is lost

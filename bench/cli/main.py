@@ -19,11 +19,13 @@ from bench.cli import (
     runs,
     sim,
     simulate,
+    sweep,
+    tune,
 )
 from bench.errors import BenchError
 
 SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check, excite,
-               identify)
+               identify, sweep, tune)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -29,6 +29,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="of the cases' RMS to minimise (1: the worst case)")
     p.add_argument("--duration", type=positive_float, default=4.0, metavar="S",
                    help="each tuning run [s] (4)")
+    p.add_argument("--check-duration", type=positive_float, default=10.0, metavar="S",
+                   help="the check of shipped and tuned gains on every case [s] (10)")
     p.add_argument("--unknown", type=positive_float, default=0.3,
                    help="relative half-width for a parameter the fit did not identify (0.3)")
     p.add_argument("--out", metavar="FILE.toml", default=None,
@@ -48,7 +50,8 @@ def prepare(args: argparse.Namespace) -> Path:
 def run(args: argparse.Namespace) -> int:
     out = prepare(args)
     result = tune(args.controller, args.plant, args.samples, args.seed, args.quantile,
-                  duration=args.duration, unknown=args.unknown)
+                  duration=args.duration, check_duration=args.check_duration,
+                  unknown=args.unknown)
     out.write_text(toml_fragment(result, args.plant), encoding="utf-8")
     text = markdown(result)
     out.with_suffix(".md").write_text(text, encoding="utf-8")

@@ -14,7 +14,17 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.cli import compare, demo, excite, identify, robustness, run, simulate
+from bench.cli import (
+    compare,
+    demo,
+    excite,
+    identify,
+    robustness,
+    run,
+    simulate,
+    sweep,
+    tune,
+)
 from bench.cli.common import bus_settings
 from bench.cli.main import build_parser
 from bench.config import load_config
@@ -45,6 +55,8 @@ PREPARE = {
     "robustness": lambda a: robustness.prepare(a),
     "excite": lambda a: excite.prepare_excite(a),
     "identify": lambda a: identify.prepare(a),
+    "sweep": lambda a: sweep.prepare(a),
+    "tune": lambda a: tune.prepare(a),
 }
 
 numbers = st.one_of(
