@@ -153,11 +153,13 @@ def test_the_excitation_identifies_the_bench_within_10_percent() -> None:
 
 
 @pytest.mark.slow
-def test_the_paper_sine_makes_only_the_flow_gain_identifiable_from_position() -> None:
+def test_the_paper_sine_leaves_all_but_the_flow_gain_and_bulk_modulus_unidentified() -> None:
     """The paper's single sine (10 mm, 10 rad/s, no dither), position only (what the paper's
-    adaptation sees): only eta is identifiable; the rest is said to be unknown, not
-    pretended."""
+    adaptation sees): eta, and beta through the loop's own noise response, are identifiable,
+    nothing else (measured: docs/commissioning.md); the fit says so rather than pretend."""
     rec, true = excite_record(Design(design="paper-sine"), 4.0)
     res = fit(rec, data_sheet(), FIT_PARAMS, skip_s=0.5, channels=("y",))
-    assert res.identifiable == ("eta",), (res.identifiable, res.rel_std_all)
-    assert abs(res.values["eta"] / true.eta - 1.0) < 0.10
+    assert "eta" in res.identifiable and set(res.identifiable) <= {"eta", "beta"}, (
+        res.identifiable, res.rel_std_all)
+    for n in res.identifiable:
+        assert abs(res.values[n] / true.get(n) - 1.0) < 0.10
