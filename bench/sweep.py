@@ -44,6 +44,7 @@ DISTS = ("uniform", "loguniform", "normal")
 
 
 def load_spec(path: str | Path) -> Table:
+    """A TOML file as a table; a ConfigError naming the file if it cannot be read."""
     p = Path(path)
     try:
         spec = tomllib.loads(p.read_text(encoding="utf-8"))
@@ -125,6 +126,7 @@ def key(inputs: dict[str, Any]) -> str:
 
 
 def nested(name: str, value: float) -> Table:
+    """``block.scale`` = 2 as the table ``{"block": {"scale": 2}}``."""
     head, _, rest = name.partition(".")
     return {head: nested(rest, value) if rest else value}
 

@@ -14,7 +14,6 @@ from __future__ import annotations
 import json
 import math
 import random
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,6 +21,7 @@ from typing import Any
 from bench.config import merge_tables
 from bench.errors import ConfigError
 from bench.robustness import Case, Table, run_one, tune_pid_cases
+from bench.sweep import load_spec, nested
 from sim_bus.params import ParamError, PlantParams
 
 TUNABLE = ("pid",)
@@ -34,22 +34,10 @@ class Box:
     ranges: dict[str, tuple[float, float]]
 
 
-def nested(name: str, value: float) -> Table:
-    """``block.scale`` = 2 as the table ``{"block": {"scale": 2}}``."""
-    head, _, rest = name.partition(".")
-    return {head: nested(rest, value) if rest else value}
-
-
 def load_plant(path: str | Path) -> Table:
     """The ``[plant]`` table of a fragment (checked: every key a plant parameter)."""
     p = Path(path)
-    try:
-        table = tomllib.loads(p.read_text(encoding="utf-8"))
-    except OSError as exc:
-        raise ConfigError(f"{p}: cannot read: {exc.strerror or exc}") from None
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{p}: not valid TOML: {exc}") from None
-    plant = table.get("plant", {})
+    plant = load_spec(p).get("plant", {})
     try:
         PlantParams.from_dict(plant)
     except (ParamError, TypeError) as exc:
