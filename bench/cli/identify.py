@@ -10,7 +10,7 @@ from pathlib import Path
 from bench.cli.common import add_config_arg, positive_float
 from bench.config import load_config
 from bench.errors import ConfigError
-from bench.identify import FIT_PARAMS, figure, fit, load_record, markdown, toml_fragment
+from bench.identify import CHANNELS, FIT_PARAMS, figure, fit, load_record, markdown, toml_fragment
 from bench.records import write_json
 from sim_bus.params import PlantParams
 
@@ -38,33 +38,40 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    help="seconds at the start left out (the start-up blend; default 0.5)")
     p.add_argument("--max-seconds", type=positive_float, default=None, metavar="S",
                    help="fit only this much of the record after --skip (faster)")
+    p.add_argument("--channels", default="y,p1,p2",
+                   help="what the residuals compare: a subset of y,p1,p2 (y alone: what the "
+                   "paper's adaptation sees; default all three)")
     p.add_argument("--max-nfev", type=int, default=60, help="optimiser evaluations (60)")
     add_config_arg(p)
     p.set_defaults(func=run)
 
 
-def prepare(args: argparse.Namespace) -> tuple[list[str], PlantParams, Path]:
-    """Names to fit, the starting parameters and the fragment's path; checked first."""
+def prepare(args: argparse.Namespace) -> tuple[list[str], PlantParams, Path, tuple[str, ...]]:
+    """Names to fit, the starting parameters, the fragment's path and the residuals'
+    channels; checked before anything runs."""
     names = [n.strip() for n in args.params.split(",") if n.strip()]
     valid = PlantParams.param_names()
     bad = [n for n in names if n not in valid]
     if not names or bad:
         raise ConfigError(f"--params: unknown {bad or 'none given'}; one of {', '.join(valid)}")
+    chans = [c.strip() for c in args.channels.split(",") if c.strip()]
+    if not chans or any(c not in CHANNELS for c in chans) or len(set(chans)) != len(chans):
+        raise ConfigError(f"--channels: a subset of {','.join(CHANNELS)}, not {args.channels!r}")
     if args.max_nfev < 1:
         raise ConfigError("--max-nfev must be >= 1")
     base = load_config(args.config).plant
     src = Path(args.run_dir)
     out = Path(args.out) if args.out else (src if src.is_dir() else src.parent) / "identified.toml"
-    return names, base, out
+    return names, base, out, tuple(chans)
 
 
 def run(args: argparse.Namespace) -> int:
-    names, base, out = prepare(args)
+    names, base, out, chans = prepare(args)
     rec = load_record(args.run_dir)
     if args.max_seconds is not None:
         rec = rec.head(args.skip + args.max_seconds)
     res = fit(rec, base, names, segment_s=args.segment, skip_s=args.skip,
-              max_nfev=args.max_nfev)
+              max_nfev=args.max_nfev, channels=chans)
     truth = simulated_truth(Path(args.run_dir))
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(toml_fragment(res, str(args.run_dir)), encoding="utf-8")
