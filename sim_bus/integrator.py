@@ -325,8 +325,8 @@ class PlantBase:
     def set_state(self, state: State, spool: float = 0.0, spool_rate: float = 0.0) -> None:
         """Restart from ``state`` (y, v, p1, p2, ps, pt) and the spool (x, dx/dt) (multiple
         shooting: each segment of a fit starts from the measured state)."""
-        y, v, z1, z2, zs, zt = (float(x) for x in state)
-        self._state = (y, v, z1, z2, zs, zt)
+        y, v, z1, z2, zs, zt = state
+        self._state = (float(y), float(v), float(z1), float(z2), float(zs), float(zt))
         self._xs = float(spool)
         self._xsd = float(spool_rate)
 
