@@ -100,14 +100,60 @@ def load_record(path: str | Path) -> Record:
     p = Path(path)
     if p.is_dir():
         p = p / "log.csv"
-    if p.suffix.lower() in (".blf", ".asc"):
-        raise ConfigError(f"{p}: CAN traces are not read yet; give the run's log.csv")
     if not p.is_file():
         raise ConfigError(f"{p}: no such log")
+    if p.suffix.lower() in TRACE_SUFFIXES:
+        return record_from_trace(p)
     try:
         return Record.from_log(read_csv(p))
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+
+
+TRACE_SUFFIXES = (".asc", ".blf", ".log", ".trc")
+
+
+def record_from_trace(path: str | Path) -> Record:
+    """A CAN trace (python-can's logger: .asc, .blf, candump .log) as a :class:`Record`.
+
+    One tick per ``VALVE_CMD``: its command, and the newest ``POS_FB``, ``PRES_FB`` and
+    ``PRES_TANK_FB`` before it (the sample the command was computed from), at the POS_FB's
+    time stamp. A frame is used once its CRC has passed (the counter check of a trace that
+    starts mid-stream is not held against it). v is the central difference of y: a trace
+    has no estimate, and the fit's shooting nodes correct each segment's start anyway.
+    """
+    import can
+
+    from dbc.codec import Codec
+
+    rx = Codec.load().receiver()
+    y = t_y = p1 = p2 = ps = pt = math.nan
+    rows: list[tuple[float, ...]] = []
+    try:
+        reader = can.LogReader(str(path))
+        for msg in reader:
+            d = rx.decode(msg)
+            sig = d.signals
+            if not sig:
+                continue
+            if d.name == "POS_FB":
+                y, t_y = float(sig["position"]), float(msg.timestamp)
+            elif d.name == "PRES_FB":
+                p1, p2, ps = float(sig["p1"]), float(sig["p2"]), float(sig["ps"])
+            elif d.name == "PRES_TANK_FB":
+                pt = float(sig["pt"])
+            elif d.name == "VALVE_CMD":
+                u = float(sig["command"]) if sig.get("enable") else 0.0
+                rows.append((t_y, u, y, p1, p2, ps, pt))
+    except (OSError, ValueError) as exc:
+        raise ConfigError(f"{path}: not a readable CAN trace: {exc}") from None
+    data = np.array([r for r in rows if all(math.isfinite(x) for x in r)], dtype=float)
+    if len(data) < 3:
+        raise ConfigError(f"{path}: fewer than 3 complete ticks (VALVE_CMD after POS_FB, "
+                          "PRES_FB and PRES_TANK_FB)")
+    t, u, yy = data[:, 0] - data[0, 0], data[:, 1], data[:, 2]
+    return Record(t=t, u=u, y=yy, v=np.gradient(yy, t), p1=data[:, 3], p2=data[:, 4],
+                  ps=data[:, 5], pt=data[:, 6])
 
 
 def segments(n: int, length: int, skip: int) -> list[tuple[int, int]]:

@@ -163,3 +163,39 @@ def test_the_paper_sine_leaves_all_but_the_flow_gain_and_bulk_modulus_unidentifi
         res.identifiable, res.rel_std_all)
     for n in res.identifiable:
         assert abs(res.values[n] / true.get(n) - 1.0) < 0.10
+
+
+def test_a_can_trace_is_read_as_the_loop_saw_it_and_fitted(tmp_path) -> None:
+    """A run's samples and commands as the bus carries them (the DBC's resolution, the tank
+    pressure every 10th tick), written with python-can's logger (.asc): the record read back
+    is the run at that resolution, and the fit of eta and b from it is within 10 %."""
+    import can
+
+    from bench.identify import load_record
+    from dbc.codec import Codec
+
+    rec, true = excite_record(Design(), 1.6)
+    codec = Codec.load()
+    path = tmp_path / "run.asc"
+    logger = can.Logger(str(path))
+    for k in range(len(rec)):
+        t = float(rec.t[k])
+        frames = [codec.encode_position(float(rec.y[k])),
+                  codec.encode_pressures(float(rec.p1[k]), float(rec.p2[k]), float(rec.ps[k]))]
+        if k % 10 == 0:
+            frames.append(codec.encode("PRES_TANK_FB", {"status": 0, "pt": float(rec.pt[k])}))
+        frames.append(codec.encode_valve_command(float(rec.u[k])))
+        for i, msg in enumerate(frames):
+            msg.timestamp = t + 1e-5 * i
+            logger.on_message_received(msg)
+    logger.stop()
+    got = load_record(path)
+    assert len(got) == len(rec)
+    assert np.max(np.abs(got.y - rec.y)) <= 0.5e-7 + 1e-12  # 0.1 um steps
+    assert np.max(np.abs(got.p1 - rec.p1)) <= 500.0 + 1e-6  # 1000 Pa steps
+    assert np.max(np.abs(got.u - rec.u)) <= 0.25e-3 + 1e-9  # 0.5 mV steps
+    assert np.allclose(got.t, rec.t - rec.t[0], atol=1e-5)
+    base = true.with_value("eta", data_sheet().eta).with_value("b", data_sheet().b)
+    res = fit(got.head(1.1), base, ("eta", "b"), skip_s=0.5, max_nfev=20)
+    for n in ("eta", "b"):
+        assert n in res.identifiable and abs(res.values[n] / true.get(n) - 1.0) < 0.10
