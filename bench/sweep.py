@@ -1,7 +1,7 @@
 """`rac sweep SPEC.toml`: a grid or Monte Carlo over plant parameters x controllers x runs.
 
 The spec reads like the CLI. Top level: defaults ``plant`` (model kind), ``duration``,
-``trajectory``, ``controller``, ``state``, ``seed``, ``latency`` [s]; ``[plant]``: plant
+``trajectory``, ``controller``, ``state``, ``seed``, ``latency`` [s]; ``[plant_params]``: plant
 parameters every run starts from (a `--config` ``[plant]`` table); ``[grid]``: lists of
 values for any of those names or any `--change` parameter name (quoted when dotted,
 ``"block.scale" = [0.5, 1.0]``), every combination run; ``[monte_carlo]``: ``count``,
@@ -10,10 +10,12 @@ mean, std}``, every sample run at every grid point.
 
 Each run is ``bench.robustness.run_one`` (virtual time, deterministic for its inputs); its
 row holds its inputs and its figures (second-half RMS and max of y_true - y_d [um], max |u|
-[V]). A run's key is the hash of its inputs: rows already in the table are not run again,
-so an interrupted sweep resumes. Engines: Dask distributed when installed (a LocalCluster of
-``workers`` processes, or ``scheduler`` = an address), else a local process pool; both give
-the same table (rows sorted by index).
+[V]). A grid or Monte Carlo name may also be a controller gain, ``"pid.full.kp"`` (the
+``[pid.full]`` table's kp; the run uses the set its plant and latency choose, as
+`rac robustness` does). A run's key is the hash of its inputs: rows already in the table are
+not run again, so an interrupted sweep resumes. Engines: Dask distributed when installed (a
+LocalCluster of ``workers`` processes, or ``scheduler`` = an address), else a local process
+pool; both give the same table (rows sorted by index).
 """
 
 from __future__ import annotations
@@ -55,10 +57,28 @@ def load_spec(path: str | Path) -> Table:
     return spec
 
 
+GAIN_TABLES = ("pid", "arc", "rac")  # "pid.full.kp": a controller's gain, set and name
+
+
+def _is_gain(name: str) -> bool:
+    return name.split(".")[0] in GAIN_TABLES and name.count(".") == 2
+
+
 def _check_name(name: str) -> None:
+    if _is_gain(name):
+        ctrl, kind, gain = name.split(".")
+        from bench.robustness import config_for
+
+        try:
+            known = hasattr(getattr(config_for({}), ctrl)[kind], gain)
+        except KeyError:
+            known = False
+        if not known:
+            raise ConfigError(f"sweep: unknown gain {name!r} (a [{ctrl}.<set>] field)")
+        return
     if name not in RUN_KEYS and name not in PlantParams.param_names():
-        raise ConfigError(f"sweep: unknown name {name!r}: one of {', '.join(RUN_KEYS)} or a "
-                          "plant parameter (--change names)")
+        raise ConfigError(f"sweep: unknown name {name!r}: one of {', '.join(RUN_KEYS)}, a "
+                          "plant parameter (--change names) or a gain (e.g. pid.full.kp)")
 
 
 def expand(spec: Table) -> list[dict[str, Any]]:
@@ -98,7 +118,8 @@ def expand(spec: Table) -> list[dict[str, Any]]:
     plant_over = base_plant or {}
     for i, inputs in enumerate(runs):
         inputs["index"] = i
-        params = {k: v for k, v in inputs.items() if k not in RUN_KEYS and k != "index"}
+        params = {k: v for k, v in inputs.items()
+                  if k not in RUN_KEYS and k != "index" and not _is_gain(k)}
         try:
             p = PlantParams.from_dict(plant_over)
             for k, v in params.items():
@@ -134,13 +155,17 @@ def nested(name: str, value: float) -> Table:
 def run_single(inputs: dict[str, Any]) -> dict[str, Any]:
     """One run of the sweep: its row (inputs, key, figures)."""
     plant: Table = dict(inputs["_plant_table"])
+    gains: Table = {}
     for k, v in inputs.items():
-        if k not in RUN_KEYS and not k.startswith("_") and k != "index":
+        if _is_gain(k):
+            gains = merge_tables(gains, nested(k, float(v)))
+        elif k not in RUN_KEYS and not k.startswith("_") and k != "index":
             plant = merge_tables(plant, nested(k, float(v)))
     case = Case(f"run {inputs['index']}", "sweep", {"plant": plant}, plant=inputs["plant"],
                 trajectory=inputs["trajectory"])
     out = run_one(case, inputs["controller"], float(inputs["latency"]),
-                  float(inputs["duration"]), seed=int(inputs["seed"]), state=inputs["state"])
+                  float(inputs["duration"]), gains or None, seed=int(inputs["seed"]),
+                  state=inputs["state"])
     row = {k: v for k, v in inputs.items() if not k.startswith("_")}
     row["key"] = key(inputs)
     row.update({f: out[f] for f in FIGURES})

@@ -109,3 +109,15 @@ def test_tuned_pid_gains_do_not_lose_to_the_shipped_ones_on_their_cases(tmp_path
     frag.write_text(toml_fragment(result, str(plant)))
     cfg = load_config(frag)
     assert cfg.pid["full"].kp == pytest.approx(result["gains"]["pid"]["full"]["kp"], rel=1e-5)
+
+
+def test_a_gain_can_be_swept_and_changes_the_run() -> None:
+    from bench.sweep import run_single
+
+    runs = expand({"duration": 0.8, "grid": {"pid.full.kp": [3000.0, 12000.0]}})
+    assert [r["pid.full.kp"] for r in runs] == [3000.0, 12000.0]
+    a, b = (run_single(r) for r in runs)
+    assert a["rms_um"] != b["rms_um"]
+    assert run_single(runs[0]) == a  # deterministic
+    with pytest.raises(ConfigError, match="unknown gain"):
+        expand({"grid": {"pid.full.nonsense": [1.0]}})
