@@ -13,7 +13,9 @@ from bench.cli import (
     convert,
     ctl,
     demo,
+    excite,
     fmu,
+    identify,
     report,
     resim,
     robustness,
@@ -21,11 +23,13 @@ from bench.cli import (
     runs,
     sim,
     simulate,
+    sweep,
+    tune,
 )
 from bench.errors import BenchError
 
-SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check, fmu,
-               resim, convert)
+SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check, excite,
+               identify, sweep, tune, fmu, resim, convert)
 
 
 def build_parser() -> argparse.ArgumentParser:

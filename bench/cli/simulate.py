@@ -73,10 +73,10 @@ def save_run(result: RunResult, out: Path, plots: bool = True, log_format: str =
     return report(out, plots=plots)
 
 
-def prepare(args: argparse.Namespace, runs: int = 1):
-    """An offline command's config, checked inputs and output place, before anything runs:
-    (cfg, target)."""
-    cfg = load_run_config(args)
+def prepare(args: argparse.Namespace, runs: int = 1, cfg: BenchConfig | None = None):
+    """An offline command's config (``cfg``, or the arguments'), checked inputs and output
+    place, before anything runs: (cfg, target)."""
+    cfg = load_run_config(args) if cfg is None else cfg
     check_reference(cfg, args.trajectory, args.duration)
     require_for(getattr(args, "log_format", None) or cfg.log.format)
     n = check_ticks(args.duration, cfg.loop.dt, len(LOG_COLUMNS))

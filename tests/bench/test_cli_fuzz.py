@@ -14,7 +14,20 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.cli import compare, convert, demo, fmu, resim, robustness, run, simulate
+from bench.cli import (
+    compare,
+    convert,
+    demo,
+    excite,
+    fmu,
+    identify,
+    resim,
+    robustness,
+    run,
+    simulate,
+    sweep,
+    tune,
+)
 from bench.cli.common import bus_settings
 from bench.cli.main import build_parser
 from bench.config import load_config
@@ -46,6 +59,10 @@ PREPARE = {
     "fmu": lambda a: fmu.prepare(a),
     "resim": lambda a: resim.prepare(a),
     "convert": lambda a: convert.prepare(a),
+    "excite": lambda a: excite.prepare_excite(a),
+    "identify": lambda a: identify.prepare(a),
+    "sweep": lambda a: sweep.prepare(a),
+    "tune": lambda a: tune.prepare(a),
 }
 
 numbers = st.one_of(

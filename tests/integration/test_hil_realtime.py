@@ -5,7 +5,9 @@ counted and reported, and the loop tracks within its bound (50 um on the control
 ARC on the full model within 10 um, 5.9 um measured). Tracking is only judged when the machine
 kept the timing the controller tolerates: at most 2% overruns on either side and at most the
 late ticks (a tick whose command misses the simulator's next sample instant) it rides through in
-benchmarks/delay_study.py: the RAC about 1%, the ARC 5% (0.9 um there), the PID far more.
+benchmarks/delay_study.py (the RAC about 1%, the PID far more), and the ARC, which rides through
+5% there (0.9 um), on 1%: at 2.6-4.4% late ticks on a loaded machine, late ticks and overruns
+came in bursts that delay_study's independent ones do not have (21.5 and 108 um were seen).
 Otherwise, and when the supervisor stops the run for an overrun burst or stale feedback
 (docs/safety.md), the test says so and skips the tracking judgement instead of failing on a
 slow day (timing goals live in benchmarks/bench_loop.py).
@@ -32,7 +34,7 @@ DURATION = 10.0
 @pytest.mark.parametrize(("controller", "plant", "gains", "late_limit", "bound_um"), [
     ("rac", "control", "control", 0.01, 50.0),
     ("pid", "control", "control", 1.0, 50.0),
-    ("arc", "full", "bench", 0.05, 10.0),  # 5.9 um measured judged (CI, native, 0.2% late)
+    ("arc", "full", "bench", 0.01, 10.0),  # 5.9 um measured judged (CI, native, 0.2% late)
 ])
 def test_realtime_run_over_the_bus(tmp_path, controller, plant, gains, late_limit,
                                    bound_um) -> None:
