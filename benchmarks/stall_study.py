@@ -1,6 +1,6 @@
 """`rac demo` with stalls, in virtual time (deterministic, not a test).
 
-    .venv/bin/python benchmarks/stall_study.py
+    .venv/bin/python benchmarks/stall_study.py [--controller arc --plant full --gains bench]
 
 The real loop (``ControllerNode``, realtime mode) and the real simulator node (``SimNode``)
 on python-can's `virtual` bus, sharing one virtual clock as in `rac demo`; after the first
@@ -9,7 +9,8 @@ the controller skips it, the simulator sees the gap) or the simulator alone stal
 probability p_stall (no new sample that tick: a repeated one for the controller); each
 overrun or stall lasts 1 to ``longest`` ticks (uniform; a loaded machine stalls in bursts). Frame
 stamps and the loop's ``time.time()`` read the virtual clock (as tests/integration/vclock.py
-does). Second-half RMS error of the RAC, control model and gains, paper sine, 10 s.
+does). Second-half RMS error, paper sine, 10 s; by default the RAC on the control model with
+its gains.
 """
 
 from __future__ import annotations
@@ -34,7 +35,8 @@ from sim_bus.plant import make_plant
 
 
 def run(p_overrun: float, p_stall: float, seed: int = 1, controller: str = "rac",
-        seconds: float = 10.0, longest: int = 1) -> tuple[float, int, int]:
+        seconds: float = 10.0, longest: int = 1, plant: str = "control",
+        gains: str = "control") -> tuple[float, int, int]:
     """(second-half RMS error [um], controller overruns, ticks without a new sample)."""
     clock = VirtualClock()
     wall = types.SimpleNamespace(time=clock, sleep=time.sleep, perf_counter=time.perf_counter,
@@ -43,7 +45,7 @@ def run(p_overrun: float, p_stall: float, seed: int = 1, controller: str = "rac"
     cfg = load_config()
     channel = f"stall-study-{p_overrun}-{p_stall}-{seed}"
     buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True) for _ in range(2)]
-    sim = SimNode(buses[0], make_plant("control", cfg.plant, seed=0), Codec.load(),
+    sim = SimNode(buses[0], make_plant(plant, cfg.plant, seed=0), Codec.load(),
                   mode="realtime", clock=clock, sleep=clock.sleep, spin_s=0.0)
     rng = random.Random(seed)
     armed = [False]  # stalls from the second second on
@@ -63,7 +65,7 @@ def run(p_overrun: float, p_stall: float, seed: int = 1, controller: str = "rac"
         else:
             sim.realtime_tick(now)
 
-    opts = LoopOptions(duration_s=seconds, controller=controller, gain_set="control",
+    opts = LoopOptions(duration_s=seconds, controller=controller, gain_set=gains,
                        sync_to_feedback=False, spin_s=0.0)
     node = ControllerNode(buses[1], cfg, opts, tempfile.mkdtemp(), clock=clock, sleep=sleep,
                           wall=clock, peer=peer)
@@ -88,7 +90,12 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, nargs="+", default=[1, 2])
     ap.add_argument("--longest", type=int, nargs="+", default=[1, 5],
                     help="longest stall [ticks] (each 1..longest, uniform)")
+    ap.add_argument("--controller", default="rac")
+    ap.add_argument("--plant", default="control", choices=("control", "full"))
+    ap.add_argument("--gains", default="control")
     args = ap.parse_args()
+    kw = {"controller": args.controller, "plant": args.plant, "gains": args.gains}
+    print(f"{args.controller} on the {args.plant} plant, gains {args.gains}")
     print("| event | longest [ticks] | 1% | 2% | 5% |")
     print("|---|---|---|---|---|")
     for longest in args.longest:
@@ -96,7 +103,7 @@ def main() -> None:
             cells = []
             for p in (0.01, 0.02, 0.05):
                 probs = (p, 0.0) if which == 0 else (0.0, p)
-                cells.append(" / ".join(f"{run(*probs, seed=s, longest=longest)[0]:.1f}"
+                cells.append(" / ".join(f"{run(*probs, seed=s, longest=longest, **kw)[0]:.1f}"
                                         for s in args.seeds))
             print(f"| {name} | {longest} | " + " | ".join(cells) + " |", flush=True)
 
