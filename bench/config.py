@@ -18,6 +18,7 @@ from typing import Any
 
 from bench.config_ranges import check_ranges
 from bench.errors import ConfigError
+from bench.live_params import LiveParamSpec, specs_from_table
 from bench.supervisor import SupervisorConfig
 from dbc import secoc
 from dbc.bus_time import STUFFING
@@ -233,6 +234,7 @@ class BenchConfig:
     secoc: SecocConfig = field(default_factory=SecocConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
     faults: tuple[FaultSpec, ...] = ()  # [[faults]]: what `rac sim` injects (sim_bus/faults.py)
+    live: tuple[LiveParamSpec, ...] = ()  # [live.NAME]: changeable while running (docs/panel.md)
     source: str = "defaults"
 
     def rac_gains(self, gain_set: str) -> RacGains:
@@ -310,7 +312,7 @@ def merge_tables(base: dict[str, Any], over: dict[str, Any], where: str = "") ->
 
 def config_from_table(table: dict[str, Any], source: str = "<table>") -> BenchConfig:
     """Validate a merged table into a :class:`BenchConfig`."""
-    known = set(_SECTIONS) | set(_PER_PLANT) | {"faults"}
+    known = set(_SECTIONS) | set(_PER_PLANT) | {"faults", "live"}
     for key in table:
         if key not in known:
             raise ConfigError(f"{source}: unknown section [{key}]; expected one of {sorted(known)}")
@@ -332,6 +334,10 @@ def config_from_table(table: dict[str, Any], source: str = "<table>") -> BenchCo
         built["faults"] = tuple(faults_from_config(faults))
     except (ValueError, TypeError) as exc:  # FaultSpecError names the fault and the key
         raise ConfigError(f"[[faults]]: {exc}") from exc
+    try:
+        built["live"] = specs_from_table(table.get("live", {}))
+    except ValueError as exc:
+        raise ConfigError(str(exc)) from exc
     cfg = BenchConfig(source=source, **built)
     check_ranges(cfg, source)
     return cfg

@@ -23,6 +23,9 @@ from dbc.receiver import Decoded, Receiver
 #: An operator tool starts a new alive-counter stream per session (rac ctl): its first frame
 #: may repeat or jump the counter. Such a frame is not used, and not an E2E error.
 OPERATOR_RESYNC = frozenset({Status.COUNTER_REPEAT, Status.COUNTER_JUMP})
+#: Frames of an operator session; PARAM_* carry their own freshness (dbc.param_auth).
+OPERATOR_FRAMES = frozenset({"OPERATOR_CMD", "PARAM_SYNC", "PARAM_SET"})
+PARAM_FRAMES = frozenset({"PARAM_SYNC", "PARAM_SET"})
 
 
 class Intake:
@@ -43,6 +46,8 @@ class Intake:
         self.rx_bad: dict[str, int] = {}
         self.tick = 0  # the loop's current tick: when a bad frame came
         self._pos_fresh = False
+        # PARAM_SYNC / PARAM_SET with their bytes (the tag needs them): the loop's handler
+        self.on_param: Callable[[Decoded, bytes | bytearray], None] | None = None
 
     def take(self, r: Decoded, now: float) -> None:
         """Keep a decoded frame's values if valid; count it either way; tell the supervisor
@@ -51,7 +56,7 @@ class Intake:
         if not r.ok:
             key = r.status.name
             self.rx_bad[key] = self.rx_bad.get(key, 0) + 1
-            if not (r.name == "OPERATOR_CMD" and r.status in OPERATOR_RESYNC):
+            if not (r.name in OPERATOR_FRAMES and r.status in OPERATOR_RESYNC):
                 sup.frame_error(r.status, r.name, self.tick)
             return
         self.rx_ok += 1
@@ -87,6 +92,8 @@ class Intake:
         self._pos_fresh = False
         r = self.rx.decode(msg)
         self.take(r, now)
+        if r.name in PARAM_FRAMES and r.signals and self.on_param is not None:
+            self.on_param(r, msg.data)  # freshness and tag, not the alive counter, decide
         if self._pos_fresh:
             self.fb.pos_stamp = msg.timestamp
         return r

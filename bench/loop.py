@@ -31,6 +31,7 @@ from bench.control_step import ControlStep
 from bench.errors import BenchError, BusError
 from bench.feedback import Feedback
 from bench.intake import Intake
+from bench.live_params import LiveParams, default_values, gains_for
 from bench.lockstep import run_lockstep
 from bench.logfile import CONTROLLER_COLUMNS, TICK_COLUMNS
 from bench.logwriter import LogWriter
@@ -42,6 +43,8 @@ from canbus.receive import BUS_ERRORS, recv_foreign
 from canbus.spin import lockstep_spin
 from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode
+from dbc.param_auth import ParamVerifier, encode_ack
+from dbc.receiver import Decoded
 from rac_core.controller import TELEMETRY
 
 TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state", "fault")
@@ -143,6 +146,11 @@ class ControllerNode:
         self.intake = Intake(bus, self.own_ids, self.codec.receiver(), self.sup, self.fb, trace)
         self.result.rx_bad = self.intake.rx_bad  # one dict: counted as frames come in
         self.slow = SlowFrames(self.codec, self.dt)
+        # parameters changed while running ([live], PARAM_SET authenticated: docs/panel.md)
+        self.live = LiveParams(cfg.live, default_values(
+            cfg.live, gains_for(cfg, opts.controller, opts.gain_set)))
+        self.params_auth = ParamVerifier(cfg.secoc.key_bytes, self.codec)
+        self.intake.on_param = self._param_frame
         self.event = event  # one line per supervisor transition or warning
         self._n_trans = self._n_warn = 0  # transitions and warnings handed to event
         self.closing = False  # set once the run's final sequence has started
@@ -195,6 +203,24 @@ class ControllerNode:
                 self._send(codec.encode_secoc_sync())
             self._sync_left -= 1
         self._send(codec.encode_valve_command(u, enable=enable, fb_counter=self.fb.pos_counter))
+
+    def _param_frame(self, r: Decoded, data: bytes | bytearray) -> None:
+        """A PARAM_SYNC or PARAM_SET (CRC passed): authenticated, then decided next tick."""
+        verdict = self.params_auth.check(r, data)
+        if verdict is not None:
+            self.live.request(verdict)
+
+    def _live_tick(self, k: int, t: float) -> None:
+        """Decide parameter requests (PARAM_ACK each, one event line) and advance ramps."""
+        for i, result, value in self.live.tick(k, t, self.sup.state, self.step):
+            try:
+                self._send(encode_ack(self.codec, i, result, value))
+            except ValueError as exc:  # a value the frame cannot carry: the log still has it
+                if self.event is not None:
+                    self.event(f"PARAM_ACK not sent: {exc}")
+            if self.event is not None:
+                row = self.live.log[-1]
+                self.event(f"tick {k} t {t:.3f} s: param {row[3]} = {row[4]:g}: {row[5]}")
 
     def _send_status(self) -> None:
         self._send(self.slow.status(self.sup, self.result.overruns,
@@ -249,6 +275,9 @@ class ControllerNode:
             )
             sup.estimate_bounds = tuple((n, TELEMETRY.index(n), lo, hi)
                                         for n, (lo, hi) in self.step.controller.bounds().items())
+            self.live.attach(self.step, t)
+        if self.live.busy:
+            self._live_tick(k, t)
         if control and self.step is not None:
             # an old sample (position or pressures) is not measured again, nor adapted on
             repeat = fb.pos_counter == self.used_counter or fb.t_pres < self._t_pres_used
@@ -343,6 +372,11 @@ class ControllerNode:
             self.result.rx_ok = self.intake.rx_ok
             self.result.wall_s = self.clock() - start
             self.result.log_path = self.writer.close()
+            try:
+                self.live.write(self.writer.dir)
+            except OSError as exc:
+                if self.event is not None:
+                    self.event(f"params.csv not written: {exc}")
         return self.result
 
     stop_message = "interrupted (SIGINT)"  # `rac run` sets the signal's name

@@ -98,6 +98,18 @@ class OperatorRequest(enum.IntEnum):
     RESET = 3
 
 
+class ParamResult(enum.IntEnum):
+    """``PARAM_ACK.result`` (VAL_ table): the controller's answer to a PARAM_SET."""
+
+    ACCEPTED = 0
+    OUT_OF_BOUNDS = 1
+    WRONG_STATE = 2
+    AUTH_ERROR = 3
+    UNKNOWN_PARAM = 4
+    NO_FRESHNESS = 5
+    NOT_FINITE = 6
+
+
 #: Which enum mirrors which DBC VAL_ table (the tests hold them equal).
 ENUM_SIGNALS: tuple[tuple[str, str, type[enum.IntEnum]], ...] = (
     ("CTRL_STATUS", "state", ControllerState),
@@ -109,4 +121,5 @@ ENUM_SIGNALS: tuple[tuple[str, str, type[enum.IntEnum]], ...] = (
     ("SIM_STATUS", "mode", SimMode),
     ("SIM_STATUS", "plant_model", PlantModel),
     ("OPERATOR_CMD", "request", OperatorRequest),
+    ("PARAM_ACK", "result", ParamResult),
 )

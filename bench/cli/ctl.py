@@ -1,4 +1,5 @@
-"""`rac ctl arm|stop|reset`: an operator request to a running `rac run` (OPERATOR_CMD).
+"""`rac ctl arm|stop|reset`: an operator request to a running `rac run` (OPERATOR_CMD);
+`rac ctl set NAME=VALUE`: a parameter change (PARAM_SYNC + PARAM_SET, docs/panel.md).
 
 Each call is a new E2E stream (a fresh codec, so its alive counter starts at 0): two NONE
 frames first, on which the controller's receiver resynchronises (the first may be refused as
@@ -7,8 +8,9 @@ request three times, so that one lost frame does not lose it, at the DBC cycle t
 controller acts once per request (on the change from NONE). Then, unless ``--no-wait``, it
 listens for CTRL_STATUS until the controller reports the state the request leads to.
 
-Exit codes: 0 the state was reached (or ``--no-wait``), 1 it was not within ``--timeout``,
-2 the bus could not be opened or the frame not sent.
+Exit codes: 0 the state was reached (or ``--no-wait``; for ``set``: ACCEPTED), 1 it was not
+within ``--timeout`` (``set``: refused, or no PARAM_ACK), 2 the bus could not be opened or the
+frame not sent, or ``set`` names no ``[live]`` parameter.
 """
 
 from __future__ import annotations
@@ -22,13 +24,14 @@ import can
 
 from bench.cli.common import add_bus_args, add_config_arg, bus_settings, positive_float
 from bench.config import load_config
-from bench.errors import BusError
+from bench.errors import BenchError, BusError
+from bench.operator import NODE, send_param, wait_ack
 from canbus.factory import open_bus, resolve
 from canbus.receive import BUS_ERRORS, recv_foreign
 from dbc.codec import Codec
-from dbc.enums import ControllerState, FaultCode, OperatorRequest
+from dbc.enums import ControllerState, FaultCode, OperatorRequest, ParamResult
+from dbc.param_auth import ParamSigner
 
-NODE = "OPERATOR"
 SYNC_FRAMES = 2  # NONE frames before the request: the receiver resynchronises its counter
 REPEATS = 3  # frames carrying the request
 REQUESTS = {"arm": OperatorRequest.ARM, "stop": OperatorRequest.STOP,
@@ -44,11 +47,14 @@ EXIT_OK, EXIT_NOT_REACHED = 0, 1
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "ctl", help="operator request to a running `rac run`: arm, stop or reset",
+        "ctl", help="operator request to a running `rac run`: arm, stop, reset, set NAME=VALUE",
         description="Send OPERATOR_CMD (docs/safety.md, 'Operator path') and wait until "
-        "CTRL_STATUS shows its outcome: arm -> RUNNING, stop -> SAFE, reset -> INIT/READY.",
+        "CTRL_STATUS shows its outcome: arm -> RUNNING, stop -> SAFE, reset -> INIT/READY; "
+        "or `set NAME=VALUE`: a [live] parameter (docs/panel.md), answered by PARAM_ACK.",
     )
-    p.add_argument("request", choices=sorted(REQUESTS))
+    p.add_argument("request", choices=[*sorted(REQUESTS), "set"])
+    p.add_argument("assignment", nargs="?", metavar="NAME=VALUE",
+                   help="with set: the [live] parameter and its new value (SI)")
     add_bus_args(p)
     add_config_arg(p)
     p.add_argument("--timeout", type=positive_float, default=1.0, metavar="S",
@@ -110,8 +116,53 @@ def describe(state_fault: tuple[int, int]) -> str:
     return f"{name} [{_name(FaultCode, fault)}]" if fault else name
 
 
+def parse_assignment(text: str | None, names: tuple[str, ...]) -> tuple[int, float]:
+    """``NAME=VALUE`` into (index in ``names``, value); BenchError saying what is wrong."""
+    name, sep, raw = (text or "").partition("=")
+    if not sep:
+        raise BenchError(f"set needs NAME=VALUE; parameters: {', '.join(names) or 'none'}")
+    name = name.strip()
+    if name not in names:
+        raise BenchError(f"no [live] parameter {name!r}; declared: {', '.join(names) or 'none'}")
+    try:
+        value = float(raw)
+    except ValueError:
+        raise BenchError(f"{name}: {raw!r} is not a number") from None
+    return names.index(name), value
+
+
+def run_set(args: argparse.Namespace, cfg, settings) -> int:
+    """`rac ctl set NAME=VALUE`: one signed session, then the controller's PARAM_ACK."""
+    names = tuple(s.name for s in cfg.live)
+    index, value = parse_assignment(args.assignment, names)
+    key = cfg.secoc.key_bytes
+    if key is None:
+        raise BenchError("parameter changes are authenticated: [secoc] must be enabled")
+    codec = Codec.load()
+    bus = open_bus(settings)
+    try:
+        send_param(bus, ParamSigner(key), index, value)
+        print(f"rac ctl: {names[index]} = {value:g} sent (PARAM_SYNC, PARAM_SET)")
+        if args.no_wait:
+            return EXIT_OK
+        ack = wait_ack(bus, codec, index, args.timeout)
+    finally:
+        with contextlib.suppress(Exception):
+            bus.shutdown()
+    if ack is None:
+        print(f"rac ctl: no PARAM_ACK within {args.timeout:g} s: is `rac run` on this bus?")
+        return EXIT_NOT_REACHED
+    result, now = ack
+    print(f"controller: {names[index]} {result.name}, now {now:g}")
+    return EXIT_OK if result is ParamResult.ACCEPTED else EXIT_NOT_REACHED
+
+
 def run(args: argparse.Namespace) -> int:
     cfg = load_config(args.config)
+    if args.request == "set":
+        return run_set(args, cfg, bus_settings(cfg, args))
+    if args.assignment is not None:
+        raise BenchError(f"{args.request} takes no NAME=VALUE")
     settings = bus_settings(cfg, args)
     codec = Codec.load()
     request = REQUESTS[args.request]

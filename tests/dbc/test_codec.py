@@ -357,6 +357,7 @@ def test_own_and_received_ids(codec: Codec) -> None:
             "VALVE_CMD",
             "SECOC_SYNC",
             "CTRL_STATUS",
+            "PARAM_ACK",
             "CTRL_TELEM_TRACK",
             "CTRL_TELEM_THETA",
             "CTRL_TELEM_PHYS",
@@ -365,7 +366,8 @@ def test_own_and_received_ids(codec: Codec) -> None:
     assert codec.ids_sent_by("SIMULATOR") == {
         ids[n] for n in ("POS_FB", "PRES_FB", "PRES_TANK_FB", "SIM_STATUS")
     }
-    assert codec.ids_sent_by("OPERATOR") == {ids["OPERATOR_CMD"]}
+    assert codec.ids_sent_by("OPERATOR") == {ids[n] for n in ("OPERATOR_CMD", "PARAM_SYNC",
+                                                               "PARAM_SET")}
     assert codec.ids_received_by("CONTROLLER") == (codec.ids_sent_by("SIMULATOR")
                                                    | codec.ids_sent_by("OPERATOR"))
     assert codec.ids_received_by("MONITOR") == set(ids.values())

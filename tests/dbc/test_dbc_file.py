@@ -17,7 +17,8 @@ PRIORITY_GROUPS = (  # highest priority first
     ("POS_FB", "PRES_FB", "PRES_TANK_FB"),
     ("OPERATOR_CMD",),  # below the 1 kHz control frames, above status and telemetry
     ("SECOC_SYNC",),  # 100 ms, below an operator STOP, above status and telemetry
-    ("CTRL_STATUS", "SIM_STATUS"),
+    ("PARAM_SYNC", "PARAM_SET"),  # on demand, below the valve's sync, above status
+    ("CTRL_STATUS", "SIM_STATUS", "PARAM_ACK"),
     ("CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS"),
 )
 

@@ -1,0 +1,134 @@
+"""Parameter changes end to end: PARAM_SYNC/PARAM_SET (scripted and from `rac ctl set`) to the
+real loop and the simulator, in one process and virtual time on the `virtual` bus.
+
+A gain within its bounds is ramped in and logged with its tick; one outside them, one in the
+wrong state, one with a bad tag and a replayed session are refused, each answered by
+PARAM_ACK and logged; the reference offset moves smoothly (no step in y_d).
+"""
+
+from __future__ import annotations
+
+import csv
+import uuid
+from collections.abc import Callable
+
+import can
+import numpy as np
+
+from bench.cli import ctl
+from bench.cli.main import main
+from bench.cli.run import with_arm_mode
+from bench.config import load_config
+from bench.logfile import read_csv
+from bench.loop import ControllerNode, LoopOptions
+from canbus.clock import VirtualClock
+from dbc.codec import Codec
+from dbc.enums import ControllerState, OperatorRequest, ParamResult
+from dbc.param_auth import ParamSigner, decode_ack
+from sim_bus.node import SimNode
+from sim_bus.plant import make_plant
+from tests.support.vclock import virtual_wall_clock
+
+KEY = load_config().secoc.key_bytes
+NAMES = tuple(s.name for s in load_config().live)
+
+
+def _run(tmp_path, monkeypatch, duration: float, script: dict[int, Callable[[str], None]],
+         controller: str = "rac") -> dict:
+    channel = f"test-live-{uuid.uuid4().hex[:8]}"
+    cfg = with_arm_mode(load_config(), "operator")
+    buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True) for _ in range(3)]
+    sim_bus, ctl_bus, mon = buses
+    vc = VirtualClock()
+    virtual_wall_clock(monkeypatch, vc)
+    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0),
+                  Codec.load(secoc_key=cfg.secoc.key_bytes), mode="realtime", clock=vc,
+                  sleep=vc.sleep, spin_s=0.0)
+    opts = LoopOptions(duration_s=duration, controller=controller, gain_set="control",
+                       sync_to_feedback=False, spin_s=0.0)
+    events: list[str] = []
+    node: ControllerNode
+
+    def peer(now: float) -> None:
+        sim.realtime_tick(now)
+        k = node.result.ticks
+        if k in script and not node.closing:
+            script.pop(k)(channel)
+
+    node = ControllerNode(ctl_bus, cfg, opts, tmp_path / "run", clock=vc, sleep=vc.sleep,
+                          wall=vc, peer=peer, event=events.append)
+    try:
+        node.run()
+        rx = Codec.load().receiver()
+        frames = [rx.decode(m) for m in iter(lambda: mon.recv(0.0), None)]
+    finally:
+        for b in buses:
+            b.shutdown()
+    assert not script, f"script steps not run: {sorted(script)}; {events}"
+    with (tmp_path / "run" / "params.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    return {"node": node, "events": events, "rows": rows,
+            "acks": [decode_ack(r) for r in frames if r.ok and r.name == "PARAM_ACK"],
+            "log": read_csv(tmp_path / "run" / "log.csv")}
+
+
+def setp(name: str, value: float, now_s: float, key: bytes = KEY) -> Callable[[str], None]:
+    """A scripted `rac ctl set`: a new signed session (its FV from ``now_s``)."""
+    def send(channel: str) -> None:
+        signer = ParamSigner(key, now_s=now_s)
+        with can.Bus(interface="virtual", channel=channel, ignore_config=True) as bus:
+            bus.send(signer.sync())
+            bus.send(signer.set(NAMES.index(name), value))
+    return send
+
+
+def arm(channel: str) -> None:
+    with can.Bus(interface="virtual", channel=channel, ignore_config=True) as bus:
+        ctl.send_request(bus, Codec.load(), OperatorRequest.ARM, 0.0, sleep=lambda s: None)
+
+
+def test_gain_in_bounds_ramps_in_out_of_bounds_and_wrong_state_refused(tmp_path, monkeypatch):
+    t0 = 1.75e9  # mid-2025: before the wall clock `rac ctl set` takes its FV from
+    out = _run(tmp_path, monkeypatch, 1.0, {
+        20: setp("gain.k1", 150.0, t0),  # READY: kept, applied when RUNNING starts
+        50: arm,
+        200: setp("gain.k1", 250.0, t0 + 1),  # outside [50, 200]
+        300: setp("gain.k1", 180.0, t0 + 2),  # RUNNING: ramped over 0.5 s
+        900: setp("gain.k1", 100.0, t0 + 3, key=b"x" * 32),  # wrong key
+    })
+    node, rows = out["node"], out["rows"]
+    assert [(int(r["tick"]), r["state"], r["name"], float(r["requested"]), r["result"],
+             float(r["value"])) for r in rows] == [
+        (20, "READY", "gain.k1", 150.0, "ACCEPTED", 150.0),
+        (200, "RUNNING", "gain.k1", 250.0, "OUT_OF_BOUNDS", 150.0),
+        (300, "RUNNING", "gain.k1", 180.0, "ACCEPTED", 180.0),
+        (900, "RUNNING", "gain.k1", 100.0, "AUTH_ERROR", 180.0),
+    ]
+    assert [(i, res) for i, res, _ in out["acks"]] == [
+        (NAMES.index("gain.k1"), r) for r in (ParamResult.ACCEPTED, ParamResult.OUT_OF_BOUNDS,
+                                              ParamResult.ACCEPTED, ParamResult.AUTH_ERROR)]
+    assert node.step.controller.gains.k1 == 180.0  # the ramp reached its end
+    assert node.sup.e2e_errors == 0  # new sessions' counters are not E2E errors
+    assert any("param gain.k1 = 250: OUT_OF_BOUNDS" in e for e in out["events"])
+
+
+def test_replayed_session_and_stopped_state_refused(tmp_path, monkeypatch):
+    t0 = 1.75e9  # mid-2025: before the wall clock `rac ctl set` takes its FV from
+    out = _run(tmp_path, monkeypatch, 0.5, {
+        50: arm,
+        100: setp("ref.offset", 0.002, t0),
+        200: setp("ref.offset", 0.001, t0),  # the same FV again: the sync is refused
+        300: lambda ch: main(["ctl", "stop", "--interface", "virtual", "--channel", ch,
+                              "--no-wait"]),
+        400: lambda ch: main(["ctl", "set", "ref.offset=0", "--interface", "virtual",
+                              "--channel", ch, "--no-wait"]),
+    })
+    rows = out["rows"]
+    assert [(r["state"], r["result"]) for r in rows] == [
+        ("RUNNING", "ACCEPTED"), ("RUNNING", "AUTH_ERROR"), ("SAFE", "WRONG_STATE")]
+    assert out["node"].sup.state is ControllerState.SAFE
+    # the offset came in as a C^3 ramp over 1 s: y_d's curvature stays that of the sine
+    # (a*dt^2 ~ 1e-6 m); a step of even 0.1 mm would show as 1e-4 here
+    yd = out["log"]["y_d"]
+    assert np.max(np.abs(np.diff(yd[100:300], 2))) < 2e-6
+    assert out["node"].live.values["ref.offset"] == 0.002
