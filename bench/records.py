@@ -327,6 +327,9 @@ def config_table(cfg: Any) -> dict[str, Any]:
             out[f.name] = _lists(dataclasses.asdict(value))
         elif isinstance(value, dict):
             out[f.name] = {k: _lists(dataclasses.asdict(v)) for k, v in value.items()}
+        elif f.name == "live":  # [live."NAME"]
+            out[f.name] = {v.name: {"min": v.min, "max": v.max, "ramp_s": v.ramp_s}
+                           for v in value}
         else:  # [[faults]]
             out[f.name] = [_fault_table(v) for v in value]
     return out

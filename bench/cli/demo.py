@@ -50,6 +50,11 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    "--plant control --controller rac is the paper's experiment)")
     p.add_argument("--controller", choices=CONTROLLERS, default="arc")
     p.add_argument("--seed", type=seed_arg, default=0)
+    p.add_argument("--panel", action="store_true",
+                   help="the bench panel in the browser, fed from the loop's log off the tick "
+                   "path (docs/panel.md; needs the panel extra)")
+    p.add_argument("--panel-port", type=int, default=8350, metavar="N",
+                   help="the panel's port on 127.0.0.1 (default 8350; 0: any free port)")
     add_config_arg(p)
     p.set_defaults(func=run)
 
@@ -85,12 +90,21 @@ def run(args: argparse.Namespace) -> int:
                      trajectory=cfg.reference.trajectory)
     node = ControllerNode(ctl_bus, cfg, opts, out,  # its own codec: its own counters, FV
                           status=lambda line: _status(line, sim), peer=sim.realtime_tick)
+    panel = None
+    if args.panel:
+        from bench.panel import free_port, require
+        from bench.panel.launch import DemoPanel
+
+        require()
+        panel = DemoPanel(node, bus_cfg, args.panel_port or free_port())
     print(f"demo: {args.controller} on the {args.plant} model, {args.duration:g} s in real time"
           f" on the virtual bus {channel!r}; {rac_native.describe()}", file=sys.stderr)
     try:
         with NoGc():
             result = node.run()
     finally:
+        if panel is not None:
+            panel.close()
         for bus in (sim_bus, ctl_bus):
             with contextlib.suppress(Exception):
                 bus.shutdown()

@@ -6,10 +6,22 @@ import argparse
 import sys
 from collections.abc import Sequence
 
-from bench.cli import check, compare, ctl, demo, report, robustness, run, runs, sim, simulate
+from bench.cli import (
+    check,
+    compare,
+    ctl,
+    demo,
+    panel,
+    report,
+    robustness,
+    run,
+    runs,
+    sim,
+    simulate,
+)
 from bench.errors import BenchError
 
-SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check)
+SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check, panel)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,166 @@
+"""What the panel shows, in one place: the rows (:class:`Feed`), the supervisor's state and
+history, counters, parameter decisions; fed by a source (the bus, the demo's log tap, a
+recorded run), read by the web server. Sources and the server run in different threads:
+``lock`` guards everything but the feed's ring, which only the source's thread appends to.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from collections.abc import Callable, Sequence
+from typing import Any
+
+import numpy as np
+
+from bench.logfile import CONTROLLER_COLUMNS
+from bench.panel.feed import COLUMNS, INDEX, N_EST, Feed, histogram, percentiles
+from dbc.enums import ControllerState, FaultCode
+from rac_core.controller import TELEMETRY
+
+#: Timing histogram bins [s]: 0..2 ms in 50 us steps (the last bin takes the rest).
+TIMING_EDGES = np.linspace(0.0, 2e-3, 41)
+STATES = {int(s): s.name for s in ControllerState}
+#: Which requests the supervisor can take in each state (docs/safety.md "Operator path").
+TAKES = {"arm": ("READY",), "stop": ("READY", "ARMED", "RUNNING"), "reset": ("FAULT", "SAFE")}
+
+
+def _name(enum: Any, value: float) -> str:
+    try:
+        return enum(int(value)).name
+    except (ValueError, OverflowError):
+        return str(value)
+
+
+class LogRows:
+    """The loop's log rows (``bench.loop.BUS_LOG_COLUMNS``) as the panel's :data:`COLUMNS`,
+    each adapted estimate placed in its projection box (``Controller.bounds()``)."""
+
+    def __init__(self, columns: Sequence[str], bounds: dict[str, tuple[float, float]]) -> None:
+        ix = {c: i for i, c in enumerate(columns)}
+        self.src = [ix.get(c, -1) for c in COLUMNS]
+        self.labels: list[str] = []
+        self.est: list[tuple[int, int, float, float]] = []  # (panel col, log col, lo, hi)
+        for n, (name, (lo, hi)) in enumerate(list(bounds.items())[:N_EST]):
+            col = CONTROLLER_COLUMNS[TELEMETRY.index(name)]
+            if col in ix:
+                self.est.append((INDEX[f"est{n + 1}"], ix[col], lo, hi))
+                self.labels.append(col)
+        self._y, self._yd = ix.get("y", -1), ix.get("y_d", -1)
+
+    def convert(self, rows: np.ndarray) -> np.ndarray:
+        out = np.full((rows.shape[0], len(COLUMNS)), np.nan)
+        for i, j in enumerate(self.src):
+            if j >= 0:
+                out[:, i] = rows[:, j]
+        if self._y >= 0 and self._yd >= 0:
+            out[:, INDEX["e"]] = rows[:, self._y] - rows[:, self._yd]
+        for i, j, lo, hi in self.est:
+            out[:, i] = (rows[:, j] - lo) / (hi - lo)
+        return out
+
+
+class Hub:
+    """The panel's state; ``command`` (set by the source) sends an operator request."""
+
+    def __init__(self, source: str, params: Sequence[dict[str, Any]] = (),
+                 capacity: int = 120_000, live: bool = True) -> None:
+        self.feed = Feed(capacity)
+        self.lock = threading.Lock()
+        self.source = source  # "bus", "demo", "log"
+        self.live = live  # False: a recorded run (no controls)
+        self.params = list(params)  # [{"name", "min", "max", "ramp_s", "value"}]
+        self.est_labels: list[str] = []
+        self.state = "UNKNOWN"
+        self.fault = "NONE"
+        self.message = ""
+        self.transitions: list[str] = []
+        self.decisions: list[dict[str, Any]] = []
+        self.counters: dict[str, Any] = {}
+        self.rates: dict[str, float] = {}
+        self.bus_load: float = math.nan
+        self.outcomes: list[dict[str, Any]] = []  # operator actions and what came of them
+        self.command: Callable[[str, dict[str, Any]], None] | None = None
+        self.started = time.monotonic()
+
+    # -- sources ---------------------------------------------------------------------------
+
+    def set_state(self, state: int, fault: int, t: float, message: str = "") -> None:
+        """A state seen (CTRL_STATUS, a log row); a change goes into the history."""
+        name, fname = _name(ControllerState, state), _name(FaultCode, fault)
+        with self.lock:
+            if name != self.state and self.state != "UNKNOWN" and not message:
+                code = f" [{fname}]" if fault else ""
+                self.transitions.append(f"t {t:.3f} s: {self.state} -> {name}{code}")
+            self.state, self.fault = name, fname
+            if message:
+                self.message = message
+
+    def add_transitions(self, lines: Sequence[str]) -> None:
+        with self.lock:
+            self.transitions.extend(lines)
+
+    def add_decision(self, row: Sequence[Any]) -> None:
+        """One ``LiveParams.log`` row (tick, t, state, name, requested, result, value)."""
+        tick, t, state, name, requested, result, value = row
+        with self.lock:
+            self.decisions.append({"tick": tick, "t": t, "state": state, "name": name,
+                                   "requested": requested, "result": result, "value": value})
+            for p in self.params:
+                if p["name"] == name and result == "ACCEPTED":
+                    p["value"] = value
+
+    def set_values(self, values: dict[str, float]) -> None:
+        """The parameters' values in effect (the demo's tap reads them from the loop)."""
+        with self.lock:
+            for p in self.params:
+                v = values.get(p["name"])
+                if v is not None and v == v:
+                    p["value"] = v
+
+    def outcome(self, action: str, text: str) -> None:
+        with self.lock:
+            self.outcomes.append({"action": action, "text": text,
+                                  "at": round(time.monotonic() - self.started, 3)})
+            del self.outcomes[:-20]
+
+    # -- the server ------------------------------------------------------------------------
+
+    def meta(self) -> dict[str, Any]:
+        return {"columns": COLUMNS, "source": self.source, "live": self.live,
+                "est_labels": self.est_labels, "params": self.params, "takes": TAKES}
+
+    def status(self, timing_s: float = 5.0) -> dict[str, Any]:
+        """State, history, counters and the timing statistics over the last ``timing_s``."""
+        rows = self.feed.window(timing_s, 10**9)
+        timing = {}
+        for col in ("tick_late_s", "compute_s", "fb_age_s"):
+            x = rows[:, INDEX[col]] if len(rows) else np.empty(0)
+            timing[col] = {**_finite(percentiles(x)), "hist": histogram(x, TIMING_EDGES)}
+        with self.lock:
+            return {
+                "state": self.state, "fault": self.fault, "message": self.message,
+                "transitions": self.transitions[-50:], "decisions": self.decisions[-20:],
+                "counters": dict(self.counters), "rates": dict(self.rates),
+                "bus_load": _finite_value(self.bus_load), "outcomes": self.outcomes[-5:],
+                "params": self.params, "timing": timing,
+                "timing_edges_us": [round(e * 1e6) for e in TIMING_EDGES],
+                "rows": self.feed.count,
+            }
+
+
+def _finite_value(x: float) -> float | None:
+    return x if isinstance(x, int | float) and math.isfinite(x) else None
+
+
+def _finite(d: dict[str, float]) -> dict[str, float | None]:
+    return {k: _finite_value(v) for k, v in d.items()}
+
+
+def rows_json(rows: np.ndarray) -> list[list[float | None]]:
+    """Columns of ``rows`` as JSON lists (nan as null)."""
+    out = []
+    for col in rows.T:
+        out.append([None if v != v else round(float(v), 9) for v in col.tolist()])
+    return out

@@ -1,0 +1,108 @@
+"""A run for the panel's tests: simulator and controller in virtual time on the `virtual`
+bus, paced to about real time by a real sleep per tick (the behaviour stays deterministic:
+every tick's timing is virtual), with the panel fed from the bus (a MONITOR, as `rac panel`)
+or from the demo's log tap through a pipe (as `rac demo --panel`), served on a free port."""
+
+from __future__ import annotations
+
+import multiprocessing
+import threading
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import can
+
+from bench.cli.panel import live_params, theta_bounds
+from bench.config import load_config
+from bench.loop import BUS_LOG_COLUMNS, ControllerNode, LoopOptions
+from bench.panel import free_port
+from bench.panel.hub import Hub
+from bench.panel.server import serve
+from bench.panel.sources import BusSource, DemoTap, read_pipe
+from canbus.clock import VirtualClock
+from dbc.codec import Codec
+from sim_bus.node import SimNode
+from sim_bus.plant import make_plant
+from tests.support.vclock import virtual_wall_clock
+
+
+class _End(KeyboardInterrupt):
+    """Ends the run from its peer callback (the loop stops safe on it)."""
+
+
+class PanelRun:
+    """Start with :meth:`start`; ``url``, ``node``, ``hub``; :meth:`close` ends it all."""
+
+    def __init__(self, out_dir: Path, source: str, monkeypatch: Any, pace_s: float = 0.001,
+                 duration_s: float = 600.0) -> None:
+        self.channel = f"test-panel-{uuid.uuid4().hex[:8]}"
+        self.cfg = load_config()
+        self.source = source
+        self.pace_s = pace_s
+        self.clock = VirtualClock()
+        virtual_wall_clock(monkeypatch, self.clock)  # frame stamps on the virtual clock too
+        self.buses = [can.Bus(interface="virtual", channel=self.channel, ignore_config=True)
+                      for _ in range(3)]
+        sim_bus, ctl_bus, self.panel_bus = self.buses
+        self.sim = SimNode(sim_bus, make_plant("full", self.cfg.plant, seed=0),
+                           Codec.load(secoc_key=self.cfg.secoc.key_bytes), mode="realtime",
+                           clock=self.clock, sleep=self.clock.sleep, spin_s=0.0)
+        opts = LoopOptions(duration_s=duration_s, controller="arc", gain_set="bench",
+                           sync_to_feedback=False, spin_s=0.0)
+        self.events: list[str] = []
+        self._end = threading.Event()
+        self.node = ControllerNode(ctl_bus, self.cfg, opts, out_dir, clock=self.clock,
+                                   sleep=self.clock.sleep, wall=self.clock, peer=self._peer,
+                                   event=self.events.append)
+        self.hub = Hub("bus" if source == "bus" else "demo", live_params(self.cfg))
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}/"
+        self._stop_server = threading.Event()
+        self.error: BaseException | None = None
+
+    def _peer(self, now: float) -> None:
+        self.sim.realtime_tick(now)
+        if self._end.is_set() and not self.node.closing:
+            raise _End
+        time.sleep(self.pace_s)
+
+    def _run(self) -> None:
+        try:
+            self.node.run()
+        except KeyboardInterrupt:
+            pass
+        except BaseException as exc:  # shown by close()
+            self.error = exc
+
+    def start(self) -> PanelRun:
+        names = [s.name for s in self.cfg.live]
+        key = self.cfg.secoc.key_bytes
+        if self.source == "bus":
+            self.feeder: Any = BusSource(self.panel_bus, self.hub, key, names,
+                                         theta_bounds(self.cfg)).start()
+        else:
+            here, there = multiprocessing.Pipe()
+            read_pipe(there, self.hub, list(BUS_LOG_COLUMNS))
+            self.feeder = DemoTap(self.node, self.panel_bus, here, key).start()
+        up = threading.Event()
+        self.server = threading.Thread(
+            target=serve, args=(self.hub, self.port, lambda p: up.set(), self._stop_server.is_set),
+            daemon=True)
+        self.server.start()
+        assert up.wait(20), "the panel's server did not start"
+        self.loop = threading.Thread(target=self._run, daemon=True)
+        self.loop.start()
+        return self
+
+    def close(self) -> None:
+        self._end.set()
+        self.loop.join(30)
+        self.feeder.stop()
+        self._stop_server.set()
+        self.server.join(10)
+        for b in self.buses:
+            b.shutdown()
+        if self.error is not None:
+            raise self.error
