@@ -29,6 +29,7 @@ from bench.cli.common import (
 from bench.config import BenchConfig, load_config
 from bench.console import print_status
 from bench.control_step import CONTROLLERS
+from bench.errors import BenchError
 from bench.loop import BUS_LOG_COLUMNS, ControllerNode, LoopOptions
 from bench.records import LiveRun, check_ticks
 from bench.rt import NoGc
@@ -62,6 +63,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def prepare(args: argparse.Namespace) -> tuple[BenchConfig, LiveRun]:
     """Everything checked before the run starts: the config, the reference, the directory."""
     cfg = load_config(args.config)
+    if not 0 <= args.panel_port <= 65535:
+        raise BenchError(f"--panel-port {args.panel_port}: must be 0..65535")
     check_reference(cfg, None, args.duration)
     n_ticks = check_ticks(args.duration, cfg.loop.dt, len(BUS_LOG_COLUMNS))
     live = LiveRun(args.out, overwrite=args.overwrite, n_ticks=n_ticks,

@@ -50,25 +50,30 @@ def theta_bounds(cfg: BenchConfig) -> tuple[tuple[float, float], ...]:
     return tuple(zip(b.lower, b.upper, strict=True))
 
 
+def prepare(args: argparse.Namespace) -> BenchConfig:
+    """What is checked before anything is opened: the config, the port, the source."""
+    cfg = load_config(args.config)
+    if not 0 <= args.port <= 65535:
+        raise BenchError(f"--port {args.port}: must be 0..65535")
+    if args.log is not None and (args.interface or args.channel):
+        raise BenchError("--log shows a recorded run: no --interface/--channel with it")
+    return cfg
+
+
 def run(args: argparse.Namespace) -> int:
     from bench import panel
 
+    cfg = prepare(args)
     panel.require()
     from bench.panel import HOST
     from bench.panel.hub import Hub
     from bench.panel.server import serve
     from bench.panel.sources import BusSource, load_run
 
-    if not 0 <= args.port <= 65535:
-        raise BenchError(f"--port {args.port}: must be 0..65535")
-    cfg = load_config(args.config)
-
     def ready(port: int) -> None:
         print(f"panel: http://{HOST}:{port}/ (Ctrl-C ends it)", file=sys.stderr, flush=True)
 
     if args.log is not None:
-        if args.interface or args.channel:
-            raise BenchError("--log shows a recorded run: no --interface/--channel with it")
         hub = Hub("log", live_params(cfg), live=False)
         try:
             load_run(args.log, hub)

@@ -14,7 +14,7 @@ from pathlib import Path
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bench.cli import compare, demo, robustness, run, simulate
+from bench.cli import compare, demo, panel, robustness, run, simulate
 from bench.cli.common import bus_settings
 from bench.cli.main import build_parser
 from bench.config import load_config
@@ -43,6 +43,7 @@ PREPARE = {
     "report": lambda a: None,
     "runs": lambda a: None,
     "robustness": lambda a: robustness.prepare(a),
+    "panel": lambda a: panel.prepare(a),
 }
 
 numbers = st.one_of(
