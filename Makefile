@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-slow lint bench clean native test-native
+.PHONY: demo test test-slow test-browser lint bench clean native test-native
 
 $(STAMP): pyproject.toml
 	$(PY) -m venv $(VENV)
@@ -25,7 +25,18 @@ native: $(NATIVE_STAMP)
 
 # The whole suite again on the native build (RAC_NATIVE=1: fails if it is not in use).
 test-native: native
-	RAC_NATIVE=1 $(BIN)/python -m pytest -q
+	RAC_NATIVE=1 $(BIN)/python -m pytest -q -m "not browser"
+
+# The panel's browser tests (docs/panel.md): the panel-test extra, and Debian's Chromium
+# (`apt-get install -y chromium`; Playwright's own browser download is not used).
+PANEL_STAMP := $(VENV)/.installed-panel
+
+$(PANEL_STAMP): $(STAMP)
+	$(BIN)/pip install -q -e '.[dev,panel-test]'
+	touch $(PANEL_STAMP)
+
+test-browser: $(PANEL_STAMP)
+	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m browser tests/panel
 
 demo: $(STAMP)
 	$(BIN)/rac demo
@@ -33,11 +44,11 @@ demo: $(STAMP)
 # Everything but the slow tests (the 60 s soak, the codec equivalence sweep): under 2 minutes.
 test: $(STAMP)
 	$(BIN)/ruff check .
-	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m "not slow"
+	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m "not slow and not browser"
 
 # The slow tests alone (CI runs both).
 test-slow: $(STAMP)
-	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m slow
+	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m "slow and not browser"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

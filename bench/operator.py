@@ -13,6 +13,7 @@ from canbus.receive import BUS_ERRORS, recv_foreign
 from dbc.codec import Codec
 from dbc.enums import ParamResult
 from dbc.param_auth import ACK, ParamSigner, decode_ack
+from dbc.receiver import Decoded
 
 NODE = "OPERATOR"
 
@@ -29,11 +30,11 @@ def send_param(bus: can.BusABC, signer: ParamSigner, index: int, value: float,
                            ) from exc
 
 
-def wait_ack(bus: can.BusABC, codec: Codec, index: int, timeout_s: float,
-             clock: Callable[[], float] = time.monotonic
-             ) -> tuple[ParamResult, float] | None:
-    """The first valid PARAM_ACK for parameter ``index`` within ``timeout_s``: (result, the
-    value in effect after it); None if none came."""
+def listen(bus: can.BusABC, codec: Codec, timeout_s: float,
+           take: Callable[[Decoded], bool],
+           clock: Callable[[], float] = time.monotonic) -> bool:
+    """Hand each valid frame from the others to ``take`` until it returns True (then True)
+    or ``timeout_s`` passes (False); a python-can error is a BusError."""
     rx = codec.receiver()
     own = codec.ids_sent_by(NODE)
     deadline = clock() + timeout_s
@@ -43,10 +44,26 @@ def wait_ack(bus: can.BusABC, codec: Codec, index: int, timeout_s: float,
         except BUS_ERRORS as exc:
             raise BusError(f"CAN receive failed: {type(exc).__name__}: {exc}") from exc
         if msg is None:
-            return None
+            return False
         r = rx.decode(msg)
-        if r.ok and r.name == ACK:
+        if r.ok and take(r):
+            return True
+    return False
+
+
+def wait_ack(bus: can.BusABC, codec: Codec, index: int, timeout_s: float,
+             clock: Callable[[], float] = time.monotonic
+             ) -> tuple[ParamResult, float] | None:
+    """The first valid PARAM_ACK for parameter ``index`` within ``timeout_s``: (result, the
+    value in effect after it); None if none came."""
+    got: list[tuple[ParamResult, float]] = []
+
+    def take(r: Decoded) -> bool:
+        if r.name == ACK:
             i, result, value = decode_ack(r)
             if i == index:
-                return result, value
-    return None
+                got.append((result, value))
+        return bool(got)
+
+    listen(bus, codec, timeout_s, take, clock)
+    return got[0] if got else None

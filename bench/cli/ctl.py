@@ -25,12 +25,13 @@ import can
 from bench.cli.common import add_bus_args, add_config_arg, bus_settings, positive_float
 from bench.config import load_config
 from bench.errors import BenchError, BusError
-from bench.operator import NODE, send_param, wait_ack
+from bench.operator import listen, send_param, wait_ack
 from canbus.factory import open_bus, resolve
-from canbus.receive import BUS_ERRORS, recv_foreign
+from canbus.receive import BUS_ERRORS
 from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode, OperatorRequest, ParamResult
 from dbc.param_auth import ParamSigner
+from dbc.receiver import Decoded
 
 SYNC_FRAMES = 2  # NONE frames before the request: the receiver resynchronises its counter
 REPEATS = 3  # frames carrying the request
@@ -83,23 +84,16 @@ def wait_state(bus: can.BusABC, codec: Codec, expected: frozenset[ControllerStat
                ) -> tuple[tuple[int, int] | None, bool]:
     """Listen for CTRL_STATUS until its state is in ``expected`` or ``timeout_s`` passes;
     returns the last (state, fault code) seen (None if none) and whether it was reached."""
-    rx = codec.receiver()
-    own = codec.ids_sent_by(NODE)
-    last: tuple[int, int] | None = None
-    deadline = clock() + timeout_s
-    while (left := deadline - clock()) > 0.0:
-        try:
-            msg = recv_foreign(bus, own, left)
-        except BUS_ERRORS as exc:
-            raise BusError(f"CAN receive failed: {type(exc).__name__}: {exc}") from exc
-        if msg is None:
-            break
-        r = rx.decode(msg)
-        if r.ok and r.name == "CTRL_STATUS":
-            last = (int(r.signals["state"]), int(r.signals["fault_code"]))
-            if last[0] in expected:
-                return last, True
-    return last, False
+    last: list[tuple[int, int]] = []
+
+    def take(r: Decoded) -> bool:
+        if r.name != "CTRL_STATUS":
+            return False
+        last.append((int(r.signals["state"]), int(r.signals["fault_code"])))
+        return last[-1][0] in expected
+
+    reached = listen(bus, codec, timeout_s, take, clock)
+    return (last[-1] if last else None), reached
 
 
 def _name(enum: type[ControllerState] | type[FaultCode], value: int) -> str:

@@ -9,7 +9,6 @@ PARAM_ACK and logged; the reference offset moves smoothly (no step in y_d).
 from __future__ import annotations
 
 import csv
-import uuid
 from collections.abc import Callable
 
 import can
@@ -17,59 +16,24 @@ import numpy as np
 
 from bench.cli import ctl
 from bench.cli.main import main
-from bench.cli.run import with_arm_mode
 from bench.config import load_config
-from bench.logfile import read_csv
-from bench.loop import ControllerNode, LoopOptions
-from canbus.clock import VirtualClock
 from dbc.codec import Codec
 from dbc.enums import ControllerState, OperatorRequest, ParamResult
 from dbc.param_auth import ParamSigner, decode_ack
-from sim_bus.node import SimNode
-from sim_bus.plant import make_plant
-from tests.support.vclock import virtual_wall_clock
+from tests.integration.test_operator import _run as run_operator
 
 KEY = load_config().secoc.key_bytes
 NAMES = tuple(s.name for s in load_config().live)
 
 
-def _run(tmp_path, monkeypatch, duration: float, script: dict[int, Callable[[str], None]],
-         controller: str = "rac") -> dict:
-    channel = f"test-live-{uuid.uuid4().hex[:8]}"
-    cfg = with_arm_mode(load_config(), "operator")
-    buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True) for _ in range(3)]
-    sim_bus, ctl_bus, mon = buses
-    vc = VirtualClock()
-    virtual_wall_clock(monkeypatch, vc)
-    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0),
-                  Codec.load(secoc_key=cfg.secoc.key_bytes), mode="realtime", clock=vc,
-                  sleep=vc.sleep, spin_s=0.0)
-    opts = LoopOptions(duration_s=duration, controller=controller, gain_set="control",
-                       sync_to_feedback=False, spin_s=0.0)
-    events: list[str] = []
-    node: ControllerNode
-
-    def peer(now: float) -> None:
-        sim.realtime_tick(now)
-        k = node.result.ticks
-        if k in script and not node.closing:
-            script.pop(k)(channel)
-
-    node = ControllerNode(ctl_bus, cfg, opts, tmp_path / "run", clock=vc, sleep=vc.sleep,
-                          wall=vc, peer=peer, event=events.append)
-    try:
-        node.run()
-        rx = Codec.load().receiver()
-        frames = [rx.decode(m) for m in iter(lambda: mon.recv(0.0), None)]
-    finally:
-        for b in buses:
-            b.shutdown()
-    assert not script, f"script steps not run: {sorted(script)}; {events}"
+def _run(tmp_path, monkeypatch, duration: float, script: dict[int, Callable[[str], None]]
+         ) -> dict:
+    """test_operator's run (operator mode, virtual time), with the decisions and acks."""
+    out = run_operator(tmp_path, monkeypatch, duration, script)
     with (tmp_path / "run" / "params.csv").open() as f:
-        rows = list(csv.DictReader(f))
-    return {"node": node, "events": events, "rows": rows,
-            "acks": [decode_ack(r) for r in frames if r.ok and r.name == "PARAM_ACK"],
-            "log": read_csv(tmp_path / "run" / "log.csv")}
+        out["rows"] = list(csv.DictReader(f))
+    out["acks"] = [decode_ack(r) for r in out["frames"] if r.ok and r.name == "PARAM_ACK"]
+    return out
 
 
 def setp(name: str, value: float, now_s: float, key: bytes = KEY) -> Callable[[str], None]:

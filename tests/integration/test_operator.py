@@ -69,7 +69,7 @@ def _run(tmp_path, monkeypatch, duration: float, script: dict[int, Callable[[str
             b.shutdown()
     assert not script, f"script steps not run: {sorted(script)}"
     return {"node": node, "result": result, "events": events, "offset": sim.k - result.ticks,
-            "cmds": [r for r in frames if r.name == "VALVE_CMD"],
+            "frames": frames, "cmds": [r for r in frames if r.name == "VALVE_CMD"],
             "status": [r for r in frames if r.name == "CTRL_STATUS"],
             "log": read_csv(tmp_path / "run" / "log.csv")}
 

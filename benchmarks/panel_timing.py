@@ -1,0 +1,110 @@
+"""The loop's timing with and without the panel and a browser attached, in the same minutes.
+
+Alternates ``rac demo`` runs (A: no panel; B: ``--panel`` with a headless Chromium, driven by
+Playwright, showing the page for the whole run), ``--rounds`` of each, and prints each run's
+tick lateness (p50, p99, max; the log's ``tick_late_s``), overruns and the final state, then
+both sets pooled. Needs the panel-test extra and Chromium (docs/panel.md). Timings, not
+tests: the machine's other load shows in both columns alike, A and B interleaved.
+
+    .venv/bin/python benchmarks/panel_timing.py --duration 20 --rounds 3
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from bench.logfile import read_csv
+from bench.panel import free_port
+from benchmarks.common import machine
+
+RAC = [sys.executable, "-m", "bench.cli.main"]
+
+
+def demo(out: Path, duration: float, panel: bool, port: int) -> subprocess.Popen:
+    cmd = [*RAC, "demo", "--duration", str(duration), "--out", str(out)]
+    if panel:
+        cmd += ["--panel", "--panel-port", str(port)]
+    return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+
+def attach_browser(port: int, proc: subprocess.Popen, chromium: str) -> int:
+    """Open the page until the demo ends; returns the page's updates seen."""
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path=chromium, headless=True,
+                              args=["--no-sandbox", "--disable-gpu"])
+        page = b.new_page(viewport={"width": 1500, "height": 1050})
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
+                page.goto(f"http://127.0.0.1:{port}/")
+                break
+            except Exception:
+                time.sleep(0.2)
+        updates = 0
+        while proc.poll() is None:
+            time.sleep(0.5)
+            with_updates = page.evaluate("window.panel ? window.panel.ups : 0")
+            updates = max(updates, int(with_updates or 0))
+        b.close()
+    return updates
+
+
+def stats(out: Path) -> dict:
+    log = read_csv(out / "log.csv")
+    late = log["tick_late_s"][np.isfinite(log["tick_late_s"])] * 1e6
+    summary = json.loads((out / "summary.json").read_text())
+    return {"p50": float(np.percentile(late, 50)), "p99": float(np.percentile(late, 99)),
+            "max": float(late.max()), "ticks": int(summary["ticks"]),
+            "overruns": int(summary["overruns"]), "state": summary["final_state"],
+            "late": late}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--duration", type=float, default=20.0)
+    ap.add_argument("--rounds", type=int, default=3)
+    args = ap.parse_args()
+    chromium = os.environ.get("CHROMIUM") or shutil.which("chromium")
+    if chromium is None:
+        sys.exit("no Chromium: apt-get install -y chromium")
+    print(machine())
+    print(f"rac demo --duration {args.duration:g}, A: no panel, B: --panel + headless Chromium")
+    pooled: dict[str, list] = {"A": [], "B": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for k in range(args.rounds):
+            for label in ("A", "B"):
+                out = Path(tmp) / f"{label}{k}"
+                port = free_port()
+                proc = demo(out, args.duration, label == "B", port)
+                ups = attach_browser(port, proc, chromium) if label == "B" else 0
+                proc.wait()
+                s = stats(out)
+                pooled[label].append(s)
+                extra = f"  page {ups} updates/s" if label == "B" else ""
+                print(f"{label} round {k}: tick lateness p50 {s['p50']:7.1f} us  p99 "
+                      f"{s['p99']:8.1f} us  max {s['max']:9.1f} us  overruns {s['overruns']:5d}"
+                      f" / {s['ticks']} ticks  {s['state']}{extra}", flush=True)
+    for label, runs in pooled.items():
+        late = np.concatenate([r["late"] for r in runs])
+        over = sum(r["overruns"] for r in runs)
+        ticks = sum(r["ticks"] for r in runs)
+        print(f"{label} pooled: p50 {np.percentile(late, 50):7.1f} us  p99 "
+              f"{np.percentile(late, 99):8.1f} us  max {late.max():9.1f} us  overruns {over}"
+              f" / {ticks} ticks")
+
+
+if __name__ == "__main__":
+    main()
