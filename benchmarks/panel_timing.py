@@ -2,8 +2,10 @@
 
 Alternates ``rac demo`` runs (A: no panel; B: ``--panel`` with a headless Chromium, driven by
 Playwright, showing the page for the whole run), ``--rounds`` of each, and prints each run's
-tick lateness (p50, p99, max; the log's ``tick_late_s``), overruns and the final state, then
-both sets pooled. Needs the panel-test extra and Chromium (docs/panel.md). Timings, not
+tick lateness (p50, p99, max; the log's ``tick_late_s``; a tick later than a period is an
+overrun, skipped, so p99 stays below 1 ms), overruns, the final state and the CPU seconds its
+processes used (the demo with its report, and for B the panel's process and the browser),
+then both sets pooled. Needs the panel-test extra and Chromium (docs/panel.md). Timings, not
 tests: the machine's other load shows in both columns alike, A and B interleaved.
 
     .venv/bin/python benchmarks/panel_timing.py --duration 20 --rounds 3
@@ -14,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import resource
 import shutil
 import subprocess
 import sys
@@ -62,6 +65,13 @@ def attach_browser(port: int, proc: subprocess.Popen, chromium: str) -> int:
     return updates
 
 
+def _children_cpu() -> float:
+    """User + system CPU seconds of every finished child process (the demo, its panel, the
+    browser and its driver), report included."""
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
+
+
 def stats(out: Path) -> dict:
     log = read_csv(out / "log.csv")
     late = log["tick_late_s"][np.isfinite(log["tick_late_s"])] * 1e6
@@ -88,15 +98,18 @@ def main() -> None:
             for label in ("A", "B"):
                 out = Path(tmp) / f"{label}{k}"
                 port = free_port()
+                cpu0 = _children_cpu()
                 proc = demo(out, args.duration, label == "B", port)
                 ups = attach_browser(port, proc, chromium) if label == "B" else 0
                 proc.wait()
                 s = stats(out)
+                s["cpu"] = _children_cpu() - cpu0
                 pooled[label].append(s)
                 extra = f"  page {ups} updates/s" if label == "B" else ""
                 print(f"{label} round {k}: tick lateness p50 {s['p50']:7.1f} us  p99 "
                       f"{s['p99']:8.1f} us  max {s['max']:9.1f} us  overruns {s['overruns']:5d}"
-                      f" / {s['ticks']} ticks  {s['state']}{extra}", flush=True)
+                      f" / {s['ticks']} ticks  {s['state']}  CPU {s['cpu']:5.1f} s{extra}",
+                      flush=True)
     for label, runs in pooled.items():
         late = np.concatenate([r["late"] for r in runs])
         over = sum(r["overruns"] for r in runs)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import os
 import sys
 from typing import Any
 
@@ -10,9 +12,14 @@ from bench.panel.hub import Hub
 from bench.panel.server import serve
 from bench.panel.sources import read_pipe
 
+NICE = 10
+
 
 def run_child(conn: Any, port: int, params: list[dict[str, Any]], columns: list[str]) -> None:
-    """multiprocessing target (spawn): serve until the demo ends (its pipe closes)."""
+    """multiprocessing target (spawn): serve until the demo ends (its pipe closes), at a
+    lower CPU priority than the loop's process (nice +10: the loop wins a contended CPU)."""
+    with contextlib.suppress(OSError):
+        os.nice(NICE)
     hub = Hub("demo", params)
     reader = read_pipe(conn, hub, columns)
 

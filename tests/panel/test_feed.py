@@ -131,3 +131,29 @@ def test_the_demo_process_and_the_loop_import_no_web_server() -> None:
             "bad = [m for m in ('aiohttp', 'playwright') if m in sys.modules]; "
             "sys.exit(f'imported: {bad}' if bad else 0)")
     subprocess.run([sys.executable, "-c", code], check=True)
+
+
+def test_a_recorded_run_loads_with_its_states_and_decisions(tmp_path) -> None:
+    from bench.live_params import LiveParams, LiveParamSpec
+    from bench.logfile import write_csv
+    from bench.panel.sources import load_run
+    from dbc.enums import ControllerState, ParamResult
+
+    cols = list(BUS_LOG_COLUMNS)
+    data = np.zeros((300, len(cols)))
+    data[:, cols.index("t")] = np.arange(300) * 1e-3
+    data[:, cols.index("state")] = 3
+    data[200:, cols.index("state")] = 5
+    data[200:, cols.index("fault")] = 8
+    write_csv(tmp_path / "log.csv", cols, data)
+    live = LiveParams((LiveParamSpec("gain.k1", 1.0, 2.0),), {})
+    live.request((ParamResult.ACCEPTED, 0, 1.5))
+    live.tick(150, 0.15, ControllerState.RUNNING, None)
+    live.write(tmp_path)
+    hub = Hub("log", [{"name": "gain.k1", "value": None}], live=False)
+    load_run(tmp_path, hub)
+    assert hub.feed.count == 300
+    assert hub.state == "SAFE" and hub.fault == "OPERATOR_STOP"
+    assert hub.transitions == ["t 0.200 s: RUNNING -> SAFE [OPERATOR_STOP]"]
+    assert [(d["tick"], d["result"]) for d in hub.decisions] == [(150, "ACCEPTED")]
+    assert hub.params[0]["value"] == 1.5
