@@ -6,6 +6,7 @@ recorded run), read by the web server. Sources and the server run in different t
 
 from __future__ import annotations
 
+import json
 import math
 import threading
 import time
@@ -126,6 +127,25 @@ class Hub:
             del self.outcomes[:-20]
 
     # -- the server ------------------------------------------------------------------------
+
+    def action(self, text: str) -> None:
+        """A browser's request, ``{"op": "arm"|"stop"|"reset"}`` or ``{"op": "set", "name",
+        "value"}``: refused here when the run is a recording or the state cannot take it
+        (the supervisor and the controller decide again), else handed to ``command``."""
+        try:
+            req = json.loads(text)
+            op = str(req.get("op"))
+        except (ValueError, AttributeError):
+            self.outcome("?", "not a request")
+            return
+        if not self.live or self.command is None:
+            self.outcome(op, "a recorded run: no controls")
+        elif op in TAKES and self.state not in TAKES[op]:
+            self.outcome(op, f"{op.upper()} not taken in {self.state}")
+        elif op in TAKES or op == "set":
+            self.command(op, req)
+        else:
+            self.outcome(op, f"unknown action {op!r}")
 
     def meta(self) -> dict[str, Any]:
         return {"columns": COLUMNS, "source": self.source, "live": self.live,

@@ -3,9 +3,7 @@
 Each browser gets the metadata and the last ``FIRST_WINDOW_S`` of rows when it connects, then
 every ``PUSH_S`` (25 updates per second) the rows since its cursor, every ``STRIDE``-th
 (100 per second), and the state, history, counters and timing statistics. It sends back
-operator actions: ``{"op": "arm"|"stop"|"reset"}`` or ``{"op": "set", "name", "value"}``,
-refused here when the run is a recording or the state cannot take the request (the
-controller decides again). Serves on 127.0.0.1 only.
+operator actions (``Hub.action``). Serves on 127.0.0.1 only.
 """
 
 from __future__ import annotations
@@ -21,7 +19,7 @@ from typing import Any
 from aiohttp import WSMsgType, web
 
 from bench.panel import HOST
-from bench.panel.hub import TAKES, Hub, rows_json
+from bench.panel.hub import Hub, rows_json
 
 PUSH_S = 0.04
 STRIDE = 10  # rows per point sent: 1 kHz rows -> 100 points per second
@@ -50,7 +48,7 @@ def make_app(hub: Hub) -> web.Application:
         try:
             async for msg in ws:
                 if msg.type == WSMsgType.TEXT:
-                    _action(hub, msg.data)
+                    hub.action(msg.data)
         finally:
             pusher.cancel()
         return ws
@@ -71,23 +69,6 @@ async def _push(ws: web.WebSocketResponse, hub: Hub, cursor: int) -> None:
         except (ConnectionError, RuntimeError):
             return
         await asyncio.sleep(PUSH_S)
-
-
-def _action(hub: Hub, text: str) -> None:
-    try:
-        req = json.loads(text)
-        op = str(req.get("op"))
-    except (ValueError, AttributeError):
-        hub.outcome("?", "not a request")
-        return
-    if not hub.live or hub.command is None:
-        hub.outcome(op, "a recorded run: no controls")
-    elif op in TAKES and hub.state not in TAKES[op]:
-        hub.outcome(op, f"{op.upper()} not taken in {hub.state}")
-    elif op in TAKES or op == "set":
-        hub.command(op, req)
-    else:
-        hub.outcome(op, f"unknown action {op!r}")
 
 
 def _clean(x: Any) -> Any:

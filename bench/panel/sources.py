@@ -256,7 +256,8 @@ class DemoTap:
         self.conn.send(("status", {"message": sup.message, "overruns": r.overruns,
                                    "stale_ticks": r.stale_ticks, "rx_ok": node.intake.rx_ok,
                                    "rx_bad": dict(r.rx_bad), "e2e_errors": sup.e2e_errors,
-                                   "tx_errors": r.tx_errors}))
+                                   "tx_errors": r.tx_errors,
+                                   "param_auth_errors": node.params_auth.auth_errors}))
 
 
 class _Outcomes:

@@ -102,23 +102,21 @@ def test_log_rows_map_columns_error_and_estimates_into_their_box() -> None:
 
 
 def test_hub_history_and_the_server_refusing_what_the_state_cannot_take() -> None:
-    from bench.panel.server import _action
-
     sent = []
     hub = Hub("bus")
     hub.command = lambda op, req: sent.append(op)
     hub.set_state(3, 0, 0.0)
     hub.set_state(5, 8, 1.5)  # RUNNING -> SAFE [OPERATOR_STOP]
     assert hub.transitions == ["t 1.500 s: RUNNING -> SAFE [OPERATOR_STOP]"]
-    _action(hub, '{"op": "arm"}')  # SAFE takes no ARM
-    _action(hub, '{"op": "reset"}')
-    _action(hub, '{"op": "set", "name": "gain.k1", "value": 1}')  # the controller decides
-    _action(hub, "not json")
+    hub.action('{"op": "arm"}')  # SAFE takes no ARM
+    hub.action('{"op": "reset"}')
+    hub.action('{"op": "set", "name": "gain.k1", "value": 1}')  # the controller decides
+    hub.action("not json")
     assert sent == ["reset", "set"]
     assert [o["text"] for o in hub.outcomes] == ["ARM not taken in SAFE", "not a request"]
     recorded = Hub("log", live=False)
     recorded.command = lambda op, req: sent.append(op)
-    _action(recorded, '{"op": "stop"}')
+    recorded.action('{"op": "stop"}')
     assert sent == ["reset", "set"] and "no controls" in recorded.outcomes[0]["text"]
 
 
