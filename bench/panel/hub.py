@@ -22,7 +22,7 @@ from rac_core.controller import TELEMETRY
 
 #: Timing histogram bins [s]: 0..2 ms in 50 us steps (the last bin takes the rest).
 TIMING_EDGES = np.linspace(0.0, 2e-3, 41)
-STATES = {int(s): s.name for s in ControllerState}
+TIMING_EVERY_S = 0.2
 #: Which requests the supervisor can take in each state (docs/safety.md "Operator path").
 TAKES = {"arm": ("READY",), "stop": ("READY", "ARMED", "RUNNING"), "reset": ("FAULT", "SAFE")}
 
@@ -84,6 +84,8 @@ class Hub:
         self.outcomes: list[dict[str, Any]] = []  # operator actions and what came of them
         self.command: Callable[[str, dict[str, Any]], None] | None = None
         self.started = time.monotonic()
+        self._timing: dict[str, Any] = {}
+        self._timing_at = -math.inf
 
     # -- sources ---------------------------------------------------------------------------
 
@@ -152,12 +154,17 @@ class Hub:
                 "est_labels": self.est_labels, "params": self.params, "takes": TAKES}
 
     def status(self, timing_s: float = 5.0) -> dict[str, Any]:
-        """State, history, counters and the timing statistics over the last ``timing_s``."""
-        rows = self.feed.window(timing_s, 10**9)
-        timing = {}
-        for col in ("tick_late_s", "compute_s", "fb_age_s"):
-            x = rows[:, INDEX[col]] if len(rows) else np.empty(0)
-            timing[col] = {**_finite(percentiles(x)), "hist": histogram(x, TIMING_EDGES)}
+        """State, history, counters and the timing statistics over the last ``timing_s``
+        (recomputed at most every ``TIMING_EVERY_S``: every browser's push shares them)."""
+        now = time.monotonic()
+        if now - self._timing_at >= TIMING_EVERY_S:
+            rows = self.feed.window(timing_s, 10**9)
+            timing = {}
+            for col in ("tick_late_s", "compute_s", "fb_age_s"):
+                x = rows[:, INDEX[col]] if len(rows) else np.empty(0)
+                timing[col] = {**_finite(percentiles(x)), "hist": histogram(x, TIMING_EDGES)}
+            self._timing, self._timing_at = timing, now
+        timing = self._timing
         with self.lock:
             return {
                 "state": self.state, "fault": self.fault, "message": self.message,
