@@ -1,12 +1,14 @@
 """The loop's timing with and without the panel and a browser attached, in the same minutes.
 
 Alternates ``rac demo`` runs (A: no panel; B: ``--panel`` with a headless Chromium, driven by
-Playwright, showing the page for the whole run), ``--rounds`` of each, and prints each run's
-tick lateness (p50, p99, max; the log's ``tick_late_s``; a tick later than a period is an
-overrun, skipped, so p99 stays below 1 ms), overruns, the final state and the CPU seconds its
-processes used (the demo with its report, and for B the panel's process and the browser),
-then both sets pooled. Needs the panel-test extra and Chromium (docs/panel.md). Timings, not
-tests: the machine's other load shows in both columns alike, A and B interleaved.
+Playwright, showing the page for the whole run; C, with ``--modes ABC``: ``--panel`` and no
+browser, which tells the panel's process from the browser), ``--rounds`` of each, and prints
+each run's tick lateness (p50, p99, max; the log's ``tick_late_s``; a tick later than a
+period is an overrun, skipped, so p99 stays below 1 ms), overruns, the final state and the CPU
+seconds its processes used (the demo with its report, for B and C the panel's process, for B
+the browser too), then each set pooled. Needs the panel-test extra and Chromium
+(docs/panel.md). Timings, not tests: the machine's other load shows in every set alike, the
+sets interleaved.
 
     .venv/bin/python benchmarks/panel_timing.py --duration 20 --rounds 3
 """
@@ -86,20 +88,22 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--modes", default="AB", help="A no panel, B panel + browser, C panel only")
     args = ap.parse_args()
     chromium = os.environ.get("CHROMIUM") or shutil.which("chromium")
     if chromium is None:
         sys.exit("no Chromium: apt-get install -y chromium")
     print(machine())
-    print(f"rac demo --duration {args.duration:g}, A: no panel, B: --panel + headless Chromium")
-    pooled: dict[str, list] = {"A": [], "B": []}
+    print(f"rac demo --duration {args.duration:g}, A: no panel, B: --panel + headless Chromium"
+          ", C: --panel, no browser")
+    pooled: dict[str, list] = {m: [] for m in args.modes}
     with tempfile.TemporaryDirectory() as tmp:
         for k in range(args.rounds):
-            for label in ("A", "B"):
+            for label in args.modes:
                 out = Path(tmp) / f"{label}{k}"
                 port = free_port()
                 cpu0 = _children_cpu()
-                proc = demo(out, args.duration, label == "B", port)
+                proc = demo(out, args.duration, label in "BC", port)
                 ups = attach_browser(port, proc, chromium) if label == "B" else 0
                 proc.wait()
                 s = stats(out)

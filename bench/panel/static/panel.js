@@ -3,10 +3,12 @@
 "use strict";
 
 const KEEP_S = 130;
+const MAX_POINTS = 1500;
+const SLOW_MS = 200;
 const $ = (id) => document.getElementById(id);
 const state = {
   meta: null, cols: {}, data: [], paused: false, windowS: 10, updates: 0, ups: 0,
-  plots: [], status: null, ws: null, lastT: NaN,
+  plots: [], status: null, ws: null, lastT: NaN, slowAt: -1e9,
 };
 window.panel = state; // for the browser tests and the curious
 
@@ -21,6 +23,14 @@ const PLOTS = [
     series: [["est1", "", "#2c6fbb", 1], ["est2", "", "#c0392b", 1], ["est3", "", "#27ae60", 1],
              ["est4", "", "#8e44ad", 1], ["est5", "", "#d35400", 1]], range: [-0.05, 1.05] },
 ];
+
+const shown = new Map();
+function setHtml(el, html) {
+  if (shown.get(el) !== html) { shown.set(el, html); el.innerHTML = html; }
+}
+function setText(el, text) {
+  if (el.textContent !== text) el.textContent = text;
+}
 
 function fmt(x, digits = 3) {
   if (x === null || x === undefined || Number.isNaN(x)) return "—";
@@ -84,12 +94,18 @@ function redraw() {
   if (state.paused || !state.data.length) return;
   const t = state.data[0];
   const i0 = lowerBound(t, t[t.length - 1] - state.windowS);
-  const ts = t.slice(i0);
+  // at most MAX_POINTS per series (a long window): every k-th point, back from the newest
+  const k = Math.max(1, Math.ceil((t.length - i0) / MAX_POINTS));
+  const pick = (arr) => {
+    if (k === 1) return arr.slice(i0);
+    const out = [];
+    for (let i = t.length - 1 - Math.floor((t.length - 1 - i0) / k) * k; i < t.length; i += k) out.push(arr[i]);
+    return out;
+  };
+  const ts = pick(t);
   for (const { spec, plot } of state.plots) {
-    const ys = spec.series.map(([col, , , scale]) => {
-      const src = state.data[state.cols[col]].slice(i0);
-      return src.map((v) => (v === null ? null : v * scale));
-    });
+    const ys = spec.series.map(([col, , , scale]) =>
+      pick(state.data[state.cols[col]]).map((v) => (v === null ? null : v * scale)));
     plot.setData([ts].concat(ys));
   }
 }
@@ -103,35 +119,38 @@ function setPaused(p) {
 function showStatus(s) {
   state.status = s;
   const el = $("state");
-  el.textContent = s.state;
-  el.dataset.state = s.state;
-  $("fault").textContent = s.fault && s.fault !== "NONE"
-    ? `${s.fault}${s.message ? ": " + s.message : ""}` : "";
+  setText(el, s.state);
+  if (el.dataset.state !== s.state) el.dataset.state = s.state;
+  setText($("fault"), s.fault && s.fault !== "NONE"
+    ? `${s.fault}${s.message ? ": " + s.message : ""}` : "");
   const live = state.meta && state.meta.live;
   for (const op of ["arm", "stop", "reset"]) {
     const b = $("btn-" + op);
-    b.hidden = !live || !state.meta.takes[op].includes(s.state);
+    const hide = !live || !state.meta.takes[op].includes(s.state);
+    if (b.hidden !== hide) b.hidden = hide;
   }
   if (s.outcomes && s.outcomes.length) {
     const o = s.outcomes[s.outcomes.length - 1];
-    $("outcome").textContent = `${o.action}: ${o.text}`;
+    setText($("outcome"), `${o.action}: ${o.text}`);
   }
-  $("transitions").innerHTML = s.transitions.slice().reverse()
-    .map((x) => `<li>${escapeHtml(x)}</li>`).join("");
-  $("decisions").innerHTML = s.decisions.slice().reverse().map((d) => {
+  setHtml($("transitions"), s.transitions.slice().reverse()
+    .map((x) => `<li>${escapeHtml(x)}</li>`).join(""));
+  setHtml($("decisions"), s.decisions.slice().reverse().map((d) => {
     const cls = d.result === "ACCEPTED" ? "accepted" : "refused";
     const tick = d.tick === null ? "" : `tick ${d.tick} `;
     return `<li class="${cls}" data-name="${d.name}" data-result="${d.result}">` +
       `${tick}${escapeHtml(d.name)} = ${fmt(d.requested, 6)}: ${d.result}` +
       ` (now ${fmt(d.value, 6)})</li>`;
-  }).join("");
+  }).join(""));
   for (const p of s.params) {
     const cell = document.querySelector(`tr[data-name="${p.name}"] .now`);
-    if (cell) cell.textContent = fmt(p.value, 6);
+    if (cell) setText(cell, fmt(p.value, 6));
   }
+  if (performance.now() - state.slowAt < SLOW_MS) return;  // timing and counters at 5 Hz
+  state.slowAt = performance.now();
   showTiming(s);
-  $("counters").innerHTML = Object.entries(s.counters).map(([k, v]) =>
-    `<span>${k}</span><span>${typeof v === "object" ? escapeHtml(JSON.stringify(v)) : fmt(v, 6)}</span>`).join("");
+  setHtml($("counters"), Object.entries(s.counters).map(([k, v]) =>
+    `<span>${k}</span><span>${typeof v === "object" ? escapeHtml(JSON.stringify(v)) : fmt(v, 6)}</span>`).join(""));
   const rates = Object.entries(s.rates);
   let html = rates.map(([k, v]) => `<span>${k}</span><span>${v} /s</span>`).join("");
   if (s.bus_load !== null) {
@@ -139,7 +158,7 @@ function showStatus(s) {
     html += `<span>bus load</span><span>${(100 * s.bus_load).toFixed(1)} %` +
       (budget ? ` (DBC worst case ${(100 * budget).toFixed(1)} %)` : "") + "</span>";
   }
-  $("rates").innerHTML = html;
+  setHtml($("rates"), html);
 }
 
 function showTiming(s) {
@@ -153,9 +172,9 @@ function showTiming(s) {
   for (const [k, label] of Object.entries(names)) {
     const t = s.timing[k];
     const us = (x) => (x === null ? "—" : (x * 1e6).toFixed(0));
-    $("lab-" + k).textContent = t.n
+    setText($("lab-" + k), t.n
       ? `${label}: p50 ${us(t.p50)} µs · p99 ${us(t.p99)} µs · max ${us(t.max)} µs`
-      : `${label}: not on this source`;
+      : `${label}: not on this source`);
     const cv = $("hist-" + k);
     const ctx = cv.getContext("2d");
     ctx.clearRect(0, 0, cv.width, cv.height);
@@ -212,7 +231,7 @@ function connect() {
     append(msg.rows);
     if (msg.status) showStatus(msg.status);
     state.updates++;
-    $("t-now").textContent = Number.isNaN(state.lastT) ? "t —" : `t ${state.lastT.toFixed(2)} s`;
+    setText($("t-now"), Number.isNaN(state.lastT) ? "t —" : `t ${state.lastT.toFixed(2)} s`);
     redraw();
   };
   ws.onclose = () => { $("outcome").textContent = "disconnected: retrying"; setTimeout(connect, 1000); };
