@@ -5,9 +5,10 @@ Playwright, showing the page for the whole run; C, with ``--modes ABC``: ``--pan
 browser, which tells the panel's process from the browser), ``--rounds`` of each, and prints
 each run's tick lateness (p50, p99, max; the log's ``tick_late_s``; a tick later than a
 period is an overrun, skipped, so p99 stays below 1 ms), overruns, the final state and the CPU
-seconds its processes used (the demo with its report, for B and C the panel's process, for B
-the browser too), then each set pooled. Needs the panel-test extra and Chromium
-(docs/panel.md). Timings, not tests: the machine's other load shows in every set alike, the
+seconds its processes used (the demo with its report, for B and C the panel's process), then
+each set pooled. B's browser starts 2 s before its run (an operator's browser is already
+open; its start-up is not the run's load) and closes after it. Needs the panel-test extra and
+Chromium (docs/panel.md). Timings, not tests: the machine's other load shows in every set alike, the
 sets interleaved.
 
     .venv/bin/python benchmarks/panel_timing.py --duration 20 --rounds 3
@@ -16,6 +17,7 @@ sets interleaved.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import resource
@@ -43,16 +45,22 @@ def demo(out: Path, duration: float, panel: bool, port: int) -> subprocess.Popen
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
 
-def attach_browser(port: int, proc: subprocess.Popen, chromium: str) -> int:
-    """Open the page until the demo ends; returns the page's updates seen."""
-    from playwright.sync_api import sync_playwright
+class Browser:
+    """Headless Chromium, started before the run (its start-up is not the run's load)."""
 
-    with sync_playwright() as p:
-        b = p.chromium.launch(executable_path=chromium, headless=True,
-                              args=["--no-sandbox", "--disable-gpu"])
-        page = b.new_page(viewport={"width": 1500, "height": 1050})
+    def __init__(self, chromium: str) -> None:
+        from playwright.sync_api import sync_playwright
+
+        self._pw = sync_playwright().start()
+        self.browser = self._pw.chromium.launch(executable_path=chromium, headless=True,
+                                                args=["--no-sandbox", "--disable-gpu"])
+        self.page = self.browser.new_page(viewport={"width": 1500, "height": 1050})
+
+    def watch(self, port: int, proc: subprocess.Popen) -> int:
+        """Show the panel until the demo ends; the page's highest updates per second."""
+        page = self.page
         deadline = time.monotonic() + 60
-        while time.monotonic() < deadline:
+        while time.monotonic() < deadline and proc.poll() is None:
             try:
                 page.goto(f"http://127.0.0.1:{port}/")
                 break
@@ -61,10 +69,14 @@ def attach_browser(port: int, proc: subprocess.Popen, chromium: str) -> int:
         updates = 0
         while proc.poll() is None:
             time.sleep(0.5)
-            with_updates = page.evaluate("window.panel ? window.panel.ups : 0")
-            updates = max(updates, int(with_updates or 0))
-        b.close()
-    return updates
+            with contextlib.suppress(Exception):
+                updates = max(updates, int(page.evaluate("window.panel ? window.panel.ups : 0")))
+        page.goto("about:blank")
+        return updates
+
+    def close(self) -> None:
+        self.browser.close()
+        self._pw.stop()
 
 
 def _children_cpu() -> float:
@@ -102,10 +114,14 @@ def main() -> None:
             for label in args.modes:
                 out = Path(tmp) / f"{label}{k}"
                 port = free_port()
+                browser = Browser(chromium) if label == "B" else None
+                time.sleep(2.0)  # the browser's start-up settles
                 cpu0 = _children_cpu()
                 proc = demo(out, args.duration, label in "BC", port)
-                ups = attach_browser(port, proc, chromium) if label == "B" else 0
+                ups = browser.watch(port, proc) if browser is not None else 0
                 proc.wait()
+                if browser is not None:
+                    browser.close()
                 s = stats(out)
                 s["cpu"] = _children_cpu() - cpu0
                 pooled[label].append(s)
