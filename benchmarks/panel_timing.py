@@ -38,8 +38,10 @@ from benchmarks.common import machine
 RAC = [sys.executable, "-m", "bench.cli.main"]
 
 
-def demo(out: Path, duration: float, panel: bool, port: int) -> subprocess.Popen:
+def demo(out: Path, duration: float, panel: bool, port: int, rt: int) -> subprocess.Popen:
     cmd = [*RAC, "demo", "--duration", str(duration), "--out", str(out)]
+    if rt:
+        cmd = ["chrt", "-f", str(rt), *cmd]
     if panel:
         cmd += ["--panel", "--panel-port", str(port)]
     return subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -101,12 +103,16 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--modes", default="AB", help="A no panel, B panel + browser, C panel only")
+    ap.add_argument("--rt", type=int, default=0, metavar="PRIO",
+                    help="run each demo under `chrt -f PRIO` (SCHED_FIFO, root; its panel's "
+                    "process drops back to SCHED_OTHER)")
     args = ap.parse_args()
     chromium = os.environ.get("CHROMIUM") or shutil.which("chromium")
     if chromium is None:
         sys.exit("no Chromium: apt-get install -y chromium")
     print(machine())
-    print(f"rac demo --duration {args.duration:g}, A: no panel, B: --panel + headless Chromium"
+    rt = f" under chrt -f {args.rt}" if args.rt else ""
+    print(f"rac demo --duration {args.duration:g}{rt}, A: no panel, B: --panel + headless Chromium"
           ", C: --panel, no browser")
     pooled: dict[str, list] = {m: [] for m in args.modes}
     with tempfile.TemporaryDirectory() as tmp:
@@ -117,7 +123,7 @@ def main() -> None:
                 browser = Browser(chromium) if label == "B" else None
                 time.sleep(2.0)  # the browser's start-up settles
                 cpu0 = _children_cpu()
-                proc = demo(out, args.duration, label in "BC", port)
+                proc = demo(out, args.duration, label in "BC", port, args.rt)
                 ups = browser.watch(port, proc) if browser is not None else 0
                 proc.wait()
                 if browser is not None:

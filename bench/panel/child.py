@@ -17,7 +17,10 @@ NICE = 10
 
 def run_child(conn: Any, port: int, params: list[dict[str, Any]], columns: list[str]) -> None:
     """multiprocessing target (spawn): serve until the demo ends (its pipe closes), at a
-    lower CPU priority than the loop's process (nice +10: the loop wins a contended CPU)."""
+    lower CPU priority than the loop's process (SCHED_OTHER at nice +10 whatever the demo runs
+    at: the loop wins a contended CPU)."""
+    with contextlib.suppress(OSError, AttributeError):  # a real-time demo's policy is not ours
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     with contextlib.suppress(OSError):
         os.nice(NICE)
     hub = Hub("demo", params)
