@@ -19,6 +19,7 @@ from typing import Any
 from bench.config_ranges import check_ranges
 from bench.errors import ConfigError
 from bench.live_params import LiveParamSpec, specs_from_table
+from bench.mf4log import LOG_FORMATS
 from bench.supervisor import SupervisorConfig
 from dbc import secoc
 from dbc.bus_time import STUFFING
@@ -29,6 +30,7 @@ from rac_core.model import CylinderModel
 from rac_core.rac import RacGains
 from sim_bus.faults import FaultSpec
 from sim_bus.faults import from_config as faults_from_config
+from sim_bus.fmu_plant import FmuMapping
 from sim_bus.latency import VALVE_POLICIES
 from sim_bus.params import PlantParams
 
@@ -212,6 +214,17 @@ class SecocConfig:
 
 
 @dataclass(frozen=True, slots=True)
+class LogConfig:
+    """[log]: the run directory's log format: log.csv, log.mf4 (docs/interop.md), or both."""
+
+    format: str = "csv"
+
+    def __post_init__(self) -> None:
+        if self.format not in LOG_FORMATS:
+            raise ValueError(f"format must be one of {LOG_FORMATS}, not {self.format!r}")
+
+
+@dataclass(frozen=True, slots=True)
 class BenchConfig:
     """Everything a run needs; built only through :func:`load_config`."""
 
@@ -233,6 +246,8 @@ class BenchConfig:
     supervisor: SupervisorConfig = field(default_factory=SupervisorConfig)
     secoc: SecocConfig = field(default_factory=SecocConfig)
     timing: TimingConfig = field(default_factory=TimingConfig)
+    fmu: FmuMapping = field(default_factory=FmuMapping)  # [fmu]: an FMU plant's variables
+    log: LogConfig = field(default_factory=LogConfig)  # [log]: csv, mf4 or both
     faults: tuple[FaultSpec, ...] = ()  # [[faults]]: what `rac sim` injects (sim_bus/faults.py)
     live: tuple[LiveParamSpec, ...] = ()  # [live.NAME]: changeable while running (docs/panel.md)
     source: str = "defaults"
@@ -262,6 +277,8 @@ _SECTIONS: dict[str, type] = {
     "datasheet": Datasheet,
     "arc_bounds": ArcBounds,
     "timing": TimingConfig,
+    "fmu": FmuMapping,
+    "log": LogConfig,
 }
 _PER_PLANT: dict[str, type] = {
     "rac": RacGains, "pid": PidGains, "arc": ArcGains, "predictor": PredictorConfig,

@@ -4,7 +4,8 @@ Each case changes only the plant (``[plant]``, mid-run ``--change`` steps, or th
 every controller keeps the data sheet as its prior. Each (case, controller, latency) is one
 offline run (``bench.offline.run_offline``, 10 s, seed 0, estimated state); the figure of merit
 is the second-half RMS of y_true - y_d. ``pid-tuned`` is the shipped PID re-tuned on that very
-plant and latency by a coordinate search (``tune_pid``): the best PID a user could tune there.
+plant and latency by a coordinate search (``tune_pid``) on shorter runs, or the shipped PID where
+that does better over the whole run (``pick_tuned``): the best PID a user could tune there.
 A latency is when each command acts after its sample (``valve_policy="on-arrival"``): 0, the
 timing model's 0.475 ms and one tick by default.
 The ARC runs with its gains' ``latency_s`` set to the run's latency (gains say what they were
@@ -132,8 +133,10 @@ def gain_set(case: Case, controller: str, latency: float) -> str:
 
 
 def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
-            extra: Table | None = None) -> dict[str, Any]:
-    """One closed-loop run: second-half RMS and max error [um], max |u| [V], estimates."""
+            extra: Table | None = None, seed: int = 0, state: str = "estimated",
+            ) -> dict[str, Any]:
+    """One closed-loop run: second-half RMS and max error [um], max |u| [V], estimates.
+    seed: the sensor noise's; state: the controller's (bench.offline.STATE_MODES)."""
     over = merge_tables(case.over, extra or {})
     gains = gain_set(case, controller, latency)
     if controller == "arc":
@@ -141,7 +144,8 @@ def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
     cfg = config_for(over)
     spec = RunSpec(plant=case.plant, controller=controller, trajectory=case.trajectory,
                    duration=duration, changes=case.changes, latency=latency, gains=gains,
-                   valve_policy="on-arrival")  # each command acts `latency` after its sample
+                   valve_policy="on-arrival",  # each command acts `latency` after its sample
+                   seed=seed, state=state)
     try:
         res = run_offline(cfg, spec)
     except (ArithmeticError, ValueError) as exc:  # a diverged plant: the case is lost
@@ -179,46 +183,69 @@ def tune_pid(case: Case, latency: float, duration: float = 4.0) -> tuple[Table, 
     multiplied by a sweep's steps, the best kept), judged by the second-half RMS of a
     shorter run.
     "block" scales the block resistances the feed-forward subtracts (a user can tune that
-    too). Returns the override table and the RMS it reached in the tuning run [um]."""
-    gains = gain_set(case, "pid", latency)
+    too). Returns the override table and the RMS it reached in the tuning run [um]; the
+    caller (``pick_tuned``) checks it against the shipped gains on the whole run."""
+    return tune_pid_cases((case,), latency, duration)
+
+
+def tune_pid_cases(cases: Sequence[Case], latency: float, duration: float = 4.0,
+                   quantile: float = 1.0, base: Table | None = None,
+                   ) -> tuple[Table, float]:
+    """``tune_pid`` over several plant cases at once (`rac tune`): the cost of a gain set is
+    the ``quantile`` (1: the worst case) of the cases' second-half RMS. base: the PID gains
+    to start from (an override table like the result; None: the shipped set)."""
+    gains = gain_set(cases[0], "pid", latency)
     # a mid-run change is tuned for too: the tuning run goes 3 s past the last one
-    duration = max([duration, *(t + 3.0 for t, _, _ in case.changes)])
-    shipped = config_for(case.over).pid[gains]
-    base = {k: getattr(shipped, k) for k in ("kp", "ki", "ka", "kff_a")}
+    duration = max([duration, *(t + 3.0 for c in cases for t, _, _ in c.changes)])
+    shipped = config_for(merge_tables(cases[0].over, base or {})).pid[gains]
+    start = {k: getattr(shipped, k) for k in ("kp", "ki", "ka", "kff_a")}
     rl, rt = shipped.block_laminar, shipped.block_turbulent
     factors = dict.fromkeys(TUNED, 1.0)
 
     def table(f: dict[str, float]) -> Table:
-        g = {k: base[k] * f[k] for k in base}
+        g = {k: start[k] * f[k] for k in start}
         g["block_laminar"], g["block_turbulent"] = rl * f["block"], rt * f["block"]
         return {"pid": {gains: g}}
 
     def cost(f: dict[str, float]) -> float:
-        return run_one(case, "pid", latency, duration, table(f))["rms_um"]
+        rms = [run_one(c, "pid", latency, duration, table(f))["rms_um"] for c in cases]
+        return float(np.quantile(rms, quantile)) if len(rms) > 1 else rms[0]
 
     best = cost(factors)
     for steps in SWEEPS:
         for name in TUNED:
             if name == "block" and rl == 0.0 and rt == 0.0:
                 continue
-            if base.get(name, 1.0) == 0.0:
+            if start.get(name, 1.0) == 0.0:
                 continue
-            start = factors[name]
+            first = factors[name]
             for step in steps:
-                trial = dict(factors, **{name: start * step})
+                trial = dict(factors, **{name: first * step})
                 c = cost(trial)
                 if c < best:
                     best, factors = c, trial
     return table(factors), best
 
 
+def pick_tuned(case: Case, latency: float, duration: float) -> dict[str, Any]:
+    """``pid-tuned``: the tuner's gains, or the shipped ones where those do better over the
+    whole run (a short tuning run need not stand for it: a reference with dwells, a slow
+    drift); a user keeps the better of the two."""
+    over, tuned_rms = tune_pid(case, latency)
+    out = run_one(case, "pid", latency, duration, over)
+    shipped = run_one(case, "pid", latency, duration)
+    if shipped["rms_um"] <= out["rms_um"]:
+        out = shipped
+        out["tuned"] = "shipped"
+    else:
+        out["tuned"] = over["pid"]
+    out["tuning_rms_um"] = tuned_rms
+    return out
+
+
 def _job(job: Job) -> tuple[Job, dict[str, Any]]:
     if job.controller == "pid-tuned":
-        over, tuned_rms = tune_pid(job.case, job.latency)
-        out = run_one(job.case, "pid", job.latency, job.duration, over)
-        out["tuned"] = over["pid"]
-        out["tuning_rms_um"] = tuned_rms
-        return job, out
+        return job, pick_tuned(job.case, job.latency, job.duration)
     return job, run_one(job.case, job.controller, job.latency, job.duration)
 
 

@@ -6,22 +6,31 @@ import argparse
 import sys
 from collections.abc import Sequence
 
+import bench.cli.can_first  # noqa: F401  (first: python-can without asammdf's import)
 from bench.cli import (
     check,
     compare,
+    convert,
     ctl,
     demo,
+    excite,
+    fmu,
+    identify,
     panel,
     report,
+    resim,
     robustness,
     run,
     runs,
     sim,
     simulate,
+    sweep,
+    tune,
 )
 from bench.errors import BenchError
 
-SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check, panel)
+SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check, excite,
+               identify, sweep, tune, fmu, resim, convert, panel)
 
 
 def build_parser() -> argparse.ArgumentParser:
