@@ -16,6 +16,7 @@ from bench.cli import (
     excite,
     fmu,
     identify,
+    panel,
     report,
     resim,
     robustness,
@@ -29,7 +30,7 @@ from bench.cli import (
 from bench.errors import BenchError
 
 SUBCOMMANDS = (simulate, report, runs, compare, robustness, sim, run, ctl, demo, check, excite,
-               identify, sweep, tune, fmu, resim, convert)
+               identify, sweep, tune, fmu, resim, convert, panel)
 
 
 def build_parser() -> argparse.ArgumentParser:
