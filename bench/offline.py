@@ -19,6 +19,7 @@ from bench.control_step import CONTROLLERS, ControlStep
 from bench.errors import ConfigError
 from bench.logfile import LOG_COLUMNS, TickLog
 from dbc.codec import Codec
+from sim_bus.diverged import PlantDiverged, check_finite
 from sim_bus.latency import VALVE_POLICIES, DelayedCommand, applied_latency
 from sim_bus.params import PlantParams
 from sim_bus.plant import PLANT_KINDS, make_plant
@@ -92,7 +93,11 @@ def run_offline(
     spec: RunSpec,
     progress: bool = False,
 ) -> RunResult:
-    """Run the closed loop for spec.duration seconds of virtual time."""
+    """Run the closed loop for spec.duration seconds of virtual time.
+
+    Raises ``PlantDiverged`` (its ``partial``: the ``RunResult`` of the ticks before, with
+    ``extra["diverged"]``) at the first tick whose true state is not finite.
+    """
     dt = cfg.loop.dt
     n = round(spec.duration / dt)
     plant = make_plant(spec.plant, cfg.plant, seed=spec.seed)
@@ -122,18 +127,40 @@ def run_offline(
             meas = frames.feedback(k, meas)
         ym, p1m, p2m, psm, ptm = meas
         tr = plant.truth()
+        if not math.isfinite(tr.y + tr.v + tr.p1 + tr.p2 + tr.ps):
+            try:
+                check_finite(k, k * dt, y=tr.y, v=tr.v, p1=tr.p1, p2=tr.p2, ps=tr.ps)
+            except PlantDiverged as exc:  # with the ticks before it
+                raise _diverged(exc, _result(cfg, spec, plant, step, gains, acting, log,
+                                             t0)) from None
         if full_state:
             u = step(k * dt, ym, (tr.p1, tr.p2, tr.ps, tr.pt), (tr.y, tr.v, tr.a))
         else:
             u = step(k * dt, ym, (p1m, p2m, psm, ptm))
         rec = step.record
         append((*rec[:-1], *rec.telemetry, tr.y, tr.v, tr.a))
-        delay.step(plant, u if frames is None else frames.command(u))
+        try:
+            delay.step(plant, u if frames is None else frames.command(u))
+        except ArithmeticError as exc:  # an overflow in the physics: diverged too
+            err = PlantDiverged(k + 1, (k + 1) * dt, f"{type(exc).__name__}: {exc}")
+            raise _diverged(err, _result(cfg, spec, plant, step, gains, acting, log, t0)) from exc
         if bar is not None and (k & 1023) == 0:
             bar.update(k)
-    wall = time.perf_counter() - t0
     if bar is not None:
         bar.close(n)
+    return _result(cfg, spec, plant, step, gains, acting, log, t0)
+
+
+def _diverged(err: PlantDiverged, partial: RunResult) -> PlantDiverged:
+    partial.extra["diverged"] = str(err)
+    err.partial = partial
+    return err
+
+
+def _result(cfg: BenchConfig, spec: RunSpec, plant: Any, step: ControlStep, gains: str,
+            acting: float, log: TickLog, t0: float) -> RunResult:
+    """The run's result from what it logged (all of it, or the ticks before a divergence)."""
+    wall = time.perf_counter() - t0
     pp = plant.params  # as the plant ran: after any --change
     truth = {"eta": pp.eta, "beta": pp.beta, "b": pp.b}
     extra = {

@@ -60,6 +60,7 @@ from canbus.spin import lockstep_spin
 from dbc.codec import Codec
 from dbc.enums import PlantModel, SimMode, Status, ValveMode
 from sim_bus.command_gate import CommandGate
+from sim_bus.diverged import PlantDiverged, check_finite
 from sim_bus.fault_flags import FAULT_FLAGS, ParamFlags
 from sim_bus.faults import FaultInjector
 from sim_bus.latency import VALVE_POLICIES, DelayedCommand, ValvePolicy
@@ -205,6 +206,7 @@ class SimNode:
         self.tx_errors = 0
         self._rate_snapshot = (clock(), 0, 0)
         self._rates = (0.0, 0.0)
+        self.diverged: PlantDiverged | None = None  # why run() returned "diverged"
         self.faults = faults
         if faults is not None:
             faults.bind(self)
@@ -428,6 +430,9 @@ class SimNode:
             faults.update(self.k)
         with self._lock:
             m = self.plant.measure()
+        if not math.isfinite(m[0] + m[1] + m[2] + m[3] + m[4]):  # the physics blew up
+            y, p1, p2, ps, pt = m
+            check_finite(self.k, self.sim_time, y=y, p1=p1, p2=p2, ps=ps, pt=pt)
         self._ring.append(m)
         fb = self._ring[0]
         self.feedback = fb if faults is None else faults.feedback(fb)
@@ -590,8 +595,9 @@ class SimNode:
     def run(self, duration_s: float | None = None, max_ticks: int | None = None,
             stop_event: threading.Event | None = None) -> str:
         """Run until ``duration_s`` of simulated time or ``max_ticks``, ``stop()``,
-        ``stop_event`` or Ctrl-C; returns why: "done", "stopped", "interrupted" or "crashed"
-        (an injected ``stop`` fault)."""
+        ``stop_event`` or Ctrl-C; returns why: "done", "stopped", "interrupted", "crashed"
+        (an injected ``stop`` fault) or "diverged" (the plant's state is no longer finite:
+        ``diverged`` holds the ``PlantDiverged``; nothing of that tick was sent)."""
         limit = max_ticks
         if duration_s is not None:
             n = round(duration_s / self.dt)
@@ -621,6 +627,9 @@ class SimNode:
                         break
         except KeyboardInterrupt:
             return "interrupted"
+        except PlantDiverged as exc:
+            self.diverged = exc
+            return "diverged"
         if self.crashed:
             return "crashed"
         return "stopped" if stopped() else "done"

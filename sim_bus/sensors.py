@@ -42,11 +42,12 @@ class SensorModel:
         self._rng.seed(self.seed)
 
     def position(self, y: float) -> float:
-        """Measured position [m]: optional noise, then quantisation to the resolution."""
+        """Measured position [m]: optional noise, then quantisation to the resolution; a
+        non-finite position (a diverged plant) is reported as it is, for the loop to stop on."""
         if self._y_std > 0.0:
             y += self._gauss(0.0, self._y_std)
         res = self._y_res
-        return math.floor(y / res + 0.5) * res if res > 0.0 else y
+        return math.floor(y / res + 0.5) * res if res > 0.0 and math.isfinite(y) else y
 
     def measure(self, y: float, p1: float, p2: float, ps: float, pt: float
                 ) -> tuple[float, float, float, float, float]:

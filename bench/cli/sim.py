@@ -198,6 +198,9 @@ def run(args: argparse.Namespace) -> int:
     if node.faults is not None:
         counts = ", ".join(f"{k} {v}" for k, v in node.faults.stats().items())
         print(f"rac sim: faults: {counts}", file=sys.stderr)
+    if node.diverged is not None:
+        print(f"rac sim: error: {node.diverged}", file=sys.stderr)
+        return node.diverged.exit_code
     return EXIT_CRASHED if reason == "crashed" else 0
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from bench.cli.common import add_record_args, add_run_args, check_reference, load_run_config
@@ -23,6 +24,7 @@ from bench.records import (
 )
 from bench.report import report
 from bench.timing import run_latency
+from sim_bus.diverged import PlantDiverged
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -55,12 +57,12 @@ def spec_from_args(args: argparse.Namespace, cfg: BenchConfig,
     )
 
 
-def save_run(result: RunResult, out: Path, plots: bool = True) -> dict:
+def save_run(result: RunResult, out: Path, plots: bool = True, summary: bool = True) -> dict:
     """Write log.csv and meta.json, then summary.json and the figures; return the summary."""
     out.mkdir(parents=True, exist_ok=True)
     write_csv_whole(out / "log.csv", result.log.columns, result.log.array())
     write_json(out / "meta.json", {"truth": result.truth, "extra": result.extra})
-    return report(out, plots=plots)
+    return report(out, plots=plots) if summary else {}
 
 
 def prepare(args: argparse.Namespace, runs: int = 1):
@@ -92,14 +94,28 @@ def retain(target: Target, args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     cfg, target = prepare(args)
     spec = spec_from_args(args, cfg)
-    result = run_offline(cfg, spec, progress=True)
+    diverged: PlantDiverged | None = None
+    try:
+        result = run_offline(cfg, spec, progress=True)
+    except PlantDiverged as exc:  # keep the ticks before it, say so, exit 8
+        diverged = exc
+        result = exc.partial
     with staged(target) as (stage, final):
         rec = start_record(stage, "simulate", cfg, getattr(args, "command_line", None),
                            controller=spec.controller,
                            **record_fields(args, cfg))
-        summary = save_run(result, stage, plots=not args.no_plots)
-        finish_record(stage, rec, exit_code=0)
+        if diverged is not None:
+            save_run(result, stage, plots=False, summary=len(result.log) > 0)
+            finish_record(stage, rec, exit_code=diverged.exit_code, error=str(diverged),
+                          ticks=len(result.log))
+        else:
+            summary = save_run(result, stage, plots=not args.no_plots)
+            finish_record(stage, rec, exit_code=0)
     retain(target, args)
+    if diverged is not None:
+        print(f"rac simulate: error: {diverged} ({len(result.log)} ticks in {final})",
+              file=sys.stderr)
+        return diverged.exit_code
     print(
         f"{spec.controller} on the {spec.plant} model ({spec.state} state, latency "
         f"{spec.latency * 1e6:.0f} us {spec.valve_policy}), {spec.duration:g} s: "
