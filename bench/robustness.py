@@ -25,6 +25,7 @@ import numpy as np
 
 from bench.config import BenchConfig, config_from_table, default_toml, merge_tables
 from bench.offline import RunSpec, run_offline
+from sim_bus.diverged import PlantDiverged
 
 CONTROLLERS = ("arc", "pid", "pid-tuned", "rac")
 Table = dict[str, Any]
@@ -144,7 +145,7 @@ def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
                    valve_policy="on-arrival")  # each command acts `latency` after its sample
     try:
         res = run_offline(cfg, spec)
-    except (ArithmeticError, ValueError) as exc:  # a diverged plant: the case is lost
+    except (PlantDiverged, ArithmeticError, ValueError) as exc:  # diverged: the case is lost
         return {"rms_um": math.inf, "max_um": math.inf, "max_u": math.nan, "error": str(exc)}
     log = res.log.to_log()
     t = log["t"]
