@@ -4,11 +4,22 @@ Every received frame goes through ``Intake.frame``: trace, decode (``dbc.receive
 values of a valid one, count it either way, and tell the supervisor of bad frames, sensor
 faults and operator requests. python-can errors on receive are the supervisor's (a FAULT),
 never a crash.
+
+Another controller on the bus: the frames that make a controller (``WATCHED``: VALVE_CMD,
+SECOC_SYNC, CTRL_STATUS) are not dropped as own echoes by ID. Each one this node sends is
+remembered (``OwnFrames``); a frame on those IDs that is not one of them came from another
+sender. A valid CTRL_STATUS or a SECOC_SYNC that verifies with the key is another controller:
+FAULT SECOND_CONTROLLER on the next tick, on both controllers. A foreign VALVE_CMD is one too
+when SecOC is off (the valve cannot tell it from ours); with SecOC on the valve checks its MAC,
+and it is only counted (``rx_bad["FOREIGN_VALVE_CMD"]``), as a sync or status that fails its
+checks is (``FOREIGN_<name>``).
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections import deque
 from collections.abc import Callable
 
 import can
@@ -24,6 +35,50 @@ from dbc.receiver import Decoded, Receiver
 #: may repeat or jump the counter. Such a frame is not used, and not an E2E error.
 OPERATOR_RESYNC = frozenset({Status.COUNTER_REPEAT, Status.COUNTER_JUMP})
 
+#: The frames that make a controller: one on these IDs that this node did not send is another's.
+WATCHED = ("VALVE_CMD", "SECOC_SYNC", "CTRL_STATUS")
+#: A foreign frame that passed the CRC and length checks (the counter is the other's stream).
+_FOREIGN_INTACT = frozenset({Status.OK, Status.COUNTER_REPEAT, Status.COUNTER_JUMP,
+                             Status.NO_FRESHNESS, Status.AUTH_ERROR, Status.OUT_OF_RANGE})
+
+
+class OwnFrames:
+    """The frames this node sent lately on the watched IDs, to tell their echoes
+    (udp_multicast returns each to its sender) from another sender's frames."""
+
+    __slots__ = ("_count", "_recent", "_recent_max")
+
+    def __init__(self, depth: int = 64) -> None:
+        self._recent: deque[tuple[int, bytes]] = deque()
+        self._count: dict[tuple[int, bytes], int] = {}
+        self._recent_max = depth
+
+    def sent(self, msg: can.Message) -> None:
+        key = (msg.arbitration_id, bytes(msg.data))
+        count = self._count
+        count[key] = count.get(key, 0) + 1
+        recent = self._recent
+        recent.append(key)
+        if len(recent) > self._recent_max:  # SocketCAN echoes nothing: forget the oldest
+            self._forget(recent.popleft())
+
+    def _forget(self, key: tuple[int, bytes]) -> None:
+        n = self._count.get(key, 0) - 1
+        if n > 0:
+            self._count[key] = n
+        else:
+            self._count.pop(key, None)
+
+    def echo(self, msg: can.Message) -> bool:
+        """True (and forgotten) if ``msg`` is one this node sent."""
+        key = (msg.arbitration_id, bytes(msg.data))
+        if key not in self._count:
+            return False
+        self._forget(key)
+        with contextlib.suppress(ValueError):
+            self._recent.remove(key)
+        return True
+
 
 class Intake:
     """The node's receiving side: ``fb`` holds the newest valid sample, ``sim_time`` the last
@@ -31,9 +86,13 @@ class Intake:
 
     def __init__(self, bus: can.BusABC, own_ids: frozenset[int], receiver: Receiver,
                  sup: Supervisor, fb: Feedback,
-                 trace: Callable[[can.Message], None] | None = None) -> None:
+                 trace: Callable[[can.Message], None] | None = None,
+                 watched: dict[int, str] | None = None, secured: bool = False) -> None:
         self.bus = bus
-        self.own_ids = own_ids
+        self.watched = watched or {}  # frame ID -> name: another sender's frames are looked at
+        self.own_ids = own_ids - self.watched.keys()  # dropped by ID, unseen
+        self.own = OwnFrames()  # what this node sent on the watched IDs (ControllerNode._send)
+        self.secured = secured  # SecOC on: the valve authenticates VALVE_CMD itself
         self.rx = receiver
         self.sup = sup
         self.fb = fb
@@ -80,8 +139,31 @@ class Intake:
         elif name == "SIM_STATUS":
             self.sim_time = s["sim_time"]
 
-    def frame(self, msg: can.Message, now: float) -> Decoded:
-        """One received frame: trace, decode, keep, stamp (the POS_FB's receive timestamp)."""
+    def foreign(self, msg: can.Message, name: str) -> None:
+        """A frame on a watched ID that this node did not send (see the module docstring)."""
+        r = self.rx.decode(msg)
+        if r.status in _FOREIGN_INTACT and (
+                name == "CTRL_STATUS" or (name == "SECOC_SYNC" and r.ok)
+                or (name == "VALVE_CMD" and not self.secured)):
+            what = {"CTRL_STATUS": "a CTRL_STATUS", "SECOC_SYNC": "a SECOC_SYNC with our key",
+                    "VALVE_CMD": "a VALVE_CMD (SecOC off: the valve cannot tell it from ours)"}
+            self.sup.second_controller(f"another controller on the bus: {what[name]} that this "
+                                       "one did not send")
+            key = "SECOND_CONTROLLER"
+        else:
+            key = f"FOREIGN_{name}"
+        self.rx_bad[key] = self.rx_bad.get(key, 0) + 1
+
+    def frame(self, msg: can.Message, now: float) -> Decoded | None:
+        """One received frame: trace, decode, keep, stamp (the POS_FB's receive timestamp);
+        None for this node's own echo on a watched ID, or another sender's frame there."""
+        name = self.watched.get(msg.arbitration_id)
+        if name is not None:
+            if not self.own.echo(msg):
+                if self.trace is not None:
+                    self.trace(msg)
+                self.foreign(msg, name)
+            return None
         if self.trace is not None:
             self.trace(msg)
         self._pos_fresh = False

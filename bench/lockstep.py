@@ -78,7 +78,7 @@ def run_lockstep(node: ControllerNode) -> None:
             node.events()
             return
         r = intake.frame(msg, node.clock())
-        if not r.ok:
+        if r is None or not r.ok:  # an own echo, another sender's frame, a bad frame
             continue
         if r.name == "SIM_STATUS":
             pending, got_pos, got_pres = intake.sim_time, False, False

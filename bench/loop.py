@@ -30,7 +30,7 @@ from bench.console import status_line
 from bench.control_step import ControlStep
 from bench.errors import BenchError, BusError
 from bench.feedback import Feedback
-from bench.intake import Intake
+from bench.intake import WATCHED, Intake
 from bench.lockstep import run_lockstep
 from bench.logfile import CONTROLLER_COLUMNS, TICK_COLUMNS
 from bench.logwriter import LogWriter
@@ -140,7 +140,10 @@ class ControllerNode:
         self.sup = Supervisor(cfg.supervisor, cfg.loop.safe_command)
         # newest valid feedback; PRES_TANK_FB is slow: until it comes, the nominal tank pressure
         self.fb = Feedback(pt=cfg.plant.tank_pressure)
-        self.intake = Intake(bus, self.own_ids, self.codec.receiver(), self.sup, self.fb, trace)
+        watched = {self.codec.frame(n).frame_id: n for n in WATCHED}  # another controller's?
+        self.intake = Intake(bus, self.own_ids, self.codec.receiver(), self.sup, self.fb, trace,
+                             watched=watched, secured=self.codec.secured)
+        self._own_frames = self.intake.own  # what _send puts on the watched IDs
         self.result.rx_bad = self.intake.rx_bad  # one dict: counted as frames come in
         self.slow = SlowFrames(self.codec, self.dt)
         self.event = event  # one line per supervisor transition or warning
@@ -172,6 +175,8 @@ class ControllerNode:
         self.intake.drain(self.clock())
 
     def _send(self, msg: can.Message) -> None:
+        if msg.arbitration_id in self.intake.watched:  # its echo is ours, not another's
+            self._own_frames.sent(msg)
         try:
             self.bus.send(msg)
         except BUS_ERRORS as exc:
@@ -294,7 +299,7 @@ class ControllerNode:
             if self.peer is not None:
                 self.peer(self.clock())
             try:
-                msg = recv_foreign(self.bus, self.own_ids, 0.01)
+                msg = recv_foreign(self.bus, intake.own_ids, 0.01)  # another controller: seen
             except BUS_ERRORS as exc:  # nothing has moved yet: a clear error
                 raise BusError(f"CAN receive failed before the start: {exc}") from exc
             if msg is not None:

@@ -274,6 +274,11 @@ class Supervisor:
             self._pending = (FaultCode.INTERNAL,
                              f"CAN error on {where}: {type(exc).__name__}: {exc}")
 
+    def second_controller(self, message: str) -> None:
+        """Another controller's frame on the bus (``bench.intake``): FAULT next tick."""
+        if self._pending is None:
+            self._pending = (FaultCode.SECOND_CONTROLLER, message)
+
     def apply_pending(self, tick: int, t: float) -> None:
         """Trip on a detection reported between ticks (tick() does this first thing)."""
         if self._pending is not None:

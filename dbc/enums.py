@@ -54,6 +54,7 @@ class FaultCode(enum.IntEnum):
     RX_JITTER = 11
     LOG_WRITE = 12  # the run's log could not be written (disk full)
     TRACKING_ERROR = 13
+    SECOND_CONTROLLER = 14  # another controller's frames on the bus (bench.intake)
 
 
 class ValveMode(enum.IntEnum):
