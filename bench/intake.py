@@ -25,10 +25,11 @@ from collections.abc import Callable
 import can
 
 from bench.feedback import Feedback
+from bench.secoc_session import SecocSession
 from bench.supervisor import Supervisor
 from canbus.receive import BUS_ERRORS, drain, recv_foreign
 from canbus.spin import AdaptiveSpin
-from dbc.enums import Status
+from dbc.enums import FaultCode, Status
 from dbc.receiver import Decoded, Receiver
 
 #: An operator tool starts a new alive-counter stream per session (rac ctl): its first frame
@@ -93,6 +94,7 @@ class Intake:
         self.own_ids = own_ids - self.watched.keys()  # dropped by ID, unseen
         self.own = OwnFrames()  # what this node sent on the watched IDs (ControllerNode._send)
         self.secured = secured  # SecOC on: the valve authenticates VALVE_CMD itself
+        self.session: SecocSession | None = None  # SecOC: the session VALVE_FV is told to
         self.rx = receiver
         self.sup = sup
         self.fb = fb
@@ -107,6 +109,15 @@ class Intake:
         """Keep a decoded frame's values if valid; count it either way; tell the supervisor
         of bad frames (and of feedback whose sensor status is not OK: not used)."""
         sup = self.sup
+        if r.name == "VALVE_FV" and self.session is not None:  # SecOC: the valve's freshness
+            if r.ok:
+                self.rx_ok += 1
+                self.session.valve_fv(int(r.signals["fv_high"]))
+                return
+            if r.status is Status.AUTH_ERROR:  # the session's verdict, not an E2E error
+                self.session.unverified()
+                self.rx_bad["VALVE_FV_AUTH_ERROR"] = self.rx_bad.get("VALVE_FV_AUTH_ERROR", 0) + 1
+                return
         if not r.ok:
             key = r.status.name
             self.rx_bad[key] = self.rx_bad.get(key, 0) + 1
@@ -147,8 +158,8 @@ class Intake:
                 or (name == "VALVE_CMD" and not self.secured)):
             what = {"CTRL_STATUS": "a CTRL_STATUS", "SECOC_SYNC": "a SECOC_SYNC with our key",
                     "VALVE_CMD": "a VALVE_CMD (SecOC off: the valve cannot tell it from ours)"}
-            self.sup.second_controller(f"another controller on the bus: {what[name]} that this "
-                                       "one did not send")
+            self.sup.report(FaultCode.SECOND_CONTROLLER, f"another controller on the bus: "
+                            f"{what[name]} that this one did not send")
             key = "SECOND_CONTROLLER"
         else:
             key = f"FOREIGN_{name}"

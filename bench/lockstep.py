@@ -3,10 +3,13 @@
 The tick is the one after the last, unless a SIM_STATUS came before the pair: then it is its
 sim_time (on the status cycle, and on every re-send). The first tick is a pair that follows a
 SIM_STATUS. A re-send of the tick already stepped is answered with the same command, without
-stepping (docs/architecture.md). A command is sent only once nothing more is queued: it answers
-the newest burst. A backlog of re-sends (a controller that started, or stalled, after 16 or
-more of them) would otherwise be answered burst by burst, and with a 4-bit alive counter some
-of those answers carry the counter of a later tick's POS_FB, which the simulator would step on.
+stepping (docs/architecture.md), after a SECOC_SYNC (SecOC on: the valve may adopt the session
+now); re-sends of it for longer than ``lockstep_timeout_s`` end the run in FAULT
+SESSION_REFUSED: the valve does not take this controller's commands. A command is sent only
+once nothing more is queued: it answers the newest burst. A backlog of re-sends (a controller
+that started, or stalled, after 16 or more of them) would otherwise be answered burst by burst,
+and with a 4-bit alive counter some of those answers carry the counter of a later tick's
+POS_FB, which the simulator would step on.
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ def run_lockstep(node: ControllerNode) -> None:
     spin = node.lockstep_spin
     dt = node.dt
     owe = False  # the newest burst's command is still to be sent
+    resent_since: float | None = None  # since when the simulator re-sends the tick stepped
     while k < node.n_ticks:
         if got_pos and got_pres:
             got_pos = got_pres = False
@@ -51,6 +55,14 @@ def run_lockstep(node: ControllerNode) -> None:
                 if sup.state is not ControllerState.RUNNING:
                     node.u = sup.safe_command
                 node.used_counter = node.fb.pos_counter  # the same sample, already used
+                if node.session is not None:  # our command was not taken: sync again with it
+                    node.session.resync = True
+                now = node.clock()
+                if resent_since is None:
+                    resent_since = now
+                elif now - resent_since > timeout:  # it keeps refusing: end, and say why
+                    _refused(node, now - resent_since)
+                    return
             else:
                 if t_first is None:
                     t_first = pending
@@ -58,6 +70,7 @@ def run_lockstep(node: ControllerNode) -> None:
                 node.fb.t_pos = node.fb.t_pres = node.clock()
                 node._tick(round((pending - t_first) / dt), 0.0, send=False)
                 last_time = pending
+                resent_since = None
                 k += 1
             owe = True
             pending = None
@@ -88,3 +101,19 @@ def run_lockstep(node: ControllerNode) -> None:
             got_pres = True
     if owe:
         node.send_command(node.u)
+
+
+def _refused(node: ControllerNode, for_s: float) -> None:
+    """The simulator re-sends the tick already stepped for longer than the lockstep timeout:
+    the valve does not take this controller's commands. FAULT SESSION_REFUSED (unless a fault
+    is latched already, which then says why), and the run ends."""
+    sup = node.sup
+    t = node.k * node.dt
+    sup.apply_pending(node.k, t)
+    why = ("its SecOC session is refused (another controller's, or a key that differs)"
+           if node.session is not None else "another controller's counter stream holds it")
+    sup.trip(node.k, t, FaultCode.SESSION_REFUSED,
+             f"lockstep: the simulator has re-sent tick {node.k} for {for_s:.1f} s: the valve "
+             f"does not take this controller's commands: {why}")
+    node.result.reason = sup.message
+    node.events()

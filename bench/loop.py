@@ -35,6 +35,7 @@ from bench.lockstep import run_lockstep
 from bench.logfile import CONTROLLER_COLUMNS, TICK_COLUMNS
 from bench.logwriter import LogWriter
 from bench.realtime import run_realtime
+from bench.secoc_session import SecocSession
 from bench.slow_frames import SlowFrames
 from bench.supervisor import Supervisor
 from bench.tick_record import TickRecord
@@ -144,6 +145,8 @@ class ControllerNode:
         self.intake = Intake(bus, self.own_ids, self.codec.receiver(), self.sup, self.fb, trace,
                              watched=watched, secured=self.codec.secured)
         self._own_frames = self.intake.own  # what _send puts on the watched IDs
+        self.session = SecocSession(self.codec, self.sup) if self.codec.secured else None
+        self.intake.session = self.session
         self.result.rx_bad = self.intake.rx_bad  # one dict: counted as frames come in
         self.slow = SlowFrames(self.codec, self.dt)
         self.event = event  # one line per supervisor transition or warning
@@ -194,9 +197,11 @@ class ControllerNode:
     def send_valve(self, u: float, enable: bool) -> None:
         """VALVE_CMD, preceded by SECOC_SYNC when one is due (SecOC on)."""
         codec = self.codec
-        if codec.secured:
-            if self._sync_left <= 0:
+        session = self.session
+        if session is not None:
+            if self._sync_left <= 0 or session.resync:
                 self._sync_left = self._sync_every
+                session.synced(codec.freshness)
                 self._send(codec.encode_secoc_sync())
             self._sync_left -= 1
         self._send(codec.encode_valve_command(u, enable=enable, fb_counter=self.fb.pos_counter))

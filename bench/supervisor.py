@@ -274,10 +274,11 @@ class Supervisor:
             self._pending = (FaultCode.INTERNAL,
                              f"CAN error on {where}: {type(exc).__name__}: {exc}")
 
-    def second_controller(self, message: str) -> None:
-        """Another controller's frame on the bus (``bench.intake``): FAULT next tick."""
+    def report(self, fault: FaultCode, message: str) -> None:
+        """A detection between ticks by the node's receiving side (another controller on the
+        bus, a SecOC session the valve refuses: ``bench.intake``): FAULT next tick."""
         if self._pending is None:
-            self._pending = (FaultCode.SECOND_CONTROLLER, message)
+            self._pending = (fault, message)
 
     def apply_pending(self, tick: int, t: float) -> None:
         """Trip on a detection reported between ticks (tick() does this first thing)."""

@@ -219,6 +219,24 @@ class Codec:
         spec = self.by_id[self._sync_id]
         return self._pack(spec, {"fv_high": fv_high})
 
+    def encode_valve_fv(self, fv: int) -> can.Message:
+        """``VALVE_FV``: the valve announces ``fv``, the last freshness value it accepted
+        (needs a key; 0: none)."""
+        if self._key is None:
+            raise EncodeError("VALVE_FV: SecOC is off (no key)")
+        return self._pack(self.frames["VALVE_FV"], {"fv_high": fv >> secoc.COUNTER_BITS})
+
+    def start_above(self, fv_high: int) -> bool:
+        """Move this sender's freshness past a valve's ``VALVE_FV.fv_high``, to the first
+        value a sync can announce above anything the valve accepted; True if it moved
+        (then a ``SECOC_SYNC`` must go out before the next ``VALVE_CMD``)."""
+        start = (fv_high + 1) << secoc.COUNTER_BITS
+        if self._key is None or self._fv >= start or start >= 1 << 64:
+            return False
+        self._fv = start
+        self._tx_counter[self._secured_id] = start & secoc.COUNTER_MASK
+        return True
+
     def encode_position(self, y: float, status: int = SensorStatus.OK) -> can.Message:
         """``POS_FB`` with position ``y`` [m]."""
         return self.encode("POS_FB", {"status": status, "position": y})

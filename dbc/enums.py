@@ -55,6 +55,7 @@ class FaultCode(enum.IntEnum):
     LOG_WRITE = 12  # the run's log could not be written (disk full)
     TRACKING_ERROR = 13
     SECOND_CONTROLLER = 14  # another controller's frames on the bus (bench.intake)
+    SESSION_REFUSED = 15  # the valve does not take this controller's SecOC session
 
 
 class ValveMode(enum.IntEnum):

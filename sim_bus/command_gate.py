@@ -45,6 +45,14 @@ class CommandGate:
         self.syncs_adopted = 0  # SecOC: verified SECOC_SYNC taken as a new session
         self.syncs_refused = 0  # verified, idle, but not above the last freshness (a replay)
         self.syncs_rejected = 0  # SECOC_SYNC failing CRC, counter or MAC
+        self.restored_fv = 0  # a freshness value restored after a restart (0: none)
+
+    @property
+    def last_fv(self) -> int:
+        """The freshness value a new session must start above (VALVE_FV): the last one
+        accepted, or the one restored at start (0: none)."""
+        fv = self.rx.fv
+        return self.restored_fv if fv is None else max(fv, self.restored_fv)
 
     def decode(self, msg: can.Message) -> Decoded:
         return self.rx.decode(msg)

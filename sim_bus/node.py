@@ -156,7 +156,7 @@ class SimNode:
             )
         self._own = codec.ids_sent_by(NODE)
         self._accepted = (codec.ids_sent_by(CONTROLLER) & codec.ids_received_by(NODE)) - self._own
-        self.publisher = FeedbackPublisher(codec, dt, self._send)
+        self.publisher = FeedbackPublisher(codec, dt, self._send, self._last_fv)
         kind = getattr(plant, "KIND", "full")
         self._status = {
             "mode": SimMode.RUNNING,
@@ -315,6 +315,9 @@ class SimNode:
                f"/{self.syncs_rejected}" if self.secured else "")
             + (f"  faults {','.join(self.faults.active()) or '-'}" if self.faults else "")
         )
+
+    def _last_fv(self) -> int:
+        return self.gate.last_fv
 
     # -- runtime parameter changes ------------------------------------------------------------
     def set_param(self, name: str, value: float) -> None:

@@ -1,7 +1,8 @@
 """The simulator's frames of one tick, and which tick each POS_FB alive counter came from.
 
 Per publication of tick k: SIM_STATUS on its DBC cycle and on every re-send (``sim_time =
-k*dt``; the node keeps its signals), PRES_TANK_FB on its decimation, then POS_FB and PRES_FB.
+k*dt``; the node keeps its signals; with SecOC, VALVE_FV just before it), PRES_TANK_FB on its
+decimation, then POS_FB and PRES_FB.
 A value outside its DBC range is sent clamped, with status OUT_OF_RANGE. Frames go out through
 ``send`` (the node's: the fault injector's, or the bus).
 """
@@ -19,8 +20,10 @@ from dbc.enums import SensorStatus
 class FeedbackPublisher:
     """Builds and sends a tick's frames; ``expected_fb`` is the last POS_FB's alive counter."""
 
-    def __init__(self, codec: Codec, dt: float, send: Callable[[can.Message], None]) -> None:
+    def __init__(self, codec: Codec, dt: float, send: Callable[[can.Message], None],
+                 valve_fv: Callable[[], int] | None = None) -> None:
         self.codec = codec
+        self._valve_fv = valve_fv if codec.secured else None  # SecOC: VALVE_FV with the status
         self.dt = dt
         self._send = send
         self.status_every = max(1, round(codec.frame("SIM_STATUS").cycle_time / dt))
@@ -41,6 +44,8 @@ class FeedbackPublisher:
         y, p1, p2, ps, pt = fb
         send = self._send
         if self.status_due(k, resend):
+            if self._valve_fv is not None:
+                send(self.codec.encode_valve_fv(self._valve_fv()))
             status["sim_time"] = k * self.dt
             send(self.codec.encode("SIM_STATUS", status, saturate=True))
         if k % self.tank_every == 0:

@@ -363,7 +363,7 @@ def test_own_and_received_ids(codec: Codec) -> None:
         )
     }
     assert codec.ids_sent_by("SIMULATOR") == {
-        ids[n] for n in ("POS_FB", "PRES_FB", "PRES_TANK_FB", "SIM_STATUS")
+        ids[n] for n in ("POS_FB", "PRES_FB", "PRES_TANK_FB", "VALVE_FV", "SIM_STATUS")
     }
     assert codec.ids_sent_by("OPERATOR") == {ids["OPERATOR_CMD"]}
     assert codec.ids_received_by("CONTROLLER") == (codec.ids_sent_by("SIMULATOR")

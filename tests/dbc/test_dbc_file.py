@@ -16,7 +16,7 @@ PRIORITY_GROUPS = (  # highest priority first
     ("VALVE_CMD",),
     ("POS_FB", "PRES_FB", "PRES_TANK_FB"),
     ("OPERATOR_CMD",),  # below the 1 kHz control frames, above status and telemetry
-    ("SECOC_SYNC",),  # 100 ms, below an operator STOP, above status and telemetry
+    ("SECOC_SYNC", "VALVE_FV"),  # 100 ms, below an operator STOP, above status and telemetry
     ("CTRL_STATUS", "SIM_STATUS"),
     ("CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS"),
 )
