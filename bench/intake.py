@@ -112,7 +112,7 @@ class Intake:
         if r.name == "VALVE_FV" and self.session is not None:  # SecOC: the valve's freshness
             if r.ok:
                 self.rx_ok += 1
-                self.session.valve_fv(int(r.signals["fv_high"]))
+                self.session.valve_fv(int(r.signals["valve_fv_high"]))
                 return
             if r.status is Status.AUTH_ERROR:  # the session's verdict, not an E2E error
                 self.session.unverified()
@@ -129,16 +129,16 @@ class Intake:
         name = r.name
         fb = self.fb
         if name == "POS_FB":
-            if s["status"]:
-                sup.sensor_status(name, s["status"])
+            if s["pos_status"]:
+                sup.sensor_status(name, s["pos_status"])
                 return
             fb.y = s["position"]
             fb.pos_counter = r.counter
             fb.t_pos = now
             fb.new_pos = self._pos_fresh = True
         elif name == "PRES_FB":
-            if s["status"]:
-                sup.sensor_status(name, s["status"])
+            if s["pres_status"]:
+                sup.sensor_status(name, s["pres_status"])
                 return
             fb.p1, fb.p2, fb.ps = s["p1"], s["p2"], s["ps"]
             fb.t_pres = now

@@ -209,9 +209,9 @@ class BusFrames:
     def feedback(self, k: int, meas: tuple[float, ...]) -> tuple[float, ...]:
         y, p1, p2, ps, pt = meas
         if k % self.tank_every == 0:
-            self.pt = self._through("PRES_TANK_FB", {"status": 0, "pt": pt})["pt"]
-        pos = self._through("POS_FB", {"status": 0, "position": y})
-        pres = self._through("PRES_FB", {"status": 0, "p1": p1, "p2": p2, "ps": ps})
+            self.pt = self._through("PRES_TANK_FB", {"tank_status": 0, "pt": pt})["pt"]
+        pos = self._through("POS_FB", {"pos_status": 0, "position": y})
+        pres = self._through("PRES_FB", {"pres_status": 0, "p1": p1, "p2": p2, "ps": ps})
         return pos["position"], pres["p1"], pres["p2"], pres["ps"], self.pt
 
     def command(self, u: float) -> float:

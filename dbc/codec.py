@@ -205,7 +205,8 @@ class Codec:
         u = lo if u < lo else hi if u > hi else u
         if not 0 <= fb_counter < e2e.COUNTER_MODULO or mode not in _VALVE_MODES:
             raise EncodeError(f"VALVE_CMD: fb_counter {fb_counter} or mode {mode} out of range")
-        values = {"enable": bool(enable), "mode": mode, "command": u, "fb_counter": fb_counter}
+        values = {"enable": bool(enable), "valve_mode": mode, "command": u,
+                  "fb_counter": fb_counter}
         spec = self.frame("VALVE_CMD")
         msg = self._fused(spec, values, False, False)  # every value is checked above
         return msg if msg is not None else self._pack(spec, values, strict=False)
@@ -217,17 +218,17 @@ class Codec:
             raise EncodeError(f"{SYNC_FRAME}: SecOC is off (no key)")
         fv_high = self._fv >> secoc.COUNTER_BITS
         spec = self.by_id[self._sync_id]
-        return self._pack(spec, {"fv_high": fv_high})
+        return self._pack(spec, {"sync_fv_high": fv_high})
 
     def encode_valve_fv(self, fv: int) -> can.Message:
         """``VALVE_FV``: the valve announces ``fv``, the last freshness value it accepted
         (needs a key; 0: none)."""
         if self._key is None:
             raise EncodeError("VALVE_FV: SecOC is off (no key)")
-        return self._pack(self.frames["VALVE_FV"], {"fv_high": fv >> secoc.COUNTER_BITS})
+        return self._pack(self.frames["VALVE_FV"], {"valve_fv_high": fv >> secoc.COUNTER_BITS})
 
     def start_above(self, fv_high: int) -> bool:
-        """Move this sender's freshness past a valve's ``VALVE_FV.fv_high``, to the first
+        """Move this sender's freshness past a valve's ``VALVE_FV.valve_fv_high``, to the first
         value a sync can announce above anything the valve accepted; True if it moved
         (then a ``SECOC_SYNC`` must go out before the next ``VALVE_CMD``)."""
         start = (fv_high + 1) << secoc.COUNTER_BITS
@@ -239,13 +240,13 @@ class Codec:
 
     def encode_position(self, y: float, status: int = SensorStatus.OK) -> can.Message:
         """``POS_FB`` with position ``y`` [m]."""
-        return self.encode("POS_FB", {"status": status, "position": y})
+        return self.encode("POS_FB", {"pos_status": status, "position": y})
 
     def encode_pressures(
         self, p1: float, p2: float, ps: float, status: int = SensorStatus.OK
     ) -> can.Message:
         """``PRES_FB`` with chamber and supply pressures [Pa]."""
-        return self.encode("PRES_FB", {"status": status, "p1": p1, "p2": p2, "ps": ps})
+        return self.encode("PRES_FB", {"pres_status": status, "p1": p1, "p2": p2, "ps": ps})
 
     def _pack(self, spec: FrameSpec, values: dict[str, Any], strict: bool = True) -> can.Message:
         """The slow path: every signal through the layout's checked encode, or cantools."""
@@ -290,8 +291,8 @@ class Codec:
             if spec.frame_id == self._secured_id:
                 fv = self._fv
                 self._fv = fv + 1
-            else:  # the sync: over the freshness value it announces, as encoded (saturated)
-                announced = cantools_decode(spec.message, bytes(data))["fv_high"]
+            else:  # a sync-like frame: over the FV its one payload signal announces (bits 4..)
+                announced = cantools_decode(spec.message, bytes(data))[spec.payload[0]]
                 fv = int(announced) << secoc.COUNTER_BITS
             tag = self._macs[spec.frame_id](fv, data[1:mac_index])
             data[mac_index:] = tag.to_bytes(spec.mac_bytes, "little")

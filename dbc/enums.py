@@ -104,11 +104,11 @@ class OperatorRequest(enum.IntEnum):
 ENUM_SIGNALS: tuple[tuple[str, str, type[enum.IntEnum]], ...] = (
     ("CTRL_STATUS", "state", ControllerState),
     ("CTRL_STATUS", "fault_code", FaultCode),
-    ("VALVE_CMD", "mode", ValveMode),
-    ("POS_FB", "status", SensorStatus),
-    ("PRES_FB", "status", SensorStatus),
-    ("PRES_TANK_FB", "status", SensorStatus),
-    ("SIM_STATUS", "mode", SimMode),
+    ("VALVE_CMD", "valve_mode", ValveMode),
+    ("POS_FB", "pos_status", SensorStatus),
+    ("PRES_FB", "pres_status", SensorStatus),
+    ("PRES_TANK_FB", "tank_status", SensorStatus),
+    ("SIM_STATUS", "sim_mode", SimMode),
     ("SIM_STATUS", "plant_model", PlantModel),
     ("OPERATOR_CMD", "request", OperatorRequest),
 )

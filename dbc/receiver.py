@@ -161,7 +161,7 @@ class Receiver:
             if frame_id == self._secured_id:
                 status = self._fresh(spec, data, counter, tag)  # type: ignore[arg-type]
             elif self._key is not None:  # a sync-like frame: over the FV it announces
-                fv = signals["fv_high"] << secoc.COUNTER_BITS  # type: ignore[operator]
+                fv = signals[spec.payload[0]] << secoc.COUNTER_BITS  # type: ignore[operator]
                 if self._macs[frame_id](fv, data[1:spec.mac_index]) != tag:
                     status = Status.AUTH_ERROR
         last = self._last.get(frame_id)

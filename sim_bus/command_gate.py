@@ -93,7 +93,7 @@ class CommandGate:
             return
         if self.rx.fv is not None and not idle:
             return  # the running session's periodic sync, or another sender's: ignored
-        if self.rx.adopt(int(r.signals["fv_high"])):
+        if self.rx.adopt(int(r.signals["sync_fv_high"])):
             self.syncs_adopted += 1
             self.accepted_counter = -1  # the new session's first command starts the stream
             self._rejected_in_row = 0

@@ -159,7 +159,7 @@ class SimNode:
         self.publisher = FeedbackPublisher(codec, dt, self._send, self._last_fv)
         kind = getattr(plant, "KIND", "full")
         self._status = {
-            "mode": SimMode.RUNNING,
+            "sim_mode": SimMode.RUNNING,
             "plant_model": plant_model if plant_model is not None else (
                 PlantModel.CONTROL_MODEL if kind == "control" else PlantModel.FULL_MODEL),
             **{flag: 0 for flag, _ in FAULT_FLAGS},
@@ -357,7 +357,7 @@ class SimNode:
                 self.commands_stale += 1
                 return False
             self.commands_ok += 1
-            mode = s["mode"]
+            mode = s["valve_mode"]
             if not s["enable"] or mode == ValveMode.FAILSAFE:
                 self.held = FAILSAFE_COMMAND
             elif mode == ValveMode.HOLD:

@@ -16,6 +16,9 @@ import can
 from dbc.codec import Codec
 from dbc.enums import SensorStatus
 
+#: each feedback frame's sensor status signal
+_STATUS = {"POS_FB": "pos_status", "PRES_FB": "pres_status", "PRES_TANK_FB": "tank_status"}
+
 
 class FeedbackPublisher:
     """Builds and sends a tick's frames; ``expected_fb`` is the last POS_FB's alive counter."""
@@ -49,15 +52,15 @@ class FeedbackPublisher:
             status["sim_time"] = k * self.dt
             send(self.codec.encode("SIM_STATUS", status, saturate=True))
         if k % self.tank_every == 0:
-            send(self._encode("PRES_TANK_FB", {"status": SensorStatus.OK, "pt": pt},
+            send(self._encode("PRES_TANK_FB", {"tank_status": SensorStatus.OK, "pt": pt},
                               self._tank_range))
         counter = self.codec.next_counter("POS_FB")
-        send(self._encode("POS_FB", {"status": SensorStatus.OK, "position": y},
+        send(self._encode("POS_FB", {"pos_status": SensorStatus.OK, "position": y},
                           self._pos_range))
         self.pos_tick[counter] = k
         self.pos_time[counter] = now
         self.expected_fb = counter
-        send(self._encode("PRES_FB", {"status": SensorStatus.OK, "p1": p1, "p2": p2, "ps": ps},
+        send(self._encode("PRES_FB", {"pres_status": SensorStatus.OK, "p1": p1, "p2": p2, "ps": ps},
                           self._pres_range))
 
     def _encode(self, name: str, signals: dict[str, float | int],
@@ -65,6 +68,6 @@ class FeedbackPublisher:
         """Encode a feedback frame; values outside the DBC range clamp with OUT_OF_RANGE."""
         for key, lo, hi in limits:
             if not lo <= signals[key] <= hi:
-                signals["status"] = SensorStatus.OUT_OF_RANGE
+                signals[_STATUS[name]] = SensorStatus.OUT_OF_RANGE
                 return self.codec.encode(name, signals, saturate=True)
         return self.codec.encode(name, signals)

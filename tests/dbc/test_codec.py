@@ -79,7 +79,7 @@ def test_scaled_signals_decode_as_float_and_enumerations_as_int(codec: Codec) ->
     rx = codec.receiver()
     pres = rx.decode(codec.encode_pressures(35e5, 34e5, 70e5)).signals
     assert all(type(pres[k]) is float for k in ("p1", "p2", "ps"))
-    assert pres == {"status": 0, "p1": 35e5, "p2": 34e5, "ps": 70e5}
+    assert pres == {"pres_status": 0, "p1": 35e5, "p2": 34e5, "ps": 70e5}
     status = rx.decode(
         codec.encode(
             "CTRL_STATUS",
@@ -97,7 +97,8 @@ def test_scaled_signals_decode_as_float_and_enumerations_as_int(codec: Codec) ->
 def test_hot_path_helpers(codec: Codec) -> None:
     rx = codec.receiver()
     valve = rx.decode(codec.encode_valve_command(2.5, enable=False, mode=ValveMode.HOLD))
-    assert valve.ok and valve.signals == {"enable": 0, "mode": 1, "command": 2.5, "fb_counter": 0}
+    assert valve.ok and valve.signals == {"enable": 0, "valve_mode": 1, "command": 2.5,
+                                          "fb_counter": 0}
     pos = rx.decode(codec.encode_position(-0.123456))
     assert pos.ok and pos.signals["position"] == pytest.approx(-0.123456, abs=5e-8)
 
@@ -283,13 +284,13 @@ def test_ieee_float_signals_not_finite_and_refused_on_encode() -> None:
     ("name", "signals", "match"),
     [
         ("NOPE", {}, "no frame"),
-        ("POS_FB", {"status": 0}, "POS_FB"),
-        ("POS_FB", {"status": 0, "position": 0.0, "extra": 1}, "POS_FB"),
-        ("POS_FB", {"status": 0, "position": 0.5}, "POS_FB"),
-        ("POS_FB", {"status": 0, "position": math.inf}, "not finite"),
-        ("POS_FB", {"status": 9, "position": 0.0}, "POS_FB"),
-        ("POS_FB", {"status": 0, "position": 0.0, "counter": 1}, "set by the codec"),
-        ("POS_FB", {"status": 0, "position": "far"}, "POS_FB"),
+        ("POS_FB", {"pos_status": 0}, "POS_FB"),
+        ("POS_FB", {"pos_status": 0, "position": 0.0, "extra": 1}, "POS_FB"),
+        ("POS_FB", {"pos_status": 0, "position": 0.5}, "POS_FB"),
+        ("POS_FB", {"pos_status": 0, "position": math.inf}, "not finite"),
+        ("POS_FB", {"pos_status": 9, "position": 0.0}, "POS_FB"),
+        ("POS_FB", {"pos_status": 0, "position": 0.0, "counter": 1}, "set by the codec"),
+        ("POS_FB", {"pos_status": 0, "position": "far"}, "POS_FB"),
     ],
 )
 def test_encode_errors(codec: Codec, name: str, signals: dict[str, Any], match: str) -> None:
@@ -299,7 +300,7 @@ def test_encode_errors(codec: Codec, name: str, signals: dict[str, Any], match: 
 
 def test_failed_encode_does_not_advance_the_counter(codec: Codec) -> None:
     with pytest.raises(EncodeError):
-        codec.encode("POS_FB", {"status": 0, "position": 0.5})
+        codec.encode("POS_FB", {"pos_status": 0, "position": 0.5})
     assert codec.receiver().decode(codec.encode_position(0.0)).counter == 0
 
 

@@ -65,7 +65,7 @@ def test_decode_equals_cantools_with_types(message, data) -> None:
 def test_exact_values_on_the_grid_and_rounding_between() -> None:
     pres = DB.get_message_by_name("PRES_FB")
     layout = Layout.of(pres)
-    base = {"crc": 0, "counter": 0, "status": 0, "p1": 0.0, "p2": 0.0, "ps": 0.0}
+    base = {"crc": 0, "counter": 0, "pres_status": 0, "p1": 0.0, "p2": 0.0, "ps": 0.0}
     for p in (-1e5, 0.0, 1234.0, 1234.49999, 1234.5, 1235.5, 49_999_000.0, 50_000_000.0):
         values = {**base, "p1": p}
         assert layout.encode(values) == pres.encode(values, scaling=True, padding=False)
@@ -76,12 +76,12 @@ def test_exact_values_on_the_grid_and_rounding_between() -> None:
     [
         ({"position": 0.3}, "outside"),
         ({"position": "far"}, "not a number"),
-        ({"status": 16}, "outside"),
+        ({"pos_status": 16}, "outside"),
     ],
 )
 def test_encode_refuses_what_cantools_refuses(change: dict, match: str) -> None:
     pos = DB.get_message_by_name("POS_FB")
-    values = {"crc": 0, "counter": 0, "status": 0, "position": 0.0, **change}
+    values = {"crc": 0, "counter": 0, "pos_status": 0, "position": 0.0, **change}
     with pytest.raises(LayoutError, match=match):
         Layout.of(pos).encode(values)
     with pytest.raises((cantools.database.errors.EncodeError, TypeError, ValueError, KeyError)):
@@ -91,17 +91,17 @@ def test_encode_refuses_what_cantools_refuses(change: dict, match: str) -> None:
 def test_missing_and_extra_signals_are_refused_only_when_checking() -> None:
     pos = Layout.of(DB.get_message_by_name("POS_FB"))
     with pytest.raises(LayoutError, match="missing"):
-        pos.encode({"crc": 0, "counter": 0, "status": 0})
+        pos.encode({"crc": 0, "counter": 0, "pos_status": 0})
     with pytest.raises(LayoutError, match="unknown"):
-        pos.encode({"crc": 0, "counter": 0, "status": 0, "position": 0.0, "x": 1})
-    assert len(pos.encode({"crc": 0, "counter": 0, "status": 0, "position": 0.0, "x": 1},
+        pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "position": 0.0, "x": 1})
+    assert len(pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "position": 0.0, "x": 1},
                           check=False)) == 5
 
 
 def test_raw_overflow_is_refused_even_without_the_range_check() -> None:
     pos = Layout.of(DB.get_message_by_name("POS_FB"))
     with pytest.raises(LayoutError, match="does not fit"):
-        pos.encode({"crc": 0, "counter": 0, "status": 0, "position": 1.0}, check=False)
+        pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "position": 1.0}, check=False)
 
 
 def test_frames_a_layout_does_not_cover_go_to_cantools() -> None:
@@ -124,7 +124,7 @@ SIG_VALTYPE_ 101 value : 1;
 def test_non_finite_values_raise_layout_error(bad: float, check: bool) -> None:
     pos = Layout.of(DB.get_message_by_name("POS_FB"))
     with pytest.raises(LayoutError):
-        pos.encode({"crc": 0, "counter": 0, "status": 0, "position": bad}, check=check)
+        pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "position": bad}, check=check)
 
 
 # -- the codec's fused paths (payload only, E2E signals apart) against the checked ones ------

@@ -71,7 +71,7 @@ def _session(fv: int = 0x1234_5670, key: bytes = KEY) -> tuple[Codec, object]:
 def _adopt(tx: Codec, rx) -> None:
     sync = rx.decode(tx.encode_secoc_sync())
     assert sync.ok and sync.name == "SECOC_SYNC"
-    assert rx.adopt(sync.signals["fv_high"])
+    assert rx.adopt(sync.signals["sync_fv_high"])
 
 
 def test_valve_command_with_mac_round_trips_and_the_value_is_unchanged() -> None:
@@ -136,7 +136,7 @@ def test_sync_mac_and_adoption_of_a_new_session_only_above_the_last_freshness() 
     forged = Codec.load(secoc_key=OTHER_KEY, fv=tx.freshness + 1000).encode_secoc_sync()
     assert rx.decode(forged).status is Status.AUTH_ERROR
     old = Codec.load(secoc_key=KEY, fv=0x1000)  # a recorded earlier session
-    assert not rx.adopt(rx.decode(old.encode_secoc_sync()).signals["fv_high"])
+    assert not rx.adopt(rx.decode(old.encode_secoc_sync()).signals["sync_fv_high"])
     assert not rx.decode(old.encode_valve_command(0.0)).ok
     new = Codec.load(secoc_key=KEY, fv=tx.freshness + 12_345)  # the controller restarted
     _adopt(new, rx)

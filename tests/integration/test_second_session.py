@@ -68,12 +68,11 @@ def test_lockstep_a_second_session_below_the_valve_is_adopted_at_once(lockstep_s
     first, _ = _lockstep_session(channel, cfg, tmp_path / "1", fv0)
     assert first.sup.fault is FaultCode.NONE, first.sup.message
     assert sim.gate.last_fv >= fv0 + first.result.ticks - 1  # the valve took them all
-    resends = sim.resends
     second, wall = _lockstep_session(channel, cfg, tmp_path / "2", fv0)  # the same start
     assert second.sup.fault is FaultCode.NONE, second.sup.message
     assert second.result.ticks == round(DURATION / cfg.loop.dt)
     assert sim.syncs_adopted == 2
-    assert sim.resends - resends <= 2  # adopted at its first sync, or the first re-send
+    assert sim.syncs_refused == 0  # its first sync was above the valve's freshness already
     assert wall < 20.0  # a hang guard, not a timing goal: it was 20-40x the run's length
 
 

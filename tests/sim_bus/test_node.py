@@ -436,7 +436,7 @@ def test_realtime_run_in_virtual_time_sends_at_the_dbc_cycle_times(channel: str)
     status = named(frames, "SIM_STATUS")
     assert [r.signals["sim_time"] for r in status] == [0.0, 0.1]
     assert status[0].signals["plant_model"] == PlantModel.CONTROL_MODEL
-    assert all(r.signals["status"] == SensorStatus.OK for r in named(frames, "POS_FB"))
+    assert all(r.signals["pos_status"] == SensorStatus.OK for r in named(frames, "POS_FB"))
     assert node.overruns == 0 and vc.t == pytest.approx(199 * DT)
     assert node.run(duration_s=0.05) == "done" and node.ticks == 200  # limit already reached
 
@@ -573,8 +573,8 @@ def test_out_of_range_feedback_is_clamped_with_its_status(channel: str) -> None:
     node._send_tick((0.5, 600e5, 1e5, 70e5, 1e5))  # beyond the DBC's +-0.2 m and 500 bar
     frames = ctrl.frames()
     pos, pres = named(frames, "POS_FB")[0].signals, named(frames, "PRES_FB")[0].signals
-    assert pos["status"] == SensorStatus.OUT_OF_RANGE and pos["position"] == pytest.approx(0.2)
-    assert pres["status"] == SensorStatus.OUT_OF_RANGE and pres["p1"] == pytest.approx(500e5)
+    assert pos["pos_status"] == SensorStatus.OUT_OF_RANGE and pos["position"] == pytest.approx(0.2)
+    assert pres["pres_status"] == SensorStatus.OUT_OF_RANGE and pres["p1"] == pytest.approx(500e5)
 
 
 def test_status_line_and_stats_are_numbers(channel: str) -> None:
