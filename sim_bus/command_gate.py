@@ -15,7 +15,8 @@ freshness value rebuilt from the last authenticated one (else ``AUTH_ERROR``, co
 ``rejected`` like every rejection; ``NO_FRESHNESS`` before any sync). A verified SECOC_SYNC is
 adopted as the sender's new session only at start (no session yet) or while idle (the node's
 valve watchdog has run out: the valve is already at 0 V), and only above the last
-authenticated freshness value; periodic syncs of the running session change nothing.
+authenticated freshness value, and above the one restored after a restart (``store``:
+``sim_bus.freshness_store``); periodic syncs of the running session change nothing.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ import can
 from dbc.codec import Codec
 from dbc.enums import Status
 from dbc.receiver import Decoded, counter_status
+from sim_bus.freshness_store import FreshnessStore
 
 RESYNC_AFTER = 2  # VALVE_CMD counter rejections in a row before a new stream may take over
 _COUNTER_CHECKED = frozenset({Status.OK, Status.COUNTER_REPEAT, Status.COUNTER_JUMP})
@@ -33,8 +35,9 @@ _COUNTER_CHECKED = frozenset({Status.OK, Status.COUNTER_REPEAT, Status.COUNTER_J
 class CommandGate:
     """The valve's gate on VALVE_CMD and SECOC_SYNC; ``rx`` decodes every received frame."""
 
-    def __init__(self, codec: Codec) -> None:
+    def __init__(self, codec: Codec, store: FreshnessStore | None = None) -> None:
         self.rx = codec.receiver()
+        self.store = store if codec.secured else None  # the FV kept across a restart
         valve = codec.frame("VALVE_CMD")
         self._max_delta = valve.max_delta
         self._limits = valve.limits
@@ -45,7 +48,8 @@ class CommandGate:
         self.syncs_adopted = 0  # SecOC: verified SECOC_SYNC taken as a new session
         self.syncs_refused = 0  # verified, idle, but not above the last freshness (a replay)
         self.syncs_rejected = 0  # SECOC_SYNC failing CRC, counter or MAC
-        self.restored_fv = 0  # a freshness value restored after a restart (0: none)
+        # a freshness value restored after a restart (0: none): a new session starts above it
+        self.restored_fv = self.store.restored if self.store is not None else 0
 
     @property
     def last_fv(self) -> int:
@@ -82,6 +86,8 @@ class CommandGate:
                         return Status.OUT_OF_RANGE
         self.accepted_counter = r.counter
         self._rejected_in_row = 0
+        if self.store is not None and self.rx.fv is not None:
+            self.store.accepted(self.rx.fv)
         return Status.OK
 
     def sync(self, r: Decoded, idle: bool) -> None:
@@ -93,7 +99,11 @@ class CommandGate:
             return
         if self.rx.fv is not None and not idle:
             return  # the running session's periodic sync, or another sender's: ignored
-        if self.rx.adopt(int(r.signals["sync_fv_high"])):
+        fv_high = int(r.signals["sync_fv_high"])
+        if (fv_high << 4) + 15 <= self.restored_fv:  # below what the valve had before a restart
+            self.syncs_refused += 1
+            return
+        if self.rx.adopt(fv_high):
             self.syncs_adopted += 1
             self.accepted_counter = -1  # the new session's first command starts the stream
             self._rejected_in_row = 0

@@ -63,6 +63,7 @@ from sim_bus.command_gate import CommandGate
 from sim_bus.diverged import PlantDiverged, check_finite
 from sim_bus.fault_flags import FAULT_FLAGS, ParamFlags
 from sim_bus.faults import FaultInjector
+from sim_bus.freshness_store import FreshnessStore
 from sim_bus.latency import VALVE_POLICIES, DelayedCommand, ValvePolicy
 from sim_bus.plant import Plant
 from sim_bus.publisher import FeedbackPublisher
@@ -86,7 +87,8 @@ class SimNode:
     ``lockstep_spin_s`` while that pays, and only in a process pinned to a CPU
     (``canbus.spin.lockstep_spin``; 0, the default, never: a controller thread in the same
     process needs the GIL to answer), then blocks in ``bus.recv``, at most ``POLL_S`` at a
-    time. ``latency_s`` (lockstep): each command acts that long after its sample;
+    time. ``fv_store``: the SecOC freshness kept across a restart (``sim_bus.freshness_store``;
+    None: in memory only). ``latency_s`` (lockstep): each command acts that long after its sample;
     ``valve_policy`` (realtime): ``next-cycle`` or ``on-arrival`` (module docstring).
     Counters are plain attributes; ``stats()`` returns them all.
     """
@@ -111,6 +113,7 @@ class SimNode:
         latency_s: float = 0.0,
         valve_policy: ValvePolicy = "next-cycle",
         frame_clock_offset: float | None = None,
+        fv_store: FreshnessStore | None = None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
@@ -165,7 +168,7 @@ class SimNode:
             **{flag: 0 for flag, _ in FAULT_FLAGS},
             "sim_time": 0.0,
         }
-        self.gate = CommandGate(codec)  # VALVE_CMD and SECOC_SYNC; decodes every frame
+        self.gate = CommandGate(codec, fv_store)  # VALVE_CMD, SECOC_SYNC; decodes every frame
         self._ring: deque[tuple[float, float, float, float, float]] = deque(
             maxlen=self.delay_ticks + 1)
         self._lock = threading.Lock()  # plant access: the loop vs set_param from other threads

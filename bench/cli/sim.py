@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import signal
 import sys
 import threading
@@ -20,6 +21,7 @@ from bench.timing import acting_latency, run_latency
 from canbus.factory import open_bus, resolve
 from dbc.codec import Codec
 from sim_bus.faults import FAULT_NAMES, FaultInjector, FaultSpec, FaultSpecError, parse_fault
+from sim_bus.freshness_store import FreshnessStore
 from sim_bus.latency import VALVE_POLICIES
 from sim_bus.node import MODES, SimNode
 from sim_bus.plant import PLANT_KINDS, make_plant
@@ -69,6 +71,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--latency", type=parse_latency, default=None, metavar="S|model|tick",
                    help="lockstep: each command reaches the valve S after its sample "
                    "('model': the [timing] model's, 'tick': one; default: [timing] latency)")
+    p.add_argument("--secoc-state", default=None, metavar="FILE",
+                   help="where the valve keeps its SecOC freshness across restarts (default: "
+                   "$XDG_STATE_HOME/rac/valve_fv, or ~/.local/state/rac/valve_fv; '' keeps it "
+                   "in memory only: a restarted valve then adopts a replayed old session)")
     p.add_argument("--valve-policy", choices=VALVE_POLICIES, default=None,
                    help="the valve takes a command on arrival (real time: the plant integrated "
                    "to its receive time) or at its next cycle, the next sample instant "
@@ -160,11 +166,13 @@ def run(args: argparse.Namespace) -> int:
                     rogue_bus = open_bus(mapping)  # a second sender: its own handle
                 faults = FaultInjector(specs, seed=args.seed, rogue_bus=rogue_bus)
             try:
+                store = _fv_store(args.secoc_state) if codec.secured else None
                 node = SimNode(bus, plant, codec, mode=args.mode, dt=cfg.loop.dt,
+                               fv_store=store,
                                sensor_delay_s=args.sensor_delay, valve_watchdog_s=args.watchdog,
                                lockstep_spin_s=cfg.loop.lockstep_spin_s, faults=faults,
                                latency_s=latency, valve_policy=policy)
-            except ValueError as exc:  # FaultSpecError too (e.g. an id the DBC defines)
+            except ValueError as exc:  # FaultSpecError, FreshnessStoreError too
                 raise ConfigError(str(exc)) from exc
             if faults is not None:
                 print("rac sim: faults " + "; ".join(_describe(f) for f in faults.specs),
@@ -202,6 +210,16 @@ def run(args: argparse.Namespace) -> int:
         print(f"rac sim: error: {node.diverged}", file=sys.stderr)
         return node.diverged.exit_code
     return EXIT_CRASHED if reason == "crashed" else 0
+
+
+def _fv_store(arg: str | None) -> FreshnessStore | None:
+    """The valve's freshness store: ``--secoc-state``, or the default place ('' : none)."""
+    if arg == "":
+        return None
+    if arg is None:
+        base = os.environ.get("XDG_STATE_HOME") or os.path.expanduser("~/.local/state")
+        arg = os.path.join(base, "rac", "valve_fv")
+    return FreshnessStore(arg)
 
 
 def _describe(f: FaultSpec) -> str:
