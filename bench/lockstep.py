@@ -42,6 +42,7 @@ def run_lockstep(node: ControllerNode) -> None:
     dt = node.dt
     owe = False  # the newest burst's command is still to be sent
     resent_since: float | None = None  # since when the simulator re-sends the tick stepped
+    last_pair = node.clock()  # when the last valid POS_FB and PRES_FB pair came
     while k < node.n_ticks:
         if got_pos and got_pres:
             got_pos = got_pres = False
@@ -90,9 +91,14 @@ def run_lockstep(node: ControllerNode) -> None:
             node.result.reason = sup.message
             node.events()
             return
-        r = intake.frame(msg, node.clock())
+        now = node.clock()
+        r = intake.frame(msg, now)
         if r is None or not r.ok:  # an own echo, another sender's frame, a bad frame
+            if now - last_pair > timeout:  # frames, but no valid pair: it will not step
+                _no_pair(node, now - last_pair)
+                return
             continue
+        last_pair = now if r.name == "PRES_FB" and got_pos else last_pair
         if r.name == "SIM_STATUS":
             pending, got_pos, got_pres = intake.sim_time, False, False
         elif r.name == "POS_FB":
@@ -115,5 +121,19 @@ def _refused(node: ControllerNode, for_s: float) -> None:
     sup.trip(node.k, t, FaultCode.SESSION_REFUSED,
              f"lockstep: the simulator has re-sent tick {node.k} for {for_s:.1f} s: the valve "
              f"does not take this controller's commands: {why}")
+    node.result.reason = sup.message
+    node.events()
+
+
+def _no_pair(node: ControllerNode, for_s: float) -> None:
+    """Frames keep coming but no valid POS_FB and PRES_FB pair (corrupted feedback): the
+    simulator cannot be answered, so lockstep cannot go on. SAFE RX_TIMEOUT (a fault latched
+    by the bad frames stays), and the run ends."""
+    sup = node.sup
+    t = node.k * node.dt
+    sup.apply_pending(node.k, t)
+    sup.trip(node.k, t, FaultCode.RX_TIMEOUT,
+             f"lockstep: no valid POS_FB and PRES_FB from the simulator for {for_s:.1f} s",
+             latch=False)
     node.result.reason = sup.message
     node.events()
