@@ -160,6 +160,8 @@ def soak(minutes: float, episode_s: float, seed: int = 0, out=print) -> dict:
             out(json.dumps(row))
     rss = [r["rss_mib"] for r in rows]
     warm = min(2, len(rss) - 1)
+    q = max(1, len(rss) // 4)  # the allocator's arenas fill in the first episodes: compare
+    early, late = sorted(rss[q:2 * q]), sorted(rss[-q:])  # the 2nd quarter with the 4th
     return {
         "episodes": n, "episode_s": episode_s,
         "simulated_s": sum(r["ticks"] for r in rows) / 1e3,
@@ -168,6 +170,8 @@ def soak(minutes: float, episode_s: float, seed: int = 0, out=print) -> dict:
         "broken": [r for r in rows if r["problems"]],
         "rss_mib_after_warm_up": rss[warm], "rss_mib_end": rss[-1],
         "rss_growth_mib": round(rss[-1] - rss[warm], 1),
+        "rss_median_2nd_quarter_mib": early[len(early) // 2],
+        "rss_median_4th_quarter_mib": late[len(late) // 2],
         "rss_max_mib": max(rss),
     }
 
