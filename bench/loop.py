@@ -30,12 +30,13 @@ from bench.console import status_line
 from bench.control_step import ControlStep
 from bench.errors import BenchError, BusError
 from bench.feedback import Feedback
-from bench.intake import Intake
+from bench.intake import WATCHED, Intake
 from bench.live_params import LiveParams, default_values, gains_for
 from bench.lockstep import run_lockstep
 from bench.logfile import CONTROLLER_COLUMNS, TICK_COLUMNS
 from bench.logwriter import LogWriter
 from bench.realtime import run_realtime
+from bench.secoc_session import SecocSession
 from bench.slow_frames import SlowFrames
 from bench.supervisor import Supervisor
 from bench.tick_record import TickRecord
@@ -143,7 +144,12 @@ class ControllerNode:
         self.sup = Supervisor(cfg.supervisor, cfg.loop.safe_command)
         # newest valid feedback; PRES_TANK_FB is slow: until it comes, the nominal tank pressure
         self.fb = Feedback(pt=cfg.plant.tank_pressure)
-        self.intake = Intake(bus, self.own_ids, self.codec.receiver(), self.sup, self.fb, trace)
+        watched = {self.codec.frame(n).frame_id: n for n in WATCHED}  # another controller's?
+        self.intake = Intake(bus, self.own_ids, self.codec.receiver(), self.sup, self.fb, trace,
+                             watched=watched, secured=self.codec.secured)
+        self._own_frames = self.intake.own  # what _send puts on the watched IDs
+        self.session = SecocSession(self.codec, self.sup) if self.codec.secured else None
+        self.intake.session = self.session
         self.result.rx_bad = self.intake.rx_bad  # one dict: counted as frames come in
         self.slow = SlowFrames(self.codec, self.dt)
         # parameters changed while running ([live], PARAM_SET authenticated: docs/panel.md)
@@ -180,6 +186,8 @@ class ControllerNode:
         self.intake.drain(self.clock())
 
     def _send(self, msg: can.Message) -> None:
+        if msg.arbitration_id in self.intake.watched:  # its echo is ours, not another's
+            self._own_frames.sent(msg)
         try:
             self.bus.send(msg)
         except BUS_ERRORS as exc:
@@ -197,9 +205,11 @@ class ControllerNode:
     def send_valve(self, u: float, enable: bool) -> None:
         """VALVE_CMD, preceded by SECOC_SYNC when one is due (SecOC on)."""
         codec = self.codec
-        if codec.secured:
-            if self._sync_left <= 0:
+        session = self.session
+        if session is not None:
+            if self._sync_left <= 0 or session.resync:
                 self._sync_left = self._sync_every
+                session.synced(codec.freshness)
                 self._send(codec.encode_secoc_sync())
             self._sync_left -= 1
         self._send(codec.encode_valve_command(u, enable=enable, fb_counter=self.fb.pos_counter))
@@ -323,7 +333,7 @@ class ControllerNode:
             if self.peer is not None:
                 self.peer(self.clock())
             try:
-                msg = recv_foreign(self.bus, self.own_ids, 0.01)
+                msg = recv_foreign(self.bus, intake.own_ids, 0.01)  # another controller: seen
             except BUS_ERRORS as exc:  # nothing has moved yet: a clear error
                 raise BusError(f"CAN receive failed before the start: {exc}") from exc
             if msg is not None:

@@ -140,7 +140,7 @@ def read_trace(path: str | Path, codec: Codec) -> Recording:
             sent.append(Command(m.timestamp - t0, float(s["command"]), bool(s["enable"]),
                                 bytes(m.data)))
         elif m.arbitration_id == sync_id and fv_high is None:
-            fv_high = int(rx.decode(m).signals.get("fv_high", 0))
+            fv_high = int(rx.decode(m).signals.get("sync_fv_high", 0))
         elif m.arbitration_id == status_id:
             s = rx.decode(m).signals
             state = _name(ControllerState, s.get("state"))

@@ -274,6 +274,12 @@ class Supervisor:
             self._pending = (FaultCode.INTERNAL,
                              f"CAN error on {where}: {type(exc).__name__}: {exc}")
 
+    def report(self, fault: FaultCode, message: str) -> None:
+        """A detection between ticks by the node's receiving side (another controller on the
+        bus, a SecOC session the valve refuses: ``bench.intake``): FAULT next tick."""
+        if self._pending is None:
+            self._pending = (fault, message)
+
     def apply_pending(self, tick: int, t: float) -> None:
         """Trip on a detection reported between ticks (tick() does this first thing)."""
         if self._pending is not None:

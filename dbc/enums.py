@@ -54,6 +54,8 @@ class FaultCode(enum.IntEnum):
     RX_JITTER = 11
     LOG_WRITE = 12  # the run's log could not be written (disk full)
     TRACKING_ERROR = 13
+    SECOND_CONTROLLER = 14  # another controller's frames on the bus (bench.intake)
+    SESSION_REFUSED = 15  # the valve does not take this controller's SecOC session
 
 
 class ValveMode(enum.IntEnum):
@@ -99,7 +101,7 @@ class OperatorRequest(enum.IntEnum):
 
 
 class ParamResult(enum.IntEnum):
-    """``PARAM_ACK.result`` (VAL_ table): the controller's answer to a PARAM_SET."""
+    """``PARAM_ACK.ack_result`` (VAL_ table): the controller's answer to a PARAM_SET."""
 
     ACCEPTED = 0
     OUT_OF_BOUNDS = 1
@@ -114,12 +116,12 @@ class ParamResult(enum.IntEnum):
 ENUM_SIGNALS: tuple[tuple[str, str, type[enum.IntEnum]], ...] = (
     ("CTRL_STATUS", "state", ControllerState),
     ("CTRL_STATUS", "fault_code", FaultCode),
-    ("VALVE_CMD", "mode", ValveMode),
-    ("POS_FB", "status", SensorStatus),
-    ("PRES_FB", "status", SensorStatus),
-    ("PRES_TANK_FB", "status", SensorStatus),
-    ("SIM_STATUS", "mode", SimMode),
+    ("VALVE_CMD", "valve_mode", ValveMode),
+    ("POS_FB", "pos_status", SensorStatus),
+    ("PRES_FB", "pres_status", SensorStatus),
+    ("PRES_TANK_FB", "tank_status", SensorStatus),
+    ("SIM_STATUS", "sim_mode", SimMode),
     ("SIM_STATUS", "plant_model", PlantModel),
     ("OPERATOR_CMD", "request", OperatorRequest),
-    ("PARAM_ACK", "result", ParamResult),
+    ("PARAM_ACK", "ack_result", ParamResult),
 )

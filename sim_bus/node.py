@@ -60,8 +60,10 @@ from canbus.spin import lockstep_spin
 from dbc.codec import Codec
 from dbc.enums import PlantModel, SimMode, Status, ValveMode
 from sim_bus.command_gate import CommandGate
+from sim_bus.diverged import PlantDiverged, check_finite
 from sim_bus.fault_flags import FAULT_FLAGS, ParamFlags
 from sim_bus.faults import FaultInjector
+from sim_bus.freshness_store import FreshnessStore
 from sim_bus.latency import VALVE_POLICIES, DelayedCommand, ValvePolicy
 from sim_bus.plant import Plant
 from sim_bus.publisher import FeedbackPublisher
@@ -85,7 +87,8 @@ class SimNode:
     ``lockstep_spin_s`` while that pays, and only in a process pinned to a CPU
     (``canbus.spin.lockstep_spin``; 0, the default, never: a controller thread in the same
     process needs the GIL to answer), then blocks in ``bus.recv``, at most ``POLL_S`` at a
-    time. ``latency_s`` (lockstep): each command acts that long after its sample;
+    time. ``fv_store``: the SecOC freshness kept across a restart (``sim_bus.freshness_store``;
+    None: in memory only). ``latency_s`` (lockstep): each command acts that long after its sample;
     ``valve_policy`` (realtime): ``next-cycle`` or ``on-arrival`` (module docstring).
     Counters are plain attributes; ``stats()`` returns them all.
     """
@@ -110,6 +113,7 @@ class SimNode:
         latency_s: float = 0.0,
         valve_policy: ValvePolicy = "next-cycle",
         frame_clock_offset: float | None = None,
+        fv_store: FreshnessStore | None = None,
     ) -> None:
         if mode not in MODES:
             raise ValueError(f"mode must be one of {MODES}, not {mode!r}")
@@ -155,16 +159,16 @@ class SimNode:
             )
         self._own = codec.ids_sent_by(NODE)
         self._accepted = (codec.ids_sent_by(CONTROLLER) & codec.ids_received_by(NODE)) - self._own
-        self.publisher = FeedbackPublisher(codec, dt, self._send)
+        self.publisher = FeedbackPublisher(codec, dt, self._send, self._last_fv)
         kind = getattr(plant, "KIND", "full")
         self._status = {
-            "mode": SimMode.RUNNING,
+            "sim_mode": SimMode.RUNNING,
             "plant_model": plant_model if plant_model is not None else (
                 PlantModel.CONTROL_MODEL if kind == "control" else PlantModel.FULL_MODEL),
             **{flag: 0 for flag, _ in FAULT_FLAGS},
             "sim_time": 0.0,
         }
-        self.gate = CommandGate(codec)  # VALVE_CMD and SECOC_SYNC; decodes every frame
+        self.gate = CommandGate(codec, fv_store)  # VALVE_CMD, SECOC_SYNC; decodes every frame
         self._ring: deque[tuple[float, float, float, float, float]] = deque(
             maxlen=self.delay_ticks + 1)
         self._lock = threading.Lock()  # plant access: the loop vs set_param from other threads
@@ -205,6 +209,7 @@ class SimNode:
         self.tx_errors = 0
         self._rate_snapshot = (clock(), 0, 0)
         self._rates = (0.0, 0.0)
+        self.diverged: PlantDiverged | None = None  # why run() returned "diverged"
         self.faults = faults
         if faults is not None:
             faults.bind(self)
@@ -314,6 +319,9 @@ class SimNode:
             + (f"  faults {','.join(self.faults.active()) or '-'}" if self.faults else "")
         )
 
+    def _last_fv(self) -> int:
+        return self.gate.last_fv
+
     # -- runtime parameter changes ------------------------------------------------------------
     def set_param(self, name: str, value: float) -> None:
         """Change one plant parameter from the next step on (``Plant.set_param``; thread-safe).
@@ -352,7 +360,7 @@ class SimNode:
                 self.commands_stale += 1
                 return False
             self.commands_ok += 1
-            mode = s["mode"]
+            mode = s["valve_mode"]
             if not s["enable"] or mode == ValveMode.FAILSAFE:
                 self.held = FAILSAFE_COMMAND
             elif mode == ValveMode.HOLD:
@@ -428,6 +436,9 @@ class SimNode:
             faults.update(self.k)
         with self._lock:
             m = self.plant.measure()
+        if not math.isfinite(m[0] + m[1] + m[2] + m[3] + m[4]):  # the physics blew up
+            y, p1, p2, ps, pt = m
+            check_finite(self.k, self.sim_time, y=y, p1=p1, p2=p2, ps=ps, pt=pt)
         self._ring.append(m)
         fb = self._ring[0]
         self.feedback = fb if faults is None else faults.feedback(fb)
@@ -590,8 +601,9 @@ class SimNode:
     def run(self, duration_s: float | None = None, max_ticks: int | None = None,
             stop_event: threading.Event | None = None) -> str:
         """Run until ``duration_s`` of simulated time or ``max_ticks``, ``stop()``,
-        ``stop_event`` or Ctrl-C; returns why: "done", "stopped", "interrupted" or "crashed"
-        (an injected ``stop`` fault)."""
+        ``stop_event`` or Ctrl-C; returns why: "done", "stopped", "interrupted", "crashed"
+        (an injected ``stop`` fault) or "diverged" (the plant's state is no longer finite:
+        ``diverged`` holds the ``PlantDiverged``; nothing of that tick was sent)."""
         limit = max_ticks
         if duration_s is not None:
             n = round(duration_s / self.dt)
@@ -621,6 +633,9 @@ class SimNode:
                         break
         except KeyboardInterrupt:
             return "interrupted"
+        except PlantDiverged as exc:
+            self.diverged = exc
+            return "diverged"
         if self.crashed:
             return "crashed"
         return "stopped" if stopped() else "done"

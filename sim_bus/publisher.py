@@ -1,7 +1,8 @@
 """The simulator's frames of one tick, and which tick each POS_FB alive counter came from.
 
 Per publication of tick k: SIM_STATUS on its DBC cycle and on every re-send (``sim_time =
-k*dt``; the node keeps its signals), PRES_TANK_FB on its decimation, then POS_FB and PRES_FB.
+k*dt``; the node keeps its signals; with SecOC, VALVE_FV just before it), PRES_TANK_FB on its
+decimation, then POS_FB and PRES_FB.
 A value outside its DBC range is sent clamped, with status OUT_OF_RANGE. Frames go out through
 ``send`` (the node's: the fault injector's, or the bus).
 """
@@ -15,12 +16,17 @@ import can
 from dbc.codec import Codec
 from dbc.enums import SensorStatus
 
+#: each feedback frame's sensor status signal
+_STATUS = {"POS_FB": "pos_status", "PRES_FB": "pres_status", "PRES_TANK_FB": "tank_status"}
+
 
 class FeedbackPublisher:
     """Builds and sends a tick's frames; ``expected_fb`` is the last POS_FB's alive counter."""
 
-    def __init__(self, codec: Codec, dt: float, send: Callable[[can.Message], None]) -> None:
+    def __init__(self, codec: Codec, dt: float, send: Callable[[can.Message], None],
+                 valve_fv: Callable[[], int] | None = None) -> None:
         self.codec = codec
+        self._valve_fv = valve_fv if codec.secured else None  # SecOC: VALVE_FV with the status
         self.dt = dt
         self._send = send
         self.status_every = max(1, round(codec.frame("SIM_STATUS").cycle_time / dt))
@@ -41,18 +47,20 @@ class FeedbackPublisher:
         y, p1, p2, ps, pt = fb
         send = self._send
         if self.status_due(k, resend):
+            if self._valve_fv is not None:
+                send(self.codec.encode_valve_fv(self._valve_fv()))
             status["sim_time"] = k * self.dt
             send(self.codec.encode("SIM_STATUS", status, saturate=True))
         if k % self.tank_every == 0:
-            send(self._encode("PRES_TANK_FB", {"status": SensorStatus.OK, "pt": pt},
+            send(self._encode("PRES_TANK_FB", {"tank_status": SensorStatus.OK, "pt": pt},
                               self._tank_range))
         counter = self.codec.next_counter("POS_FB")
-        send(self._encode("POS_FB", {"status": SensorStatus.OK, "position": y},
+        send(self._encode("POS_FB", {"pos_status": SensorStatus.OK, "position": y},
                           self._pos_range))
         self.pos_tick[counter] = k
         self.pos_time[counter] = now
         self.expected_fb = counter
-        send(self._encode("PRES_FB", {"status": SensorStatus.OK, "p1": p1, "p2": p2, "ps": ps},
+        send(self._encode("PRES_FB", {"pres_status": SensorStatus.OK, "p1": p1, "p2": p2, "ps": ps},
                           self._pres_range))
 
     def _encode(self, name: str, signals: dict[str, float | int],
@@ -60,6 +68,6 @@ class FeedbackPublisher:
         """Encode a feedback frame; values outside the DBC range clamp with OUT_OF_RANGE."""
         for key, lo, hi in limits:
             if not lo <= signals[key] <= hi:
-                signals["status"] = SensorStatus.OUT_OF_RANGE
+                signals[_STATUS[name]] = SensorStatus.OUT_OF_RANGE
                 return self.codec.encode(name, signals, saturate=True)
         return self.codec.encode(name, signals)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 from pathlib import Path
 
 from bench.cli.common import (
@@ -30,6 +31,7 @@ from bench.records import (
 )
 from bench.report import report
 from bench.timing import run_latency
+from sim_bus.diverged import PlantDiverged
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -63,14 +65,15 @@ def spec_from_args(args: argparse.Namespace, cfg: BenchConfig,
     )
 
 
-def save_run(result: RunResult, out: Path, plots: bool = True, log_format: str = "csv") -> dict:
+def save_run(result: RunResult, out: Path, plots: bool = True, log_format: str = "csv",
+             summary: bool = True) -> dict:
     """Write log.csv (and/or log.mf4) and meta.json, then summary.json and the figures; return
-    the summary."""
+    the summary (none with ``summary=False``)."""
     out.mkdir(parents=True, exist_ok=True)
     write_csv_whole(out / "log.csv", result.log.columns, result.log.array())
     write_json(out / "meta.json", {"truth": result.truth, "extra": result.extra})
     apply_log_format(out, log_format)
-    return report(out, plots=plots)
+    return report(out, plots=plots) if summary else {}
 
 
 def prepare(args: argparse.Namespace, runs: int = 1, cfg: BenchConfig | None = None):
@@ -103,15 +106,29 @@ def retain(target: Target, args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     cfg, target = prepare(args)
     spec = spec_from_args(args, cfg)
-    result = run_offline(cfg, spec, progress=True)
+    diverged: PlantDiverged | None = None
+    try:
+        result = run_offline(cfg, spec, progress=True)
+    except PlantDiverged as exc:  # keep the ticks before it, say so, exit 8
+        diverged = exc
+        result = exc.partial
     with staged(target) as (stage, final):
         rec = start_record(stage, "simulate", cfg, getattr(args, "command_line", None),
                            controller=spec.controller,
                            **record_fields(args, cfg))
-        summary = save_run(result, stage, plots=not args.no_plots,
-                           log_format=args.log_format or cfg.log.format)
-        finish_record(stage, rec, exit_code=0)
+        fmt = args.log_format or cfg.log.format
+        if diverged is not None:
+            save_run(result, stage, plots=False, log_format=fmt, summary=len(result.log) > 0)
+            finish_record(stage, rec, exit_code=diverged.exit_code, error=str(diverged),
+                          ticks=len(result.log))
+        else:
+            summary = save_run(result, stage, plots=not args.no_plots, log_format=fmt)
+            finish_record(stage, rec, exit_code=0)
     retain(target, args)
+    if diverged is not None:
+        print(f"rac simulate: error: {diverged} ({len(result.log)} ticks in {final})",
+              file=sys.stderr)
+        return diverged.exit_code
     print(
         f"{spec.controller} on the {spec.plant} model ({spec.state} state, latency "
         f"{spec.latency * 1e6:.0f} us {spec.valve_policy}), {spec.duration:g} s: "
