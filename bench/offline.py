@@ -111,6 +111,7 @@ def run_offline(
     except ValueError as exc:  # FmuError: an FMU that does not fit, named
         raise ConfigError(str(exc)) from exc
     tr0 = plant.truth()
+    has_v = not math.isnan(tr0.v)
     if spec.state == "full" and (math.isnan(tr0.v) or math.isnan(tr0.a)):
         raise ConfigError(f"--state full needs the true velocity and acceleration: {spec.plant} "
                           "gives none ([fmu] velocity, acceleration)")
@@ -142,9 +143,10 @@ def run_offline(
             meas = frames.feedback(k, meas)
         ym, p1m, p2m, psm, ptm = meas
         tr = plant.truth()
-        if not math.isfinite(tr.y + tr.v + tr.p1 + tr.p2 + tr.ps):
+        v = tr.v if has_v else 0.0  # an FMU may give no true velocity (nan by design)
+        if not math.isfinite(tr.y + v + tr.p1 + tr.p2 + tr.ps):
             try:
-                check_finite(k, k * dt, y=tr.y, v=tr.v, p1=tr.p1, p2=tr.p2, ps=tr.ps)
+                check_finite(k, k * dt, y=tr.y, v=v, p1=tr.p1, p2=tr.p2, ps=tr.ps)
             except PlantDiverged as exc:  # with the ticks before it
                 raise _diverged(exc, _result(cfg, spec, plant, step, gains, acting, log,
                                              t0)) from None

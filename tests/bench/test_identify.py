@@ -183,7 +183,7 @@ def test_a_can_trace_is_read_as_the_loop_saw_it_and_fitted(tmp_path) -> None:
         frames = [codec.encode_position(float(rec.y[k])),
                   codec.encode_pressures(float(rec.p1[k]), float(rec.p2[k]), float(rec.ps[k]))]
         if k % 10 == 0:
-            frames.append(codec.encode("PRES_TANK_FB", {"status": 0, "pt": float(rec.pt[k])}))
+            frames.append(codec.encode("PRES_TANK_FB", {"tank_status": 0, "pt": float(rec.pt[k])}))
         frames.append(codec.encode_valve_command(float(rec.u[k])))
         for i, msg in enumerate(frames):
             msg.timestamp = t + 1e-5 * i
