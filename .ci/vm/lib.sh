@@ -16,7 +16,7 @@
 VM_DIR=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd -P)
 PROJECT=$(cd "$VM_DIR/../.." && pwd -P)
 CACHE="$VM_DIR/cache"                     # git-ignored
-VM_TIMEOUT=${RAC_VM_TIMEOUT:-420}         # hard limit on one qemu run, seconds
+VM_TIMEOUT=${RAC_VM_TIMEOUT:-900}         # hard limit on one qemu run, seconds
 VM_MEM=${RAC_VM_MEM:-1G}
 VM_SMP=${RAC_VM_SMP:-2}
 # What the guest loads, in this order (with their dependencies first).

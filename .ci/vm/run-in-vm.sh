@@ -6,7 +6,7 @@
 # The guest sees this machine's root read-only and the project folder read-write at the same
 # path, runs CMD there as root with this shell's PATH and HOME (use `env VAR=value CMD` for
 # more), and exits with CMD's exit code. Other exit codes: 124 the VM hit RAC_VM_TIMEOUT
-# (default 420 s); 125 the guest never reported one (did not boot), or the VM's pieces could
+# (default 900 s); 125 the guest never reported one (did not boot), or the VM's pieces could
 # not be had (apt, the kernel download; the message says which). Needs root (apt-get) the
 # first time; the kernel and modules are cached in .ci/vm/cache/.
 set -euo pipefail

@@ -10,7 +10,7 @@
 #   - the VM's pieces cannot be had (apt-get, the kernel download, qemu missing, not root):
 #     prints "SKIPPED: <reason>" and exits 0;
 #   - the VM ran and the test failed, did not report "1 passed", did not boot, or hit the
-#     timeout (RAC_VM_TIMEOUT, default 420 s, on qemu): exits non-zero.
+#     timeout (RAC_VM_TIMEOUT, default 900 s, on qemu): exits non-zero.
 # Prints the wall time of each phase and of the whole stage. See docs/ci.md.
 set -euo pipefail
 # shellcheck source=lib.sh source-path=SCRIPTDIR
