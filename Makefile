@@ -41,7 +41,7 @@ test-browser: $(PANEL_STAMP)
 demo: $(STAMP)
 	$(BIN)/rac demo
 
-# Everything but the slow tests (the 60 s soak, the codec equivalence sweep): under 2 minutes.
+# Everything but the slow tests (the 60 s soak, the codec equivalence sweep): 4-5 minutes here (856 tests).
 test: $(STAMP)
 	$(BIN)/ruff check .
 	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m "not slow and not browser"
