@@ -24,6 +24,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import math
+import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -238,16 +239,19 @@ class LiveParams:
         self.values[name] = value
 
     def write(self, out_dir: str | Path) -> Path | None:
-        """``params.csv`` in the run's directory: every decision (none: no file)."""
+        """``params.csv`` in the run's directory: every decision so far (none: no file),
+        replaced whole in one rename, so a run killed at any point leaves a readable one."""
         if not self.log:
             return None
         path = Path(out_dir) / "params.csv"
-        with path.open("w", newline="") as f:
+        tmp = path.with_name(".params.csv.tmp")
+        with tmp.open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(LOG_COLUMNS)
             for row in self.log:
                 w.writerow([row[0], f"{row[1]:.6f}", row[2], row[3], repr(row[4]), row[5],
                             repr(row[6])])
+        os.replace(tmp, path)
         return path
 
 

@@ -221,8 +221,10 @@ class ControllerNode:
             self.live.request(verdict)
 
     def _live_tick(self, k: int, t: float) -> None:
-        """Decide parameter requests (PARAM_ACK each, one event line) and advance ramps."""
-        for i, result, value in self.live.tick(k, t, self.sup.state, self.step):
+        """Decide parameter requests (PARAM_ACK each, one event line, params.csv on disk at
+        once: rare, operator-paced ticks) and advance ramps."""
+        decided = self.live.tick(k, t, self.sup.state, self.step)
+        for i, result, value in decided:
             try:
                 self._send(encode_ack(self.codec, i, result, value))
             except ValueError as exc:  # a value the frame cannot carry: the log still has it
@@ -231,6 +233,12 @@ class ControllerNode:
             if self.event is not None:
                 row = self.live.log[-1]
                 self.event(f"tick {k} t {t:.3f} s: param {row[3]} = {row[4]:g}: {row[5]}")
+        if decided:
+            try:
+                self.live.write(self.writer.dir)
+            except OSError as exc:  # the run goes on; the end of the run tries again
+                if self.event is not None:
+                    self.event(f"params.csv not written: {exc}")
 
     def _send_status(self) -> None:
         self._send(self.slow.status(self.sup, self.result.overruns,

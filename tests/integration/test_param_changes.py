@@ -96,3 +96,21 @@ def test_replayed_session_and_stopped_state_refused(tmp_path, monkeypatch):
     yd = out["log"]["y_d"]
     assert np.max(np.abs(np.diff(yd[100:300], 2))) < 2e-6
     assert out["node"].live.values["ref.offset"] == 0.002
+
+
+def test_each_decision_is_on_disk_at_once_not_only_at_the_end(tmp_path, monkeypatch):
+    """params.csv holds a decision from its tick on (a run killed later keeps it)."""
+    t0 = 1.75e9
+    seen: list[list[dict]] = []
+
+    def look(channel: str) -> None:
+        path = tmp_path / "run" / "params.csv"
+        with path.open() as f:
+            seen.append(list(csv.DictReader(f)))
+
+    _run(tmp_path, monkeypatch, 0.4, {
+        20: setp("gain.k1", 150.0, t0), 50: arm, 100: look,
+        200: setp("gain.k1", 250.0, t0 + 1), 300: look})
+    assert [[(int(r["tick"]), r["result"]) for r in rows] for rows in seen] == [
+        [(20, "ACCEPTED")], [(20, "ACCEPTED"), (200, "OUT_OF_BOUNDS")]]
+    assert not (tmp_path / "run" / ".params.csv.tmp").exists()
