@@ -45,11 +45,25 @@ class FreshnessStore:
             raise FreshnessStoreError(f"{self.path}: freshness {self.restored} out of range")
         self.reserved = self.restored
         self.writes = 0
+        self.write_errors = 0  # reservations that could not be written (kept in memory)
+        try:  # a place it cannot write is refused before anything runs, not at the first sync
+            self._write(self.restored)
+        except OSError as exc:
+            raise FreshnessStoreError(
+                f"{self.path}: cannot keep the valve's freshness there: "
+                f"{exc.strerror or exc} (--secoc-state FILE elsewhere, or '' for none)"
+            ) from exc
 
     def accepted(self, fv: int) -> None:
-        """An accepted FV: reserve further ahead once it reaches the stored reservation."""
+        """An accepted FV: reserve further ahead once it reaches the stored reservation. A
+        write that fails (a disk gone full) is counted and the valve goes on, reserved in
+        memory: it stops nothing, and after a restart the last written reservation holds."""
         if fv >= self.reserved:
-            self._write(fv + RESERVE)
+            try:
+                self._write(fv + RESERVE)
+            except OSError:
+                self.reserved = fv + RESERVE
+                self.write_errors += 1
 
     def _write(self, value: int) -> None:
         self.path.parent.mkdir(parents=True, exist_ok=True)

@@ -35,8 +35,10 @@ def test_lockstep_over_vcan0_equals_the_offline_run(tmp_path) -> None:
     assert VCAN.exists(), "RAC_REQUIRE_VCAN=1 but there is no vcan0"
     bus = ["--interface", "socketcan", "--channel", "vcan0"]
     rac = [sys.executable, "-m", "bench.cli.main"]
+    # the valve's freshness store in this test's directory (CI's VM has a read-only home)
+    env = {**os.environ, "XDG_STATE_HOME": str(tmp_path / "state")}
     sim = subprocess.Popen([*rac, "sim", *bus, "--mode", "lockstep", "--plant", "control"],
-                           cwd=REPO, stderr=subprocess.DEVNULL)
+                           cwd=REPO, stderr=subprocess.DEVNULL, env=env)
     try:
         _wait_for_the_simulator(sim)
         done = subprocess.run(

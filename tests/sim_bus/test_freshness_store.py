@@ -26,9 +26,24 @@ def test_the_store_reserves_ahead_and_restores_no_less_than_was_accepted(tmp_pat
     assert store.restored == 0
     for fv in range(1000, 1000 + 3 * RESERVE):
         store.accepted(fv)
-    assert store.writes == 3  # once per reservation, not per command
+    assert store.writes == 4  # at the start (the place is writable), then once per reservation
     again = FreshnessStore(path)
     assert again.restored >= 1000 + 3 * RESERVE - 1
+
+
+def test_a_place_it_cannot_write_is_refused_at_the_start(tmp_path) -> None:
+    """A read-only home (CI's VM) stopped the simulator at its first sync: now at its start."""
+    (tmp_path / "valve_fv.tmp").mkdir()  # where it writes first: no file can go there
+    with pytest.raises(FreshnessStoreError, match="cannot keep the valve's freshness"):
+        FreshnessStore(tmp_path / "valve_fv")
+
+
+def test_a_write_that_fails_later_is_counted_and_the_valve_goes_on(tmp_path) -> None:
+    store = FreshnessStore(tmp_path / "valve_fv")
+    (tmp_path / "valve_fv.tmp").mkdir()  # from here on no write can succeed
+    for fv in range(0, 2 * RESERVE + 1):
+        store.accepted(fv)
+    assert store.write_errors == 3 and store.reserved == 3 * RESERVE  # one try per reservation
 
 
 @pytest.mark.parametrize("text", ["", "nan", "-1", "x" * 100, str(1 << 64)])

@@ -25,8 +25,9 @@ def sim_and_run(sim_args: list[str], run_args: list[str], workdir: Path,
     stderr goes to workdir/sim.err.
     """
     err = shlex.quote(str(Path(workdir) / "sim.err"))
+    state = shlex.quote(str(Path(workdir) / "state"))  # the valve's freshness store: this test's
     script = (
-        f"{rac('sim', *sim_args)} 2>{err} & SIM=$!\n"
+        f"XDG_STATE_HOME={state} {rac('sim', *sim_args)} 2>{err} & SIM=$!\n"
         f"{rac('run', *run_args)}\nRC=$?\n"
         "kill -TERM $SIM; wait $SIM; echo sim-exit $?\n"
         "exit $RC\n"
