@@ -189,10 +189,12 @@ DEV_SECOC_KEY = "7261632d62656e636820646576656c6f706d656e74206b6579207075626c696
 
 @dataclass(frozen=True, slots=True)
 class SecocConfig:
-    """SecOC on VALVE_CMD (docs/can.md): on or off, and the shared MAC key as hex."""
+    """SecOC on VALVE_CMD (docs/can.md) and the feedback (docs/safety.md): on or off, and the
+    shared MAC key as hex."""
 
     enabled: bool = True
     key: str = DEV_SECOC_KEY  # 16..32 bytes as hex
+    feedback: bool = True  # with enabled: use POS_FB / PRES_FB only when POS_FB's tag verifies
 
     def __post_init__(self) -> None:
         try:

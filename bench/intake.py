@@ -13,6 +13,14 @@ FAULT SECOND_CONTROLLER on the next tick, on both controllers. A foreign VALVE_C
 when SecOC is off (the valve cannot tell it from ours); with SecOC on the valve checks its MAC,
 and it is only counted (``rx_bad["FOREIGN_VALVE_CMD"]``), as a sync or status that fails its
 checks is (``FOREIGN_<name>``).
+
+Authenticated feedback (SecOC on, ``[secoc] feedback``; ``dbc.feedback_auth``): a PRES_FB is
+held, not used, until the POS_FB after it verifies over it (both are then used together);
+POS_FB's freshness, not its alive counter, decides (a forged frame does not disturb the
+genuine stream). One that does not verify is not used, as if lost: the supervisor's stale
+feedback detection then stops the run within its bound. Failures are counted in ``rx_bad``
+(``POS_FB_AUTH_ERROR``, ``SENSOR_FV_AUTH_ERROR``, ``POS_FB_NO_FRESHNESS`` before this
+controller's session or the sensor's FV is known) and ``auth_errors``, not as E2E errors.
 """
 
 from __future__ import annotations
@@ -30,6 +38,7 @@ from bench.supervisor import Supervisor
 from canbus.receive import BUS_ERRORS, drain, recv_foreign
 from canbus.spin import AdaptiveSpin
 from dbc.enums import FaultCode, Status
+from dbc.feedback_auth import INTACT, FeedbackVerifier
 from dbc.receiver import Decoded, Receiver
 
 #: An operator tool starts a new alive-counter stream per session (rac ctl): its first frame
@@ -42,6 +51,10 @@ PARAM_FRAMES = frozenset({"PARAM_SYNC", "PARAM_SET"})
 #: The frames that make a controller: one on these IDs that this node did not send is another's.
 WATCHED = ("VALVE_CMD", "SECOC_SYNC", "CTRL_STATUS")
 #: A foreign frame that passed the CRC and length checks (the counter is the other's stream).
+#: Frames whose use authenticated feedback decides (dbc.feedback_auth)
+_AUTHENTICATED = frozenset({"POS_FB", "PRES_FB", "SENSOR_FV"})
+#: The verifier's verdicts on an intact frame: not used, counted in rx_bad, not an E2E error
+_AUTH_VERDICTS = frozenset({Status.AUTH_ERROR, Status.NO_FRESHNESS})
 _FOREIGN_INTACT = frozenset({Status.OK, Status.COUNTER_REPEAT, Status.COUNTER_JUMP,
                              Status.NO_FRESHNESS, Status.AUTH_ERROR, Status.OUT_OF_RANGE})
 
@@ -99,6 +112,7 @@ class Intake:
         self.secured = secured  # SecOC on: the valve authenticates VALVE_CMD itself
         self.session: SecocSession | None = None  # SecOC: the session VALVE_FV is told to
         self.rx = receiver
+        self.auth: FeedbackVerifier | None = None  # authenticated feedback: the pair's tag
         self.sup = sup
         self.fb = fb
         self.trace = trace
@@ -110,10 +124,35 @@ class Intake:
         # PARAM_SYNC / PARAM_SET with their bytes (the tag needs them): the loop's handler
         self.on_param: Callable[[Decoded, bytes | bytearray], None] | None = None
 
+    @property
+    def auth_errors(self) -> int:
+        """POS_FB and SENSOR_FV frames whose tag did not verify (0 without authentication)."""
+        return self.auth.auth_errors if self.auth is not None else 0
+
+    def _authenticate(self, r: Decoded, data: bytes | bytearray) -> Decoded:
+        """Authenticated feedback: PRES_FB held; POS_FB and SENSOR_FV by their tags. The
+        returned frame's status says whether the sample may be used."""
+        auth = self.auth
+        assert auth is not None
+        name = r.name
+        if name == "PRES_FB":
+            if r.ok:
+                auth.pressures(r, data)
+            return r
+        if r.status not in INTACT:
+            return r
+        status = auth.position(r, data) if name == "POS_FB" else auth.announce(r, data)
+        if status in _AUTH_VERDICTS:
+            key = f"{name}_{status.name}"
+            self.rx_bad[key] = self.rx_bad.get(key, 0) + 1
+        return r if status is r.status else r._replace(status=status)
+
     def take(self, r: Decoded, now: float) -> None:
         """Keep a decoded frame's values if valid; count it either way; tell the supervisor
         of bad frames (and of feedback whose sensor status is not OK: not used)."""
         sup = self.sup
+        if r.status in _AUTH_VERDICTS and self.auth is not None:  # counted: lost, not E2E
+            return
         if r.name == "VALVE_FV" and self.session is not None:  # SecOC: the valve's freshness
             if r.ok:
                 self.rx_ok += 1
@@ -137,23 +176,36 @@ class Intake:
             if s["pos_status"]:
                 sup.sensor_status(name, s["pos_status"])
                 return
+            auth = self.auth
+            if auth is not None:  # the verified pair: its PRES_FB is used with it
+                pres = auth.pres
+                assert pres is not None
+                if not self._pressures(pres.signals, now):
+                    return
             fb.y = s["position"]
             fb.pos_counter = r.counter
             fb.t_pos = now
             fb.new_pos = self._pos_fresh = True
         elif name == "PRES_FB":
-            if s["pres_status"]:
-                sup.sensor_status(name, s["pres_status"])
-                return
-            fb.p1, fb.p2, fb.ps = s["p1"], s["p2"], s["ps"]
-            fb.t_pres = now
-            fb.new_pres = True
+            if self.auth is None:
+                self._pressures(s, now)
         elif name == "PRES_TANK_FB":
             fb.pt = s["pt"]
         elif name == "OPERATOR_CMD":
             sup.operator(s["request"])
         elif name == "SIM_STATUS":
             self.sim_time = s["sim_time"]
+
+    def _pressures(self, s: dict, now: float) -> bool:
+        """A valid PRES_FB's values into the feedback; False if its sensor status is not OK."""
+        if s["pres_status"]:
+            self.sup.sensor_status("PRES_FB", s["pres_status"])
+            return False
+        fb = self.fb
+        fb.p1, fb.p2, fb.ps = s["p1"], s["p2"], s["ps"]
+        fb.t_pres = now
+        fb.new_pres = True
+        return True
 
     def foreign(self, msg: can.Message, name: str) -> None:
         """A frame on a watched ID that this node did not send (see the module docstring)."""
@@ -184,6 +236,8 @@ class Intake:
             self.trace(msg)
         self._pos_fresh = False
         r = self.rx.decode(msg)
+        if self.auth is not None and r.name in _AUTHENTICATED:
+            r = self._authenticate(r, msg.data)
         self.take(r, now)
         if r.name in PARAM_FRAMES and r.signals and self.on_param is not None:
             self.on_param(r, msg.data)  # freshness and tag, not the alive counter, decide

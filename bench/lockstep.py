@@ -98,7 +98,8 @@ def run_lockstep(node: ControllerNode) -> None:
                 _no_pair(node, now - last_pair)
                 return
             continue
-        last_pair = now if r.name == "PRES_FB" and got_pos else last_pair
+        if (r.name == "POS_FB" and got_pres) or (r.name == "PRES_FB" and got_pos):
+            last_pair = now
         if r.name == "SIM_STATUS":
             pending, got_pos, got_pres = intake.sim_time, False, False
         elif r.name == "POS_FB":

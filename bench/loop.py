@@ -7,7 +7,9 @@ off, in every other state), then the slower frames due (``bench.slow_frames``), 
 tick's record to the log. Valid OPERATOR_CMD frames go to the supervisor (arm, stop, reset);
 each entry into RUNNING starts a new control step, its reference from the measured position.
 With SecOC on (``[secoc]``), every VALVE_CMD carries a MAC, and a SECOC_SYNC goes out before
-the first command and then before every ``SECOC_SYNC`` cycle's worth of commands.
+the first command and then before every ``SECOC_SYNC`` cycle's worth of commands; with
+``[secoc] feedback`` the feedback is used only when it verifies with this session
+(``bench.intake``, ``dbc.feedback_auth``), and the first sync goes out while waiting for it.
 The drivers are ``bench.realtime`` and ``bench.lockstep``. The per-tick log is appended to a
 preallocated buffer and written by a background thread (:class:`LogWriter`). python-can
 errors on send or receive are faults, never crashes; whatever ends the run, the safe command
@@ -42,8 +44,10 @@ from bench.supervisor import Supervisor
 from bench.tick_record import TickRecord
 from canbus.receive import BUS_ERRORS, recv_foreign
 from canbus.spin import lockstep_spin
+from dbc import secoc
 from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode
+from dbc.feedback_auth import FeedbackVerifier
 from dbc.param_auth import ParamVerifier, encode_ack
 from dbc.receiver import Decoded
 from rac_core.controller import TELEMETRY
@@ -51,6 +55,8 @@ from rac_core.controller import TELEMETRY
 TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state", "fault")
 BUS_LOG_COLUMNS = (*TICK_COLUMNS, *CONTROLLER_COLUMNS, *TIMING_COLUMNS)
 MODES = ("realtime", "lockstep")
+FIRST_SYNC_WAIT_S = 0.25  # authenticated feedback: the first sync without a VALVE_FV after this
+WAIT_SYNC_REPEAT_S = 1.0  # ... and again after this while no feedback verifies [s]
 _NAN_TELEMETRY = (math.nan,) * len(TELEMETRY)
 
 
@@ -150,6 +156,9 @@ class ControllerNode:
         self._own_frames = self.intake.own  # what _send puts on the watched IDs
         self.session = SecocSession(self.codec, self.sup) if self.codec.secured else None
         self.intake.session = self.session
+        key = self.codec.secoc_key
+        if key is not None and cfg.secoc.feedback:  # feedback used only when its tag verifies
+            self.intake.auth = FeedbackVerifier(key, self.codec)
         self.result.rx_bad = self.intake.rx_bad  # one dict: counted as frames come in
         self.slow = SlowFrames(self.codec, self.dt)
         # parameters changed while running ([live], PARAM_SET authenticated: docs/panel.md)
@@ -170,6 +179,7 @@ class ControllerNode:
         self._run_no = 0  # the supervisor's run count the current control step belongs to
         self._sync_every = max(1, round(self.codec.frame("SECOC_SYNC").cycle_time / self.dt))
         self._sync_left = 0  # commands until the next SECOC_SYNC (0: before the next one)
+        self._next_wait_sync = 0.0  # waiting for feedback: when to sync again [s of waiting]
 
     @property
     def state(self) -> ControllerState:
@@ -208,11 +218,19 @@ class ControllerNode:
         session = self.session
         if session is not None:
             if self._sync_left <= 0 or session.resync:
-                self._sync_left = self._sync_every
-                session.synced(codec.freshness)
-                self._send(codec.encode_secoc_sync())
+                self._sync()
             self._sync_left -= 1
         self._send(codec.encode_valve_command(u, enable=enable, fb_counter=self.fb.pos_counter))
+
+    def _sync(self) -> None:
+        """SECOC_SYNC: where this session's freshness stands; also the feedback's challenge."""
+        assert self.session is not None
+        codec = self.codec
+        self._sync_left = self._sync_every
+        self.session.synced(codec.freshness)
+        if self.intake.auth is not None:
+            self.intake.auth.challenge(codec.freshness >> secoc.COUNTER_BITS)
+        self._send(codec.encode_secoc_sync())
 
     def _param_frame(self, r: Decoded, data: bytes | bytearray) -> None:
         """A PARAM_SYNC or PARAM_SET (CRC passed): authenticated, then decided next tick."""
@@ -335,11 +353,14 @@ class ControllerNode:
 
     def wait_first_feedback(self) -> None:
         """Until a valid POS_FB and PRES_FB are in, at most start_timeout_s (BenchError)."""
-        deadline = self.clock() + self.opts.start_timeout_s
+        start = self.clock()
+        deadline = start + self.opts.start_timeout_s
         intake = self.intake
         while self.clock() < deadline:
             if self.peer is not None:
                 self.peer(self.clock())
+            if intake.auth is not None:
+                self._sync_for_feedback(self.clock() - start)
             try:
                 msg = recv_foreign(self.bus, intake.own_ids, 0.01)  # another controller: seen
             except BUS_ERRORS as exc:  # nothing has moved yet: a clear error
@@ -348,10 +369,34 @@ class ControllerNode:
                 intake.frame(msg, self.clock())
             if intake.has_both():
                 return
+        bad = {k: n for k, n in intake.rx_bad.items() if k.startswith(("POS_FB_", "SENSOR_FV_"))}
+        if bad:
+            raise BenchError(
+                f"no authenticated POS_FB and PRES_FB within {self.opts.start_timeout_s:g} s: "
+                f"feedback came but did not verify with this controller's SecOC session "
+                f"({', '.join(f'{k} {n}' for k, n in sorted(bad.items()))}): a replay, a "
+                "sensor with another key, or one that does not sign ([secoc] feedback)")
         raise BenchError(
             f"no valid POS_FB and PRES_FB within {self.opts.start_timeout_s:g} s: "
             "is the simulator (or the bench) on this bus?"
         )
+
+    def _sync_for_feedback(self, waited_s: float) -> None:
+        """Waiting for authenticated feedback: the sensor signs over this session, so its
+        SECOC_SYNC goes out first, once the valve's VALVE_FV has been seen (the session then
+        starts above it: ``bench.secoc_session``) or after ``FIRST_SYNC_WAIT_S`` without one;
+        again when the session moved, and every ``WAIT_SYNC_REPEAT_S`` while nothing verifies
+        (a lost sync; more often would re-adopt the session at a valve that took none of its
+        commands yet)."""
+        session = self.session
+        assert session is not None
+        if session.base is None:
+            if session.valve_fv_high is None and waited_s < FIRST_SYNC_WAIT_S:
+                return
+        elif not session.resync and waited_s < self._next_wait_sync:
+            return
+        self._next_wait_sync = waited_s + WAIT_SYNC_REPEAT_S
+        self._sync()
 
     def run(self) -> LoopResult:
         """Run for the configured duration; the log is complete whatever ends the run.

@@ -120,6 +120,12 @@ class Codec:
         return self._key is not None
 
     @property
+    def secoc_key(self) -> bytes | None:
+        """The SecOC key (None: off), for the frames signed beside the codec
+        (``dbc.feedback_auth``, ``dbc.param_auth``)."""
+        return self._key
+
+    @property
     def freshness(self) -> int:
         """The freshness value the next ``VALVE_CMD`` of this codec will carry."""
         return self._fv
@@ -239,8 +245,9 @@ class Codec:
         return True
 
     def encode_position(self, y: float, status: int = SensorStatus.OK) -> can.Message:
-        """``POS_FB`` with position ``y`` [m]."""
-        return self.encode("POS_FB", {"pos_status": status, "position": y})
+        """``POS_FB`` with position ``y`` [m], unsigned (``pos_tag`` 0: SecOC off; a sensor with
+        the key signs it, ``dbc.feedback_auth``)."""
+        return self.encode("POS_FB", {"pos_status": status, "position": y, "pos_tag": 0})
 
     def encode_pressures(
         self, p1: float, p2: float, ps: float, status: int = SensorStatus.OK

@@ -59,6 +59,7 @@ from canbus.receive import drain, recv_foreign
 from canbus.spin import lockstep_spin
 from dbc.codec import Codec
 from dbc.enums import PlantModel, SimMode, Status, ValveMode
+from dbc.feedback_auth import FeedbackSigner
 from sim_bus.command_gate import CommandGate
 from sim_bus.diverged import PlantDiverged, check_finite
 from sim_bus.fault_flags import FAULT_FLAGS, ParamFlags
@@ -159,7 +160,9 @@ class SimNode:
             )
         self._own = codec.ids_sent_by(NODE)
         self._accepted = (codec.ids_sent_by(CONTROLLER) & codec.ids_received_by(NODE)) - self._own
-        self.publisher = FeedbackPublisher(codec, dt, self._send, self._last_fv)
+        key = codec.secoc_key  # SecOC: POS_FB tagged over the sample and the controller session
+        self.signer = FeedbackSigner(key, codec) if key is not None else None
+        self.publisher = FeedbackPublisher(codec, dt, self._send, self._last_fv, self.signer)
         kind = getattr(plant, "KIND", "full")
         self._status = {
             "sim_mode": SimMode.RUNNING,
@@ -377,6 +380,8 @@ class SimNode:
             return True
         if r.name == "SECOC_SYNC":
             self.gate.sync(r, self._idle(self._now))
+            if r.ok and self.signer is not None:  # the controller's session: the challenge
+                self.signer.challenge(int(r.signals["sync_fv_high"]))
         elif r.name == "CTRL_STATUS" and r.status is Status.OK:
             self.controller_state = int(r.signals["state"])
         elif r.name == "CTRL_STATUS":

@@ -1,8 +1,9 @@
 """The simulator's frames of one tick, and which tick each POS_FB alive counter came from.
 
 Per publication of tick k: SIM_STATUS on its DBC cycle and on every re-send (``sim_time =
-k*dt``; the node keeps its signals; with SecOC, VALVE_FV just before it), PRES_TANK_FB on its
-decimation, then POS_FB and PRES_FB.
+k*dt``; the node keeps its signals; with SecOC, VALVE_FV and SENSOR_FV just before it, and
+SENSOR_FV also after a new controller session), PRES_TANK_FB on its decimation, then PRES_FB
+and POS_FB (with SecOC, ``signer`` tags POS_FB over both: ``dbc.feedback_auth``).
 A value outside its DBC range is sent clamped, with status OUT_OF_RANGE. Frames go out through
 ``send`` (the node's: the fault injector's, or the bus).
 """
@@ -15,6 +16,7 @@ import can
 
 from dbc.codec import Codec
 from dbc.enums import SensorStatus
+from dbc.feedback_auth import FeedbackSigner
 
 #: each feedback frame's sensor status signal
 _STATUS = {"POS_FB": "pos_status", "PRES_FB": "pres_status", "PRES_TANK_FB": "tank_status"}
@@ -24,8 +26,10 @@ class FeedbackPublisher:
     """Builds and sends a tick's frames; ``expected_fb`` is the last POS_FB's alive counter."""
 
     def __init__(self, codec: Codec, dt: float, send: Callable[[can.Message], None],
-                 valve_fv: Callable[[], int] | None = None) -> None:
+                 valve_fv: Callable[[], int] | None = None,
+                 signer: FeedbackSigner | None = None) -> None:
         self.codec = codec
+        self.signer = signer
         self._valve_fv = valve_fv if codec.secured else None  # SecOC: VALVE_FV with the status
         self.dt = dt
         self._send = send
@@ -49,19 +53,28 @@ class FeedbackPublisher:
         if self.status_due(k, resend):
             if self._valve_fv is not None:
                 send(self.codec.encode_valve_fv(self._valve_fv()))
+            if self.signer is not None and self.signer.challenge_high:  # a session to sign for
+                send(self.signer.announce())
             status["sim_time"] = k * self.dt
             send(self.codec.encode("SIM_STATUS", status, saturate=True))
         if k % self.tank_every == 0:
             send(self._encode("PRES_TANK_FB", {"tank_status": SensorStatus.OK, "pt": pt},
                               self._tank_range))
+        signer = self.signer
+        if signer is not None and signer.announce_due:  # a new session: where FV stands
+            send(signer.announce())
+        pres = self._encode("PRES_FB", {"pres_status": SensorStatus.OK, "p1": p1, "p2": p2,
+                                        "ps": ps}, self._pres_range)
+        send(pres)
         counter = self.codec.next_counter("POS_FB")
-        send(self._encode("POS_FB", {"pos_status": SensorStatus.OK, "position": y},
-                          self._pos_range))
+        pos = {"pos_status": SensorStatus.OK, "position": y, "pos_tag": 0}
+        if signer is None:
+            send(self._encode("POS_FB", pos, self._pos_range))
+        else:
+            send(signer.sign(lambda s: self._encode("POS_FB", s, self._pos_range), pos, pres))
         self.pos_tick[counter] = k
         self.pos_time[counter] = now
         self.expected_fb = counter
-        send(self._encode("PRES_FB", {"pres_status": SensorStatus.OK, "p1": p1, "p2": p2, "ps": ps},
-                          self._pres_range))
 
     def _encode(self, name: str, signals: dict[str, float | int],
                 limits: tuple[tuple[str, float, float], ...]) -> can.Message:

@@ -127,11 +127,12 @@ def test_lockstep_closed_loop_over_the_bus_matches_the_offline_plant(channel: st
             cur["tick"] = round(s["sim_time"] / DT)
         elif r.name == "PRES_TANK_FB":
             cur["pt"] = s["pt"]
+        elif r.name == "PRES_FB":  # sent first: POS_FB's tag covers it (docs/safety.md)
+            cur["p"] = (s["p1"], s["p2"], s["ps"])
         elif r.name == "POS_FB":
-            cur["y"], cur["counter"] = s["position"], r.counter
-        elif r.name == "PRES_FB":
+            cur["counter"] = r.counter
             kt = cur.pop("tick", last_tick + 1)
-            values = (cur["y"], s["p1"], s["p2"], s["ps"], cur.get("pt", math.nan))
+            values = (s["position"], *cur["p"], cur.get("pt", math.nan))
             copies.setdefault(kt, []).append((cur["counter"], values))
             ticks.setdefault(kt, {"values": values})
             if kt == last_tick:  # a re-sent tick: answer again, with the new counter, no step
