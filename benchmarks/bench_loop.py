@@ -52,14 +52,23 @@ class _MemoryBus(can.BusABC):
         return (self.rx.popleft() if self.rx else None), False
 
 
-def bench_tick(n: int = 5000, backend: str = "virtual") -> list[float]:
-    """drain + decode + validate + estimate + control + encode + send, per tick [us]."""
+def bench_tick(n: int = 5000, backend: str = "virtual", auth: bool = True) -> list[float]:
+    """drain + decode + validate + estimate + control + encode + send, per tick [us].
+
+    ``auth``: the feedback signed as the simulator signs it and verified by the loop
+    (``[secoc] feedback``, docs/safety.md); False: taken unauthenticated.
+    """
+    import dataclasses
+
     from bench.config import load_config
     from bench.loop import ControllerNode, LoopOptions
     from canbus.factory import open_bus
     from dbc.codec import Codec
+    from dbc.enums import SensorStatus
+    from dbc.feedback_auth import FeedbackSigner
 
     cfg = load_config()
+    cfg = dataclasses.replace(cfg, secoc=dataclasses.replace(cfg.secoc, feedback=auth))
     if backend == "virtual":
         bus_cfg = {"interface": "virtual", "channel": "bench-tick"}
         sensor, ctl = open_bus(bus_cfg), open_bus(bus_cfg)
@@ -67,22 +76,39 @@ def bench_tick(n: int = 5000, backend: str = "virtual") -> list[float]:
     else:  # the frames are handed over in memory: only our code is timed
         sensor = ctl = _MemoryBus()
         feed, take = sensor.rx.append, lambda: sensor.tx.popleft() if sensor.tx else None
-    codec = Codec.load()
+    key = cfg.secoc.key_bytes
+    codec = Codec.load(secoc_key=key)
+    signer = FeedbackSigner(key, codec) if auth and key is not None else None
+    syncs = codec.receiver()
     with tempfile.TemporaryDirectory() as d:
         node = ControllerNode(ctl, cfg, LoopOptions(duration_s=n / 1000 + 1), d)
+        if signer is not None:  # the session the sensor signs for, as at the start of a run
+            node._sync()
         us = []
         clock = time.perf_counter_ns
         for k in range(n):
+            while (sent := take()) is not None:  # what the controller sent: its session
+                r = syncs.decode(sent)
+                if signer is not None and r.name == "SECOC_SYNC" and r.ok:
+                    signer.challenge(int(r.signals["sync_fv_high"]))
             y = 0.01 * math.sin(10e-3 * k)
-            for msg in (codec.encode_position(y), codec.encode_pressures(36e5, 34e5, 70e5)):
+            pres = codec.encode_pressures(36e5, 34e5, 70e5)
+            if signer is None:
+                frames = [pres, codec.encode_position(y)]
+            else:
+                frames = [signer.announce()] if signer.announce_due else []
+                frames += [pres, signer.sign(lambda v: codec.encode("POS_FB", v),
+                                             {"pos_status": SensorStatus.OK, "position": y},
+                                             pres)]
+            for msg in frames:
                 msg.timestamp = time.time()
                 feed(msg)
             t0 = clock()
             node._drain()
             node._tick(k, 0.0)
             us.append((clock() - t0) / 1e3)
-            while take() is not None:  # what the controller sent
-                pass
+        if signer is not None and node.intake.auth_errors:
+            raise RuntimeError(f"{node.intake.auth_errors} feedback frames did not verify")
         node.writer.close(csv=False)
     sensor.shutdown()
     ctl.shutdown()
@@ -90,13 +116,24 @@ def bench_tick(n: int = 5000, backend: str = "virtual") -> list[float]:
 
 
 def report_tick(n: int = 5000) -> None:
-    """The tick on the `virtual` bus, and without a bus backend (memory deques)."""
+    """The tick on the `virtual` bus, and without a bus backend (memory deques); without a
+    backend also with the feedback unauthenticated (``[secoc] feedback = false``), run
+    alternately, so the difference is the cost of the feedback check."""
     virtual = percentiles(bench_tick(n, "virtual"))
     memory = percentiles(bench_tick(n, "memory"))
     print(f"full tick, virtual bus [us]:          {fmt(virtual)}")
     print(f"full tick, no backend (memory) [us]:  {fmt(memory)}")
     share = virtual["median"] - memory["median"]
     print(f"the virtual backend's share of the median: {share:.1f} us")
+    signed: list[float] = []
+    plain: list[float] = []
+    for _ in range(3):
+        signed += bench_tick(n, "memory", auth=True)
+        plain += bench_tick(n, "memory", auth=False)
+    a, b = percentiles(signed), percentiles(plain)
+    print(f"no backend, feedback authenticated [us]:   {fmt(a)}")
+    print(f"no backend, feedback unauthenticated [us]: {fmt(b)}")
+    print(f"the feedback check's share of the median: {a['median'] - b['median']:.1f} us")
 
 
 def bench_roundtrip(n: int = 5000) -> None:

@@ -1,8 +1,9 @@
 """Bus time of the control loop's frames, from the DBC's frame lengths and priorities.
 
 Each tick the sensors queue their 1 kHz feedback frames at the sample instant; they go out
-back to back in arbitration order (lowest ID first), so the controller has the whole sample
-when the last of them ends. Its command frames then cross the bus the same way. A frame's
+back to back, so the controller has the whole sample when the last of them ends (listed in
+arbitration order; with authenticated feedback PRES_FB goes first and POS_FB, tagged over it,
+right after: the same sum). Its command frames then cross the bus the same way. A frame's
 time is its bits over the bit rate: ``worst`` counts the most stuff bits a frame can carry
 (``dbc.busload.frame_bits``: 135 bits for 8 bytes, docs/can.md), ``nominal`` none (47 + 8*DLC
 bits with an 11-bit ID: 111 for 8 bytes). Not counted: a lower-priority frame already on

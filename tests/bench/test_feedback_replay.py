@@ -23,8 +23,9 @@ from bench.logfile import read_csv
 from bench.loop import ControllerNode, LoopOptions
 from canbus.clock import VirtualClock
 from dbc.codec import Codec
-from dbc.enums import ControllerState, FaultCode, SensorStatus
+from dbc.enums import ControllerState, FaultCode
 from dbc.feedback_auth import FeedbackSigner
+from tests.support.signed_sensors import SignedSensors
 
 S, F = ControllerState, FaultCode
 KEY = load_config().secoc.key_bytes
@@ -32,23 +33,20 @@ OTHER_KEY = bytes(range(16))
 RECORDED_IDS = frozenset({0x020, 0x021, 0x082, 0x0A0})  # POS_FB, PRES_FB, VALVE_FV, SENSOR_FV
 
 
-class SignedSensors:
+class Sensors:
     """POS_FB and PRES_FB each ms of the loop's clock (the loop's peer), signed over the
-    controller's session, SENSOR_FV every 100 (as the simulator sends it) and, until the
-    first session, VALVE_FV (a valve that took none: the controller syncs at once).
-    ``forge(sample)`` -> a position for a forged POS_FB (another key, the genuine counter)
-    sent just before that sample's genuine one. Called again at the same
-    time (the loop waiting for its first feedback), it moves the virtual clock on a tick."""
+    controller's session (``tests.support.signed_sensors``). ``forge(sample)`` -> a position
+    for a forged POS_FB (another key, the genuine counter) sent just before that sample's
+    genuine one. Called again at the same time (the loop waiting for its first feedback), it
+    moves the virtual clock on a tick."""
 
     def __init__(self, channel: str, clock: VirtualClock, offset: float = 0.0,
                  forge: Callable[[int], float | None] | None = None,
                  stop_after: int | None = None) -> None:
-        self.codec = Codec.load(secoc_key=KEY)
-        self.rx = self.codec.receiver()
-        self.signer = FeedbackSigner(KEY, self.codec)
+        self.bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        self.signed = SignedSensors(self.bus, KEY)
         self.rogue = Codec.load()
         self.rogue_signer = FeedbackSigner(OTHER_KEY, self.rogue)
-        self.bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
         self.clock, self.offset, self.forge, self.stop_after = clock, offset, forge, stop_after
         self.sent = 0
         self.positions: list[float] = []
@@ -60,28 +58,18 @@ class SignedSensors:
         if now <= self.last:
             self.clock.advance(1e-3)
         self.last = self.clock()
-        while (msg := self.bus.recv(0.0)) is not None:  # the controller's session
-            r = self.rx.decode(msg)
-            if r.name == "SECOC_SYNC" and r.ok:
-                self.signer.challenge(int(r.signals["sync_fv_high"]))
         if self.stop_after is not None and self.sent >= self.stop_after:
             return
         y = self.offset + 1e-3 + 1e-6 * self.sent
-        if not self.signer.challenge_high and self.sent % 10 == 0:
-            self.bus.send(self.codec.encode_valve_fv(0))  # a valve that took no session yet
-        if self.signer.challenge_high and (self.signer.announce_due or self.sent % 100 == 0):
-            self.bus.send(self.signer.announce())
-        pres = self.codec.encode_pressures(35e5, 35e5, 70e5)
-        self.bus.send(pres)
+        frames = self.signed.sample(y, 35e5, 35e5, 70e5)
         forged = self.forge(self.sent) if self.forge is not None else None
         if forged is not None:
-            self.rogue.set_next_counter("POS_FB", self.codec.next_counter("POS_FB"))
-            self.rogue_signer.challenge(self.signer.challenge_high)
-            self.bus.send(self.rogue_signer.sign(
-                lambda s: self.rogue.encode("POS_FB", s),
-                {"pos_status": SensorStatus.OK, "position": forged}, pres))
-        self.bus.send(self.signer.sign(lambda s: self.codec.encode("POS_FB", s),
-                                       {"pos_status": SensorStatus.OK, "position": y}, pres))
+            codec, pres = self.signed.codec, frames[-2]
+            self.rogue.set_next_counter("POS_FB", (codec.next_counter("POS_FB") - 1) & 15)
+            self.rogue_signer.challenge(self.signed.signer.challenge_high)
+            frames.insert(-1, self.signed.pos_fb(forged, pres, self.rogue, self.rogue_signer))
+        for msg in frames:
+            self.bus.send(msg)
         self.positions.append(y)
         self.sent += 1
         if self.node is not None:
@@ -94,7 +82,7 @@ class Replay:
     it stops sending."""
 
     def __init__(self, channel: str, clock: VirtualClock, frames: list[can.Message],
-                 after: SignedSensors | None = None) -> None:
+                 after: Sensors | None = None) -> None:
         self.bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
         self.clock, self.frames, self.after = clock, list(frames), after
         self.last = -math.inf
@@ -148,7 +136,7 @@ def _recording(tmp_path, offset: float = 5e-3) -> list[can.Message]:
     """The sensors' frames of a 0.3 s run under its own controller session."""
     channel = f"test-fbauth-{uuid.uuid4().hex[:8]}"
     clock = VirtualClock()
-    sensors = SignedSensors(channel, clock, offset=offset)
+    sensors = Sensors(channel, clock, offset=offset)
     node, monitor = _node(channel, clock, tmp_path / "recorded", sensors)
     sensors.node = node
     recorder = can.Bus(interface="virtual", channel=channel, ignore_config=True)
@@ -169,7 +157,7 @@ def _recording(tmp_path, offset: float = 5e-3) -> list[can.Message]:
 def test_signed_feedback_runs_as_before(tmp_path) -> None:
     channel = f"test-fbauth-{uuid.uuid4().hex[:8]}"
     clock = VirtualClock()
-    sensors = SignedSensors(channel, clock)
+    sensors = Sensors(channel, clock)
     node, monitor = _node(channel, clock, tmp_path / "run", sensors)
     sensors.node = node
     try:
@@ -211,7 +199,7 @@ def test_a_replay_after_the_sensors_stop_is_lost_feedback_within_the_bound(tmp_p
     frames = _recording(tmp_path)  # positions 5 mm off: what the replay would bring in
     channel = f"test-fbauth-{uuid.uuid4().hex[:8]}"
     clock = VirtualClock()
-    sensors = SignedSensors(channel, clock, stop_after=100)
+    sensors = Sensors(channel, clock, stop_after=100)
     replay = Replay(channel, clock, frames, after=sensors)
     node, monitor = _node(channel, clock, tmp_path / "run", replay)
     sensors.node = node
@@ -238,7 +226,7 @@ def test_a_replay_after_the_sensors_stop_is_lost_feedback_within_the_bound(tmp_p
 def test_a_forged_pos_fb_is_rejected_and_the_run_goes_on(tmp_path) -> None:
     channel = f"test-fbauth-{uuid.uuid4().hex[:8]}"
     clock = VirtualClock()
-    sensors = SignedSensors(channel, clock, forge=lambda i: 0.1 if 50 <= i < 60 else None)
+    sensors = Sensors(channel, clock, forge=lambda i: 0.1 if 50 <= i < 60 else None)
     node, monitor = _node(channel, clock, tmp_path / "run", sensors)
     sensors.node = node
     try:

@@ -20,20 +20,21 @@ from bench.loop import ControllerNode, LoopOptions
 from canbus.clock import VirtualClock
 from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode
+from tests.support.signed_sensors import SignedSensors
 
 S, F = ControllerState, FaultCode
 P1, P2, PS = 35e5, 35e5, 70e5
 
 
 class Sender:
-    """Scripted sensors: POS_FB and PRES_FB each tick (called as the loop's peer) until
+    """Scripted sensors: PRES_FB and POS_FB each tick, signed (called as the loop's peer) until
     ``stop_after`` samples; ``corrupt`` flips a CRC bit in frames from that sample on. The
     position creeps 1 um a sample: a position that never changes while the valve is driven is
     a frozen sensor to the supervisor (docs/safety.md)."""
 
     def __init__(self, channel: str, stop_after: int, corrupt: int | None = None) -> None:
-        self.codec = Codec.load()
         self.bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
+        self.sensors = SignedSensors(self.bus, load_config().secoc.key_bytes)  # as the simulator
         self.stop_after, self.corrupt = stop_after, corrupt
         self.sent = 0
         self.node: ControllerNode | None = None
@@ -44,8 +45,9 @@ class Sender:
         if self.sent >= self.stop_after:
             return
         y = 1e-3 + 1e-6 * self.sent
-        for msg in (self.codec.encode_position(y), self.codec.encode_pressures(P1, P2, PS)):
-            if self.corrupt is not None and self.sent >= self.corrupt:
+        frames = self.sensors.sample(y, P1, P2, PS)
+        for i, msg in enumerate(frames):
+            if self.corrupt is not None and self.sent >= self.corrupt and i >= len(frames) - 2:
                 msg.data[0] ^= 0x01
                 if self.first_bad_tick < 0:
                     assert self.node is not None

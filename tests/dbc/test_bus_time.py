@@ -50,5 +50,5 @@ def test_the_loop_frames_in_arbitration_order() -> None:
     assert worst.feedback_s == pytest.approx((table["POS_FB"][1] + table["PRES_FB"][1]) * 1e-6)
     assert worst.command_s == pytest.approx(table["VALVE_CMD"][1] * 1e-6)
     nominal = loop_bus_times(codec, 1e-3, 1e6, "nominal")
-    assert nominal.feedback_s == pytest.approx((87 + 111) * 1e-6)
+    assert nominal.feedback_s == pytest.approx((111 + 111) * 1e-6)  # POS_FB: 8 bytes, tagged
     assert nominal.command_s == pytest.approx(111e-6)
