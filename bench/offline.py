@@ -241,7 +241,7 @@ class BusFrames:
         y, p1, p2, ps, pt = meas
         if k % self.tank_every == 0:
             self.pt = self._through("PRES_TANK_FB", {"tank_status": 0, "pt": pt})["pt"]
-        pos = self._through("POS_FB", {"pos_status": 0, "position": y})
+        pos = self._through("POS_FB", {"pos_status": 0, "position": y, "pos_tag": 0})
         pres = self._through("PRES_FB", {"pres_status": 0, "p1": p1, "p2": p2, "ps": ps})
         return pos["position"], pres["p1"], pres["p2"], pres["ps"], self.pt
 

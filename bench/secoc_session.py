@@ -7,7 +7,9 @@ freshness value it accepted, or the one it restored after a restart, as ``fv_hig
 stayed up (a lockstep run sends faster than the wall clock that seeds a session's freshness)
 is adopted at once instead of climbing at the re-send rate. Once the session's sync is out,
 a valve whose freshness stays below the session's first value for ``REFUSED_AFTER``
-announcements has not taken it (the valve is not idle, or keeps refusing): FAULT
+announcements, counted once a command of it has gone out (a sync sent while the controller
+waits for its first authenticated feedback is not yet a refusal), has not taken it (the valve
+is not idle, or keeps refusing): FAULT
 SESSION_REFUSED, with why; so is a VALVE_FV that does not verify with the key (the keys
 differ) ``REFUSED_AFTER`` times in a row. A valve beyond this session's freshness accepted
 someone else's: the session moves above it and syncs again (another controller is reported by
@@ -34,11 +36,13 @@ class SecocSession:
         self.valve_fv_high: int | None = None  # the valve's last announcement
         self.resync = False  # a SECOC_SYNC must go out before the next VALVE_CMD
         self._below = 0
+        self._fv_at_sync = -1  # the codec's freshness when the last sync went out
         self.unverified_fv = 0  # VALVE_FV in a row that did not verify
 
     def synced(self, fv: int) -> None:
         """A SECOC_SYNC went out announcing ``fv`` (the next VALVE_CMD's freshness)."""
         self.base = fv >> secoc.COUNTER_BITS << secoc.COUNTER_BITS
+        self._fv_at_sync = fv
         self.resync = False
 
     def valve_fv(self, fv_high: int) -> None:
@@ -50,6 +54,8 @@ class SecocSession:
             if self.codec.start_above(fv_high) and self.base is not None:
                 self.resync = True
             return
+        if self.codec.freshness == self._fv_at_sync:
+            return  # no command since the sync (waiting for feedback): nothing to take yet
         if fv_high < self.base >> secoc.COUNTER_BITS:  # the valve has not taken this session
             self._below += 1
             if self._below >= REFUSED_AFTER:

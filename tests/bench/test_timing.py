@@ -19,11 +19,12 @@ def with_timing(**kw) -> object:
 
 def test_the_default_model_adds_up_the_bench_loop() -> None:
     lat = loop_latency(load_config())
-    # POS_FB 105 + PRES_FB 135 bits, compute 100 us, VALVE_CMD 135 bits at 1 Mbit/s
-    assert lat.feedback_s == pytest.approx(240e-6) and lat.command_s == pytest.approx(135e-6)
-    assert lat.arrival_s == pytest.approx(475e-6)
+    # PRES_FB 135 + POS_FB 135 bits (8 bytes with its tag), compute 100 us, VALVE_CMD 135 bits
+    # at 1 Mbit/s
+    assert lat.feedback_s == pytest.approx(270e-6) and lat.command_s == pytest.approx(135e-6)
+    assert lat.arrival_s == pytest.approx(505e-6)
     assert lat.valve_policy == "next-cycle" and lat.applied_s == pytest.approx(1e-3)
-    assert "475 us" in lat.describe()
+    assert "505 us" in lat.describe()
     arrival = loop_latency(with_timing(valve_policy="on-arrival"))
     assert arrival.applied_s == arrival.arrival_s
 
@@ -33,18 +34,18 @@ def test_next_cycle_waits_for_the_next_sample_and_bitrate_scales_the_bus() -> No
     assert loop_latency(cfg).applied_s == pytest.approx(1e-3)
     assert loop_latency(with_timing(compute_s=700e-6)).applied_s == pytest.approx(2e-3)
     slow = dataclasses.replace(cfg, bus=dataclasses.replace(cfg.bus, bitrate=500_000))
-    assert loop_latency(slow).arrival_s == pytest.approx(2 * 375e-6 + 100e-6)
+    assert loop_latency(slow).arrival_s == pytest.approx(2 * 405e-6 + 100e-6)
     nominal = with_timing(stuffing="nominal", compute_s=50e-6)
-    assert loop_latency(nominal).arrival_s == pytest.approx((198 + 50 + 111) * 1e-6)
+    assert loop_latency(nominal).arrival_s == pytest.approx((222 + 50 + 111) * 1e-6)
 
 
 def test_run_latency_names_and_seconds() -> None:
     cfg = load_config()
     assert run_latency(cfg) == 0.0  # the paper's loop by default
     assert run_latency(cfg, "tick") == 1e-3
-    assert run_latency(cfg, "model") == pytest.approx(475e-6)
+    assert run_latency(cfg, "model") == pytest.approx(505e-6)
     assert run_latency(cfg, 0.3e-3) == 0.3e-3
-    assert run_latency(with_timing(latency="model")) == pytest.approx(475e-6)
+    assert run_latency(with_timing(latency="model")) == pytest.approx(505e-6)
     with pytest.raises(ConfigError, match="latency"):
         run_latency(cfg, 0.5)
 

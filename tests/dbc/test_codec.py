@@ -285,12 +285,13 @@ def test_ieee_float_signals_not_finite_and_refused_on_encode() -> None:
     [
         ("NOPE", {}, "no frame"),
         ("POS_FB", {"pos_status": 0}, "POS_FB"),
-        ("POS_FB", {"pos_status": 0, "position": 0.0, "extra": 1}, "POS_FB"),
-        ("POS_FB", {"pos_status": 0, "position": 0.5}, "POS_FB"),
-        ("POS_FB", {"pos_status": 0, "position": math.inf}, "not finite"),
-        ("POS_FB", {"pos_status": 9, "position": 0.0}, "POS_FB"),
-        ("POS_FB", {"pos_status": 0, "position": 0.0, "counter": 1}, "set by the codec"),
-        ("POS_FB", {"pos_status": 0, "position": "far"}, "POS_FB"),
+        ("POS_FB", {"pos_status": 0, "position": 0.0, "pos_tag": 0, "extra": 1}, "POS_FB"),
+        ("POS_FB", {"pos_status": 0, "position": 0.5, "pos_tag": 0}, "POS_FB"),
+        ("POS_FB", {"pos_status": 0, "position": math.inf, "pos_tag": 0}, "not finite"),
+        ("POS_FB", {"pos_status": 9, "position": 0.0, "pos_tag": 0}, "POS_FB"),
+        ("POS_FB", {"pos_status": 0, "position": 0.0, "pos_tag": 0, "counter": 1},
+         "set by the codec"),
+        ("POS_FB", {"pos_status": 0, "position": "far", "pos_tag": 0}, "POS_FB"),
     ],
 )
 def test_encode_errors(codec: Codec, name: str, signals: dict[str, Any], match: str) -> None:
@@ -300,7 +301,7 @@ def test_encode_errors(codec: Codec, name: str, signals: dict[str, Any], match: 
 
 def test_failed_encode_does_not_advance_the_counter(codec: Codec) -> None:
     with pytest.raises(EncodeError):
-        codec.encode("POS_FB", {"pos_status": 0, "position": 0.5})
+        codec.encode("POS_FB", {"pos_status": 0, "position": 0.5, "pos_tag": 0})
     assert codec.receiver().decode(codec.encode_position(0.0)).counter == 0
 
 
@@ -365,7 +366,8 @@ def test_own_and_received_ids(codec: Codec) -> None:
         )
     }
     assert codec.ids_sent_by("SIMULATOR") == {
-        ids[n] for n in ("POS_FB", "PRES_FB", "PRES_TANK_FB", "VALVE_FV", "SIM_STATUS")
+        ids[n] for n in ("POS_FB", "PRES_FB", "PRES_TANK_FB", "VALVE_FV", "SENSOR_FV",
+                         "SIM_STATUS")
     }
     assert codec.ids_sent_by("OPERATOR") == {ids[n] for n in ("OPERATOR_CMD", "PARAM_SYNC",
                                                                "PARAM_SET")}

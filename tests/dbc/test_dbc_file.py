@@ -18,6 +18,7 @@ PRIORITY_GROUPS = (  # highest priority first
     ("OPERATOR_CMD",),  # below the 1 kHz control frames, above status and telemetry
     ("SECOC_SYNC", "VALVE_FV"),  # 100 ms, below an operator STOP, above status and telemetry
     ("PARAM_SYNC", "PARAM_SET"),  # on demand, below the valve's sync, above status
+    ("SENSOR_FV",),  # 100 ms: the sensor's freshness, below the parameter frames, above status
     ("CTRL_STATUS", "SIM_STATUS", "PARAM_ACK"),
     ("CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS"),
 )

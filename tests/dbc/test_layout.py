@@ -81,7 +81,7 @@ def test_exact_values_on_the_grid_and_rounding_between() -> None:
 )
 def test_encode_refuses_what_cantools_refuses(change: dict, match: str) -> None:
     pos = DB.get_message_by_name("POS_FB")
-    values = {"crc": 0, "counter": 0, "pos_status": 0, "position": 0.0, **change}
+    values = {"crc": 0, "counter": 0, "pos_status": 0, "position": 0.0, "pos_tag": 0, **change}
     with pytest.raises(LayoutError, match=match):
         Layout.of(pos).encode(values)
     with pytest.raises((cantools.database.errors.EncodeError, TypeError, ValueError, KeyError)):
@@ -91,17 +91,18 @@ def test_encode_refuses_what_cantools_refuses(change: dict, match: str) -> None:
 def test_missing_and_extra_signals_are_refused_only_when_checking() -> None:
     pos = Layout.of(DB.get_message_by_name("POS_FB"))
     with pytest.raises(LayoutError, match="missing"):
-        pos.encode({"crc": 0, "counter": 0, "pos_status": 0})
+        pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "pos_tag": 0})
+    extra = {"crc": 0, "counter": 0, "pos_status": 0, "position": 0.0, "pos_tag": 0, "x": 1}
     with pytest.raises(LayoutError, match="unknown"):
-        pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "position": 0.0, "x": 1})
-    assert len(pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "position": 0.0, "x": 1},
-                          check=False)) == 5
+        pos.encode(extra)
+    assert len(pos.encode(extra, check=False)) == 8
 
 
 def test_raw_overflow_is_refused_even_without_the_range_check() -> None:
     pos = Layout.of(DB.get_message_by_name("POS_FB"))
     with pytest.raises(LayoutError, match="does not fit"):
-        pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "position": 1.0}, check=False)
+        pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "position": 1.0, "pos_tag": 0},
+                   check=False)
 
 
 def test_frames_a_layout_does_not_cover_go_to_cantools() -> None:
@@ -124,7 +125,8 @@ SIG_VALTYPE_ 101 value : 1;
 def test_non_finite_values_raise_layout_error(bad: float, check: bool) -> None:
     pos = Layout.of(DB.get_message_by_name("POS_FB"))
     with pytest.raises(LayoutError):
-        pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "position": bad}, check=check)
+        pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "position": bad, "pos_tag": 0},
+                   check=check)
 
 
 # -- the codec's fused paths (payload only, E2E signals apart) against the checked ones ------

@@ -57,6 +57,8 @@ def _run(tmp_path, monkeypatch, spec: str | None, cfg: BenchConfig | None = None
          controller: str = "rac", trace=None, secoc: bool = False):
     channel = f"test-fs-{uuid.uuid4().hex[:8]}"
     cfg = cfg or load_config()
+    if not secoc:  # a simulator without the key cannot sign its feedback
+        cfg = dataclasses.replace(cfg, secoc=dataclasses.replace(cfg.secoc, feedback=False))
     sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     ctl_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     mon = can.Bus(interface="virtual", channel=channel, ignore_config=True)

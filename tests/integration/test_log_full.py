@@ -57,7 +57,8 @@ def test_a_full_disk_mid_run_stops_safe_with_log_write(tmp_path, monkeypatch) ->
     sim_bus, ctl_bus, mon = buses
     vc = VirtualClock()
     virtual_wall_clock(monkeypatch, vc)
-    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0), Codec.load(),
+    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0),
+                  Codec.load(secoc_key=cfg.secoc.key_bytes),  # as rac sim: it signs the feedback
                   mode="realtime", clock=vc, sleep=vc.sleep, spin_s=0.0)
     opts = LoopOptions(duration_s=0.4, controller="rac", gain_set="control",
                        sync_to_feedback=False, spin_s=0.0)

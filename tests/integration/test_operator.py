@@ -43,7 +43,8 @@ def _run(tmp_path, monkeypatch, duration: float, script: dict[int, Callable[[str
     sim_bus, ctl_bus, mon = buses
     vc = VirtualClock()
     virtual_wall_clock(monkeypatch, vc)
-    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0), Codec.load(),
+    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0),
+                  Codec.load(secoc_key=cfg.secoc.key_bytes),  # as rac sim: it signs the feedback
                   mode="realtime", clock=vc, sleep=vc.sleep, spin_s=0.0,
                   faults=FaultInjector(list(faults), seed=0))
     opts = LoopOptions(duration_s=duration, controller="rac", gain_set="control",

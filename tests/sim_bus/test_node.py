@@ -145,7 +145,7 @@ def test_lockstep_closed_loop_over_the_bus_matches_the_offline_plant(channel: st
             if k % 7 == 3:  # a command for another POS_FB first: must be ignored
                 ctrl.send(-9.0, (cur["counter"] + 5) % 16)
                 wrong += 1
-            u = max(-10.0, min(10.0, 400.0 * (2e-3 * math.sin(0.2 * k) - cur["y"])))
+            u = max(-10.0, min(10.0, 400.0 * (2e-3 * math.sin(0.2 * k) - values[0])))
             sent = ctrl.send(u, cur["counter"])
             applied.append(ctrl.codec.receiver().decode(sent).signals["command"])
             last_tick, last_u = kt, u
@@ -189,7 +189,8 @@ def test_lockstep_steps_only_on_the_fb_counter_of_the_last_pos_fb(channel: str) 
     assert (node.ticks, node.commands_ok, node.commands_stale, node.resends) == (1, 1, 2, 1)
     assert node.command == 2.0 and node.plant.t == pytest.approx(DT)
     frames = ctrl.frames()
-    assert [r.name for r in frames] == ["SIM_STATUS", "PRES_TANK_FB", "POS_FB", "PRES_FB"] * 2
+    # PRES_FB first: with SecOC POS_FB's tag covers it (docs/safety.md)
+    assert [r.name for r in frames] == ["SIM_STATUS", "PRES_TANK_FB", "PRES_FB", "POS_FB"] * 2
     status, pos, pres = (named(frames, n) for n in ("SIM_STATUS", "POS_FB", "PRES_FB"))
     assert [r.signals["sim_time"] for r in status] == [0.0, 0.0]
     assert [r.counter for r in pos] == [c0, (c0 + 1) % 16]
@@ -199,7 +200,7 @@ def test_lockstep_steps_only_on_the_fb_counter_of_the_last_pos_fb(channel: str) 
     # returns without stepping
     assert not node.lockstep_tick(lambda: True)
     assert node.ticks == 1 and node.plant.t == pytest.approx(DT)
-    assert [r.name for r in ctrl.frames()] == ["POS_FB", "PRES_FB"]
+    assert [r.name for r in ctrl.frames()] == ["PRES_FB", "POS_FB"]
 
 
 def test_lockstep_spin_takes_the_answer_and_still_sees_a_stop(channel: str, monkeypatch) -> None:

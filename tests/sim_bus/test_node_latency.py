@@ -49,31 +49,29 @@ def lockstep_run(channel: str, latency: float, commands: list[float]):
     runner = threading.Thread(target=node.run, kwargs={"max_ticks": len(commands)},
                               daemon=True)
     runner.start()
-    positions, counter, answered = [], 0, 0
+    positions, answered = [], 0
     give_up = time.monotonic() + 60.0  # a hang guard, not a timing assertion
     while answered < len(commands):
         assert time.monotonic() < give_up
         msg = bus.recv(5.0)
         assert msg is not None, "the simulator went silent"
         r = rx.decode(msg)
-        if r.name == "POS_FB":
+        if r.name == "POS_FB":  # after its PRES_FB: the sample is complete
             positions.append(r.signals["position"])
-            counter = r.counter
-        elif r.name == "PRES_FB":
-            bus.send(codec.encode_valve_command(commands[answered], fb_counter=counter))
+            bus.send(codec.encode_valve_command(commands[answered], fb_counter=r.counter))
             answered += 1
     runner.join(5.0)
     assert not runner.is_alive() and node.ticks == len(commands)
     return positions, node
 
 
-@pytest.mark.parametrize(("policy", "expected"), [("on-arrival", 475e-6),
+@pytest.mark.parametrize(("policy", "expected"), [("on-arrival", 505e-6),
                                                   ("next-cycle", 1e-3)])
 def test_lockstep_applies_the_configured_latency_as_offline(channel, policy, expected) -> None:
     cfg = load_config()
     cfg = dataclasses.replace(cfg, timing=dataclasses.replace(
         cfg.timing, latency="model", valve_policy=policy))
-    assert run_latency(cfg) == pytest.approx(475e-6)  # at the valve
+    assert run_latency(cfg) == pytest.approx(505e-6)  # at the valve (POS_FB 8 bytes, tagged)
     latency = acting_latency(cfg, run_latency(cfg))
     assert latency == pytest.approx(expected)
     positions, node = lockstep_run(channel, latency, COMMANDS)
