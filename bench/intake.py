@@ -19,8 +19,9 @@ held, not used, until the POS_FB after it verifies over it (both are then used t
 POS_FB's freshness, not its alive counter, decides (a forged frame does not disturb the
 genuine stream). One that does not verify is not used, as if lost: the supervisor's stale
 feedback detection then stops the run within its bound. Failures are counted in ``rx_bad``
-(``POS_FB_AUTH_ERROR``, ``SENSOR_FV_AUTH_ERROR``, ``POS_FB_NO_FRESHNESS`` before this
-controller's session or the sensor's FV is known) and ``auth_errors``, not as E2E errors.
+(``POS_FB_AUTH_ERROR``, ``SENSOR_FV_AUTH_ERROR``, ``POS_FB_NO_FRESHNESS`` when the sensor's FV
+is not known) and ``auth_errors``, not as E2E errors; before the first authenticated sample
+(the sensor cannot sign for a session it has not seen yet) in ``auth_startup``.
 """
 
 from __future__ import annotations
@@ -113,6 +114,7 @@ class Intake:
         self.session: SecocSession | None = None  # SecOC: the session VALVE_FV is told to
         self.rx = receiver
         self.auth: FeedbackVerifier | None = None  # authenticated feedback: the pair's tag
+        self.auth_startup: dict[str, int] = {}  # ... failures before its first verified pair
         self.sup = sup
         self.fb = fb
         self.trace = trace
@@ -142,17 +144,18 @@ class Intake:
         if r.status not in INTACT:
             return r
         status = auth.position(r, data) if name == "POS_FB" else auth.announce(r, data)
-        if status in _AUTH_VERDICTS:
+        if status in _AUTH_VERDICTS:  # before the first authenticated sample: the start-up
+            counts = self.rx_bad if auth.fv is not None else self.auth_startup
             key = f"{name}_{status.name}"
-            self.rx_bad[key] = self.rx_bad.get(key, 0) + 1
+            counts[key] = counts.get(key, 0) + 1
         return r if status is r.status else r._replace(status=status)
 
     def take(self, r: Decoded, now: float) -> None:
         """Keep a decoded frame's values if valid; count it either way; tell the supervisor
         of bad frames (and of feedback whose sensor status is not OK: not used)."""
         sup = self.sup
-        if r.status in _AUTH_VERDICTS and self.auth is not None:  # counted: lost, not E2E
-            return
+        if r.status in _AUTH_VERDICTS and r.name in _AUTHENTICATED and self.auth is not None:
+            return  # authenticated feedback that did not verify: counted, lost, not E2E
         if r.name == "VALVE_FV" and self.session is not None:  # SecOC: the valve's freshness
             if r.ok:
                 self.rx_ok += 1

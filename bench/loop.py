@@ -38,7 +38,7 @@ from bench.lockstep import run_lockstep
 from bench.logfile import CONTROLLER_COLUMNS, TICK_COLUMNS
 from bench.logwriter import LogWriter
 from bench.realtime import run_realtime
-from bench.secoc_session import SecocSession
+from bench.secoc_session import REFUSED_AFTER, SecocSession
 from bench.slow_frames import SlowFrames
 from bench.supervisor import Supervisor
 from bench.tick_record import TickRecord
@@ -369,7 +369,11 @@ class ControllerNode:
                 intake.frame(msg, self.clock())
             if intake.has_both():
                 return
-        bad = {k: n for k, n in intake.rx_bad.items() if k.startswith(("POS_FB_", "SENSOR_FV_"))}
+            session = self.session
+            if intake.auth is not None and session is not None and (
+                    session.unverified_fv >= REFUSED_AFTER):
+                return  # another key: no feedback will verify; FAULT SESSION_REFUSED at tick 0
+        bad = intake.auth_startup
         if bad:
             raise BenchError(
                 f"no authenticated POS_FB and PRES_FB within {self.opts.start_timeout_s:g} s: "

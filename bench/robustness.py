@@ -7,7 +7,7 @@ is the second-half RMS of y_true - y_d. ``pid-tuned`` is the shipped PID re-tune
 plant and latency by a coordinate search (``tune_pid``) on shorter runs, or the shipped PID where
 that does better over the whole run (``pick_tuned``): the best PID a user could tune there.
 A latency is when each command acts after its sample (``valve_policy="on-arrival"``): 0, the
-timing model's 0.475 ms and one tick by default.
+timing model's 0.505 ms and one tick by default.
 The ARC runs with its gains' ``latency_s`` set to the run's latency (gains say what they were
 tuned for); the RAC and the PID with their shipped sets: for the plant at latency 0, the
 ``bench`` set (tuned for one tick) otherwise. `rac robustness` is the command.

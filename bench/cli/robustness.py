@@ -41,7 +41,7 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--cases", default="all",
                    help="comma-separated case names (default all; --list shows them)")
     p.add_argument("--latencies", default="0,model,tick",
-                   help="comma-separated latencies: seconds, 'model' ([timing], 0.475 ms by "
+                   help="comma-separated latencies: seconds, 'model' ([timing], 0.505 ms by "
                    "default) or 'tick' (default 0,model,tick)")
     p.add_argument("--jobs", type=int, default=2, help="processes (default 2)")
     add_record_args(p, "--out", "runs/robustness/")

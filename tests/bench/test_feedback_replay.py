@@ -191,7 +191,8 @@ def test_a_replay_of_recorded_feedback_into_a_listening_controller_drives_nothin
     assert node.result.ticks == 0 and node.step is None  # no command computed from it
     assert S.RUNNING not in {tr.to for tr in node.sup.transitions}
     assert not any(c.signals["enable"] for c in cmds)
-    assert node.intake.auth_errors > 0 and node.intake.rx_ok < len(frames)
+    assert node.intake.auth_errors > 0 and node.intake.auth_startup  # counted, named
+    assert node.intake.rx_ok < len(frames)
     assert clock() <= 0.5 + 1e-3  # refused within start_timeout_s (rac run: exit 2)
 
 

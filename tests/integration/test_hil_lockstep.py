@@ -29,7 +29,7 @@ BUS = ["--interface", "udp_multicast"]
                           ("full", 2.0, None, "model", "rac"), ("full", 2.0, None, None, "arc")])
 def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration, bound_um,
                                                       latency, controller):
-    """Also at the timing model's latency ([timing], 475 us): each command acts that long
+    """Also at the timing model's latency ([timing], 505 us): each command acts that long
     after its sample, inside the tick, on both sides alike."""
     log_dir = tmp_path / "run"
     lat = ["--latency", latency] if latency else []
