@@ -36,7 +36,8 @@ from dbc.receiver import Decoded
 POS, PRES, ANNOUNCE = "POS_FB", "PRES_FB", "SENSOR_FV"
 POS_TAG, ANNOUNCE_TAG, ANNOUNCE_FV = "pos_tag", "sensor_fv_tag", "sensor_fv_high"
 #: Decoder outcomes of a POS_FB whose bytes are intact: its freshness is checked here instead
-INTACT = frozenset({Status.OK, Status.COUNTER_REPEAT, Status.COUNTER_JUMP})
+#: (and a value out of range counts only once the frame is authentic: a forged one is no FAULT)
+INTACT = frozenset({Status.OK, Status.COUNTER_REPEAT, Status.COUNTER_JUMP, Status.OUT_OF_RANGE})
 
 
 def _tag_index(codec: Codec, name: str, signal: str) -> int:
@@ -159,7 +160,10 @@ class FeedbackVerifier:
         self._pres = bytes(data[1:])
 
     def _verified(self, mac: secoc.Mac, fv: int, payload: bytes, tag: int) -> bool:
-        return any(mac(fv, payload + c) == tag for c in self._challenges)
+        last = self._challenges  # the last sync's first: one MAC a sample
+        if last and mac(fv, payload + last[0]) == tag:
+            return True
+        return len(last) > 1 and mac(fv, payload + last[1]) == tag
 
     def announce(self, r: Decoded, data: bytes | bytearray) -> Status:
         """A SENSOR_FV (CRC passed): adopted when it verifies and is above the last FV."""
@@ -212,6 +216,8 @@ class FeedbackVerifier:
 
     def _accept(self, r: Decoded, fv: int) -> Status:
         self.fv, self._base = fv, None
+        if r.status is Status.OK:  # the codec checked the ranges
+            return Status.OK
         s = r.signals
         for key, lo, hi in self._limits:  # a counter status skipped the codec's range check
             if not lo <= s[key] <= hi:
