@@ -60,7 +60,8 @@ class Datasheet:
     """What the data sheet says beyond [nominal]: the ARC's prior for the terms it models.
 
     block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the block's pipe per side;
-    valve_hz, valve_damping: the valve's second order; coulomb [N]: dry friction.
+    valve_hz, valve_damping: the valve's second order; coulomb, static [N],
+    stribeck_velocity [m/s]: dry friction.
     """
 
     block_laminar: float = 1.0e9
@@ -68,6 +69,8 @@ class Datasheet:
     valve_hz: float = 150.0
     valve_damping: float = 0.7
     coulomb: float = 30.0
+    static: float = 45.0
+    stribeck_velocity: float = 5.0e-3
 
 
 @dataclass(frozen=True, slots=True)

@@ -36,7 +36,8 @@ def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Controller:
     if kind == "arc":
         nom, ds = cfg.nominal, cfg.datasheet
         prior = ArcPrior(nom.eta, nom.beta, nom.b, ds.block_laminar, ds.block_turbulent,
-                         ds.valve_hz, ds.valve_damping, ds.coulomb)
+                         ds.valve_hz, ds.valve_damping, ds.coulomb, ds.static,
+                         ds.stribeck_velocity)
         return ArcController(m, cfg.arc[gain_set], prior, cfg.arc_bounds, cfg.loop.dt)
     if kind not in CONTROLLERS:
         raise ValueError(f"controller must be one of {CONTROLLERS}, not {kind!r}")

@@ -5,15 +5,17 @@ has no block in its flow model (eq. 3): on the full plant it is 23x worse than a
 is built on the same design model (eqs. 1-4) with what the bench adds (docs/controller.md,
 "The ARC"):
 
-    M dv/dt  = S*PL - b*v - Fc*sf(v) + d               eq. (1), PL = p1 - p2, sf = tanh(v/v_sf)
+    M dv/dt  = S*PL - b*v - Fc*fs(v) + d               eq. (1), PL = p1 - p2
+    fs(v) = (1 + r*exp(-(v/vs)^2))*tanh(v/v_sf)       Coulomb with the static peak r = Fs/Fc - 1
     C dPL/dt = QL - S*v,   C = V1*V2/((V1 + V2)*beta)   eq. (2) with the load flow QL
 
 - Step 1: e = y - y_d, eps = k1*e + ki*int(e), desired velocity ve = v_d - eps.
 - Step 2: demanded load flow Q = S*ve + Q_comp (+ the optional pressure loop k3). With the
   storage function M*z2^2/2 + C*z3^2/2 the plant's own -S*z2 term cancels step 1's cross term,
   so the measured velocity is not cancelled: the loop is a velocity source.
-- Q_comp = C*(M*j_d + b*a_d + Fc*sf'(v_d)*a_d)/S from the reference only (friction
-  pre-compression: the chambers are loaded before the velocity reverses).
+- Q_comp = C*(M*j_d + b*a_d + Fc*fs'(v_d)*a_d)/S from the reference only (friction
+  pre-compression: the chambers are loaded before the velocity reverses, the static peak
+  included; eq. (1) of the paper has viscous friction only, the bench has dry friction).
 - Feed-forward led by the nominal valve (1 + 2*zeta/wv*s + s^2/wv^2) and aimed ``lead_s`` past
   the sample (the middle of the zero-order hold plus any transport latency).
 - Flow inversion, eq. (3)-(4) with the block in series: each orifice sees its side's drop minus
@@ -77,6 +79,8 @@ class ArcGains:
     orifice_floor: the least share of a side's drop the inversion leaves the orifice (the block
         estimate may be too high; 0 < floor < 1).
     sf_velocity [m/s]: width of the friction sign function sf(v) = tanh(v/sf_velocity).
+    stribeck: the prior's static friction peak in the friction model (Fc_hat scales the whole
+        curve, the data sheet's Fs/Fc kept); False: Coulomb only.
     gamma_fc [N^2/(m/s)^2/s]: Coulomb adaptation gain (0: fixed at the prior).
     gamma_lag [s^2/m^2]: valve-lag adaptation gain (0: fixed at the prior
         2*zeta/wv).
@@ -102,6 +106,7 @@ class ArcGains:
     precompression: bool = True
     orifice_floor: float = 0.1
     sf_velocity: float = 1.0e-3
+    stribeck: bool = True
     gamma_fc: float = 1.0e11
     gamma_lag: float = 1.0
     rls_time_s: float = 2.0
@@ -130,7 +135,9 @@ class ArcPrior:
     """The data sheet the ARC starts from (every suite case gets the same).
 
     eta, beta, b: as [nominal]. block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the
-    block's pipe per side. valve_hz, valve_damping: the valve's second order. coulomb [N].
+    block's pipe per side. valve_hz, valve_damping: the valve's second order. coulomb [N],
+    static [N], stribeck_velocity [m/s]: the dry friction (Fc + (Fs - Fc)*exp(-(v/vs)^2))*sf(v);
+    static = coulomb: Coulomb only.
     """
 
     eta: float = 2.545e-7
@@ -141,10 +148,15 @@ class ArcPrior:
     valve_hz: float = 150.0
     valve_damping: float = 0.7
     coulomb: float = 30.0
+    static: float = 45.0
+    stribeck_velocity: float = 5.0e-3
 
     def __post_init__(self) -> None:
-        _require(self, ("eta", "beta", "valve_hz", "valve_damping"),
+        _require(self, ("eta", "beta", "valve_hz", "valve_damping", "stribeck_velocity"),
                  ("b", "block_laminar", "block_turbulent", "coulomb"))
+        if self.static < self.coulomb:
+            raise ValueError(f"static friction must be >= coulomb, got {self.static}"
+                             f" < {self.coulomb}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -269,6 +281,11 @@ class ArcController:
         self._rl = prior.block_laminar if gains.block_inversion else 0.0
         self._rt = prior.block_turbulent if gains.block_inversion else 0.0
         self._i_max = bounds.disturbance / (s * gains.ki)  # |int(e)| bound from |d| <= box
+        # the static peak as a share of Coulomb, r = (Fs - Fc)/Fc: friction = Fc*(1 + r*g)*sf
+        # with g = exp(-(v/vs)^2), so the one adapted Fc_hat scales the data sheet's curve
+        st = gains.stribeck and prior.coulomb > 0.0
+        self._r_st = (prior.static - prior.coulomb) / prior.coulomb if st else 0.0
+        self._inv_vst = 1.0 / prior.stribeck_velocity
         self.reset()
 
     def reset(self, y0: float = 0.0) -> None:
@@ -336,8 +353,14 @@ class ArcController:
         phi_fc = 0.0
         if g.precompression:
             vs = g.sf_velocity
-            th = math.tanh((vd + (h + t1) * ad) / vs)  # the reversal, aimed like the rest
+            va = vd + (h + t1) * ad  # the reversal, aimed like the rest
+            th = math.tanh(va / vs)
             dsf = (1.0 - th * th) / vs * ad  # d/dt sf(v_d)
+            r = self._r_st
+            if r > 0.0:  # d/dt of (1 + r*g)*sf: the static peak the chambers must swing too
+                w = va * self._inv_vst
+                gs = math.exp(-w * w)
+                dsf = (1.0 + r * gs) * dsf - 2.0 * r * w * self._inv_vst * gs * th * ad
             phi_fc = c_h * dsf / s  # [m^3/s per N]
             q_comp = c_h * (m * jd + self.prior.b * ad) / s + self.fc_h * phi_fc
         q = s * (w_ff - eps) + q_comp
@@ -346,6 +369,9 @@ class ArcController:
             ve = vd - eps
             dve = ad - g.k1 * ev - g.ki * e
             sfd = math.tanh(vd / g.sf_velocity)
+            if self._r_st > 0.0:
+                w = vd * self._inv_vst
+                sfd *= 1.0 + self._r_st * math.exp(-w * w)
             pld = (m * dve + self.prior.b * v + self.fc_h * sfd - g.k2 * (v - ve)) / s
             q -= c_h * g.k3 * ((p1 - p2) - pld)
         u = self._invert(q, y, p1, p2, ps, pt)
