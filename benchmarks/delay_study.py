@@ -8,11 +8,13 @@ applies, over [t_k, t_k+1], the newest command that reached it by t_k; the contr
 with probability p_late; or, after the first second, skips a tick altogether with probability
 p_skip (an overrun: no control step, no command, the valve holds the last one while the plant
 moves on); or, after the first second, the simulator stalls for a tick with probability
-p_stall (it neither reads the bus nor publishes: the controller gets the previous sample
-again, a repeated sample, and the valve holds its command; the plant moves on, as a real one
-does and as `rac sim` does by catching up). The controller gets t_sample and t_now as on the
-bus, so its delay predictor works from the same command timeline as in `rac run`; the ARC
-gets its gain set with ``latency_s`` = one tick, the latency of this emulation.
+p_stall (it publishes nothing: the controller gets the previous sample again, a repeated
+sample; the plant moves on, as a real one does and as `rac sim` does by catching up, and the
+commands that came in meanwhile act from their arrival, as `rac sim`'s catch-up applies
+them by their receive stamps: the valve is a node of its own on the bench). The controller
+gets t_sample and t_now as on the bus, so its delay predictor works from the same command
+timeline as in `rac run`; the ARC gets its gain set with ``latency_s`` = one tick, the
+latency of this emulation.
 Second-half RMS error, 10 s, paper sine, estimated state.
 """
 
@@ -47,11 +49,10 @@ def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None
     for k in range(round(seconds / dt)):
         t = k * dt
         stall = bool(k > 1000 and p_stall and rng.random() < p_stall)
-        if not stall:  # a stalled simulator reads no command: the valve holds
-            applied = 0.0
-            for arrival, u in sent:
-                if arrival <= t:
-                    applied = u
+        applied = 0.0  # the newest command that has arrived (a stall does not hold it)
+        for arrival, u in sent:
+            if arrival <= t:
+                applied = u
         ym, p1, p2, ps, pt = plant.measure()
         y_true = plant.truth().y
         plant.step(applied, dt)

@@ -490,11 +490,14 @@ class SimNode:
     def realtime_tick(self, now: float, limit: int | None = None) -> None:
         """One real-time tick at clock time ``now`` [s]: receive, watchdog, publish, step;
         after a stall, first the missed ticks (never past tick ``limit`` - 1)."""
-        self._catch_up(now, limit)
         self._now = now
+        late = self._catch_up(now, limit)
         if self.on_arrival:
-            self._on_arrival_tick(now, limit)
+            self._on_arrival_tick(now, limit, late)
             return
+        for _, held in late:  # drained in the catch-up, arrived in the tick ending now
+            self.held = held
+            self._last_command_at = now
         for msg in drain(self.bus, self._own):
             if self.handle_frame(msg):
                 self._last_command_at = now
@@ -502,10 +505,16 @@ class SimNode:
         self._send_tick(self._sample())
         self._advance(u)
 
-    def _on_arrival_tick(self, now: float, limit: int | None) -> None:
+    def _on_arrival_tick(self, now: float, limit: int | None,
+                         late: list[tuple[float, float]]) -> None:
         """On-arrival: integrate the tick just ended with each command from its arrival (the
-        watchdog as at ``now`` before them), then publish the new sample."""
+        watchdog as at ``now`` before them), then publish the new sample. ``late``: the
+        commands the catch-up drained that arrived in this tick, (arrival, command)."""
         u = self._valve_command(now)
+        for arrival, held in late:
+            self.held = held
+            self._last_command_at = now
+            self._arrivals.append((arrival, held))
         for msg in drain(self.bus, self._own):
             if self.handle_frame(msg):
                 self._last_command_at = now
@@ -520,9 +529,14 @@ class SimNode:
         self._send_tick(self._sample())
         self._pending = 1
 
-    def _catch_up(self, now: float, limit: int | None) -> None:
+    def _catch_up(self, now: float, limit: int | None) -> list[tuple[float, float]]:
         """Integrate the ticks missed since the last one (the plant keeps time with the
         clock) with the command acting at each; unsent: the node was not there to send.
+
+        The commands that came in meanwhile act from when they arrived (their receive
+        stamps), as the valve, a node of its own on the bench, would have applied them: the
+        simulator's stall is a stall of its sensors, not of the valve. Returns those that
+        arrived in the tick ending ``now``, (arrival, command), for that tick to apply.
 
         Missed ticks are counted on a fixed grid of tick instants (from the first tick, as
         ``FixedRate`` counts them), not by rounding each gap: a tick that wakes late after a
@@ -532,22 +546,47 @@ class SimNode:
         k = self.k + self._pending  # on-arrival: the pending tick is this one's to integrate
         if grid is None or now < grid[0] + (k - grid[1]) * self.dt:
             self._grid = (now, k)
-            return
+            return []
         missed = grid[1] + int((now - grid[0]) / self.dt + 1e-6) - k
         if limit is not None:
             missed = min(missed, limit - 1 - k)
+        if missed <= 0:
+            return []
+        timed = self._drain_timed()
+        i = 0
         for j in range(missed, 0, -1):
             if self.faults is not None:
                 self.faults.update(self.k)  # plant faults switch on their own tick
-            u = self._valve_command(now - j * self.dt)
+            t = now - j * self.dt  # next cycle: this tick starts at t; on arrival: ends at t
             if self._pending:  # the published sample's tick first, then the missed ones
+                u = self._valve_command(t)
+                while i < len(timed) and timed[i][0] < t:
+                    self.held = timed[i][1]
+                    self._last_command_at = t
+                    self._arrivals.append(timed[i])
+                    i += 1
                 self._advance_on_arrival(u)
+                self._t_sample = t
                 self._pending = 1
             else:
-                self._advance(u)
+                while i < len(timed) and timed[i][0] <= t:
+                    self.held = timed[i][1]
+                    self._last_command_at = t
+                    i += 1
+                self._advance(self._valve_command(t))
             self.ticks_caught_up += 1
-        if missed > 0 and self._pending:
-            self._t_sample = now - self.dt  # the tick left to integrate ends now
+        return timed[i:]
+
+    def _drain_timed(self) -> list[tuple[float, float]]:
+        """Every frame queued, handled; the valid commands as (arrival, command), the held
+        command left as it was (the caller applies them in time)."""
+        held = self.held
+        timed = []
+        for msg in drain(self.bus, self._own):
+            if self.handle_frame(msg):
+                timed.append((self._arrival, self.held))
+        self.held = held
+        return timed
 
     def _valve_command(self, now: float) -> float:
         """The command acting at ``now``: the held one, 0 V once the watchdog has run out."""

@@ -15,17 +15,26 @@ def _rel(est: tuple[float, float]) -> float:
 
 def test_nominal_tracks_to_sub_micrometre_and_identifies_eta_and_the_block() -> None:
     out = run_one(case_by_name("nominal"), "arc", 0.0)
-    assert out["rms_um"] < 0.6  # measured 0.46
+    assert out["rms_um"] < 0.5  # measured 0.37
     assert _rel(out["estimates"]["eta"]) < 0.02  # the paper sine: eta within 2 %
     assert _rel(out["estimates"]["block"]) < 0.05
     assert out["report"]["identifiable_eta"] == 1.0
     assert out["report"]["identifiable_block"] == 1.0
 
 
-@pytest.mark.parametrize(("name", "bound"), [("block 2x", 0.7), ("valve 100 Hz", 0.8),
-                                             ("friction x2", 1.2), ("beta -30 %", 0.9)])
+@pytest.mark.parametrize(("name", "bound"), [("block 2x", 0.55), ("valve 100 Hz", 0.65),
+                                             ("friction x2", 0.75), ("beta -30 %", 0.6),
+                                             ("static +30 %", 0.8)])
 def test_plant_cases_stay_within_their_measured_bounds(name: str, bound: float) -> None:
+    # measured 0.40, 0.47, 0.55, 0.45, 0.61
     assert run_one(case_by_name(name), "arc", 0.0)["rms_um"] < bound
+
+
+@pytest.mark.parametrize(("name", "bound"), [("friction x2", 0.85), ("air at 5 s", 1.0)])
+def test_at_one_tick_of_latency_the_dry_friction_cases_stay_within_their_bounds(
+        name: str, bound: float) -> None:
+    # measured 0.62 and 0.75 (the fair PID: 1.95 and 2.12)
+    assert run_one(case_by_name(name), "arc", 1e-3)["rms_um"] < bound
 
 
 def test_the_block_is_adapted_to_the_plant_s() -> None:

@@ -52,3 +52,26 @@ def test_rac_robustness_keeps_every_run_record(tmp_path, capsys) -> None:
         assert (run / "robustness.md").is_file() and (run / "robustness.png").is_file()
     assert main([*args, "--out", str(runs[0])]) == 2
     assert "holds a run already" in capsys.readouterr().err
+
+
+def test_rac_robustness_reuses_an_earlier_run_for_the_controllers_not_run_now(
+        tmp_path, capsys) -> None:
+    from bench.cli.main import main
+
+    common = ["--cases", "nominal", "--latencies", "0", "--jobs", "1"]
+    first, second = tmp_path / "pid", tmp_path / "arc"
+    assert main(["robustness", "--controllers", "pid", *common, "--out", str(first)]) == 0
+    pid_rms = json.loads((first / "results.json").read_text())[0]["rms_um"]
+    assert main(["robustness", "--controllers", "arc", *common, "--reuse", str(first),
+                 "--out", str(second)]) == 0
+    rows = {r["controller"]: r for r in json.loads((second / "results.json").read_text())}
+    assert set(rows) == {"arc", "pid"}
+    assert rows["pid"]["reused"] is True and rows["pid"]["rms_um"] == pid_rms
+    assert "reused" not in rows["arc"]
+    text = (second / "robustness.md").read_text()
+    assert "| case | arc | pid | arc/pid |" in text and "(not run now): pid." in text
+    # a table without the rows asked for is refused before anything runs
+    capsys.readouterr()
+    assert main(["robustness", "--controllers", "arc", "--cases", "block 2x", "--latencies",
+                 "0", "--reuse", str(first), "--out", str(tmp_path / "x")]) == 2
+    assert "no row for pid in case 'block 2x'" in capsys.readouterr().err

@@ -108,15 +108,23 @@ def test_lockstep_latency_is_the_expected_delay(channel) -> None:
     assert rest.spool == 0.0
 
 
-def realtime_run(channel: str, policy: str, arrive_after: float, commands: list[float]):
+def realtime_run(channel: str, policy: str, arrive_after: float, commands: list[float],
+                 stalled: range = range(0)):
     """Real time in virtual time: after each tick's sample the controller answers with its
-    command, stamped ``arrive_after`` the sample (the bus keeps the stamp)."""
+    command, stamped ``arrive_after`` the sample (the bus keeps the stamp). In the ticks
+    ``stalled`` the node does not run (its process stalled); the commands still come."""
     codec = Codec.load()
     node = SimNode(open_virtual(channel), make_plant("full"), Codec.load(), mode="realtime",
                    dt=DT, valve_policy=policy, frame_clock_offset=0.0)
     bus = open_virtual(channel, preserve_timestamps=True)
     positions = []
+    counter = None
     for k, u in enumerate(commands):
+        if k in stalled:
+            msg = codec.encode_valve_command(u, fb_counter=counter)
+            msg.timestamp = k * DT + arrive_after
+            bus.send(msg)
+            continue
         node.realtime_tick(k * DT)
         counter = None
         while (msg := bus.recv(0.0)) is not None:
@@ -143,6 +151,29 @@ def test_realtime_valve_policy_gives_the_expected_delay(channel, policy, acts_af
     assert stats["latency_applied_s"] == pytest.approx(acts_after, abs=1e-9)
     # the 4 V step moved the piston: the comparison above is not of a plant at rest
     assert max(positions) - min(positions) > 1e-5
+
+
+@pytest.mark.parametrize("policy", ["on-arrival", "next-cycle"])
+def test_after_a_stall_the_commands_act_from_their_arrival(channel, policy) -> None:
+    """The node stalls over ticks 24-27 while the -2.5 V step arrives (tick 25): the plant
+    it catches up is the one that took each command on time, as the valve would have."""
+    stall = range(24, 28)
+    _, on_time = realtime_run(channel, policy, 0.3e-3, COMMANDS)
+    _, stalled = realtime_run(channel + "s", policy, 0.3e-3, COMMANDS, stall)
+    assert stalled.ticks_caught_up == len(stall) and stalled.k == on_time.k
+    got, want = stalled.plant.truth(), on_time.plant.truth()
+    for name in ("y", "v", "p1", "p2", "spool"):
+        assert getattr(got, name) == pytest.approx(getattr(want, name), rel=1e-9, abs=1e-12)
+    # the step the stall swallowed, had it acted only after the stall (the newest command
+    # applied from the tick after it): far from the plant the valve gave
+    late = make_plant("full")
+    shift = 1 if policy == "next-cycle" else 0  # next cycle: each acts a tick after its sample
+    acting = [0.0] * shift + COMMANDS[:len(COMMANDS) - shift]
+    for k, u in enumerate(acting):
+        if k in range(25, 28 + shift):
+            u = 4.0
+        late.step(u, DT)
+    assert abs(late.truth().y - want.y) > 1e3 * max(abs(got.y - want.y), 1e-12)
 
 
 def test_realtime_on_arrival_differs_from_the_next_cycle(channel) -> None:
