@@ -92,7 +92,8 @@ class ArcGains:
         integrating static friction's last micrometres gives stick-slip hunting.
     u_max [V]: command saturation. adapt: False fixes every estimate at its prior.
     skip_makeup: after skipped ticks (no command went out, the valve held the last one) the
-        next command makes up the volume the held one missed, from the command's trend.
+        next command makes up the volume the held one missed, from the command's trend; and
+        after a late one (``missed_command``), what it missed.
     """
 
     k1: float = 100.0
@@ -299,6 +300,7 @@ class ArcController:
         self.lag_h = self._lag0  # the valve's group delay 2*zeta/wv [s], led on the ff
         self._sat = 0
         self.hold_adaptation = False
+        self.missed_command = 0.0  # rac_core.controller.Controller.missed_command
         self._xv = self._xvd = 0.0  # nominal spool model [V, V/s]
         self._u_past = [0.0] * (self._n_lat + 1)  # the commands sent, newest last
         self._u_law = 0.0  # the law's last command, before a skip's make-up
@@ -381,6 +383,11 @@ class ArcController:
             # n - 1 skipped ticks held the last command where the law, on its trend
             # r = (u - u_law)/n, wanted r, 2r ...: their sum, r*n*(n-1)/2, goes out now
             u += (u - u_law) * (n - 1) / 2
+        if g.skip_makeup:
+            # the last command came late and never acted: the one before held instead, for
+            # a tick; what the valve missed goes out now, as after a skip
+            u += self.missed_command
+        self.missed_command = 0.0
         umax = g.u_max
         if u > umax:
             u, self._sat = umax, 1

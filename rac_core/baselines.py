@@ -110,6 +110,7 @@ class PidController:
     PREDICTED: ClassVar[bool] = True  # rac_core.controller.Controller.PREDICTED
 
     __slots__ = ("_e", "_integral", "_load", "_supply", "_u_unsat", "gains", "hold_adaptation",
+                 "missed_command",
                  "model")
 
     def __init__(self, gains: PidGains | None = None, model: CylinderModel | None = None) -> None:
@@ -127,6 +128,7 @@ class PidController:
         self._load = math.nan  # low-passed p1 - p2 [Pa]; starts at the first measurement
         self._supply = math.nan  # low-passed ps - pt [Pa]
         self.hold_adaptation = False  # the PID adapts nothing: set by the bench, ignored
+        self.missed_command = 0.0  # set by the bench, ignored
 
     @property
     def predicts_valve_lag(self) -> bool:

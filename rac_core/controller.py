@@ -25,9 +25,14 @@ class Controller(Protocol):
 
     ``hold_adaptation``: set by the bench on ticks whose data cannot be trusted (late or
     repeated samples): a law that adapts pauses its adaptation; others ignore it.
+    ``missed_command``: set by the bench before ``update`` when the last command reached the
+    valve after the instant it was for, so that the one before it acted over that tick
+    instead: the last command minus the one that acted [V] (0 otherwise). A law may make
+    that tick's volume up (the ARC); others ignore it.
     """
 
     hold_adaptation: bool
+    missed_command: float
     #: True: the law wants the state its command will meet (the bench's delay predictor over
     #: the commands in flight, and the reference that far ahead); False: it takes the sample
     #: as it is and leads its own feed-forward (the ARC).

@@ -141,6 +141,7 @@ class RacController:
         self.u_unsat = 0.0
         self._sat = 0  # -1, 0, +1: which limit the last command hit
         self.hold_adaptation = False  # set by the bench while its data cannot be trusted
+        self.missed_command = 0.0  # set by the bench, ignored (the paper's law)
 
     def update(
         self,

@@ -92,3 +92,38 @@ def test_the_step_and_the_loop_know_a_controller_only_through_its_protocol() -> 
         names = {n.id for n in ast.walk(tree) if isinstance(n, ast.Name)}
         assert not called & {"hasattr", "getattr"}, name
         assert "Any" not in names, name
+
+
+def test_a_command_that_reached_the_valve_late_is_reported_to_the_law_as_missed() -> None:
+    """Real time: the command of tick 10 went out 1.3 ms after its sample, past tick 11's
+    instant; the valve held tick 9's over tick 11, so the law hears their difference."""
+    step = ControlStep(CFG, "arc", "bench", 0.0, realtime=True)
+    law = step.controller
+    update = law.update
+    heard = []
+
+    def spy(*args):
+        heard.append(law.missed_command)
+        return update(*args)
+
+    law.update = spy  # type: ignore[method-assign]
+    sent = []
+    for k in range(13):
+        t = k * DT
+        t_now = t + (1.3e-3 if k == 10 else 0.3e-3)
+        sent.append(step(t, 1e-6 * k, P, t_sample=t, t_now=t_now))
+    assert sent[10] != sent[9]
+    assert heard[11] == sent[10] - sent[9]
+    assert heard[:11] == [0.0] * 11 and heard[12] == 0.0 and law.missed_command == 0.0
+
+
+def test_the_arc_adds_the_missed_command_to_its_next_one() -> None:
+    a = ControlStep(CFG, "arc", "full", 0.0).controller
+    b = ControlStep(CFG, "arc", "full", 0.0).controller
+    ref, x = (0.0, 0.01, 0.0, 0.0), (0.0, 0.01, 0.0)
+    for _ in range(5):
+        ua, ub = a.update(ref, x, P, DT), b.update(ref, x, P, DT)
+        assert ua == ub
+    b.missed_command = 0.25
+    ua, ub = a.update(ref, x, P, DT), b.update(ref, x, P, DT)
+    assert ub - ua == pytest.approx(0.25, abs=1e-12) and b.missed_command == 0.0
