@@ -40,6 +40,7 @@ from bench.secoc_session import SecocSession
 from bench.slow_frames import SlowFrames
 from bench.supervisor import Supervisor
 from bench.tick_record import TickRecord
+from bench.tick_timing import TickTiming
 from canbus.receive import BUS_ERRORS, recv_foreign
 from canbus.spin import lockstep_spin
 from dbc.codec import Codec
@@ -152,6 +153,7 @@ class ControllerNode:
         self.intake.session = self.session
         self.result.rx_bad = self.intake.rx_bad  # one dict: counted as frames come in
         self.slow = SlowFrames(self.codec, self.dt)
+        self.timing = TickTiming(self.codec, self.dt)  # CTRL_TIMING_*: the loop's timing
         # parameters changed while running ([live], PARAM_SET authenticated: docs/panel.md)
         self.live = LiveParams(cfg.live, default_values(
             cfg.live, gains_for(cfg, opts.controller, opts.gain_set)))
@@ -258,9 +260,16 @@ class ControllerNode:
         return changed
 
     def _send_slow(self, k: int, rec: TickRecord) -> None:
-        """CTRL_STATUS and telemetry on their decimations (CTRL_STATUS also on a change)."""
+        """CTRL_STATUS and telemetry on their decimations (CTRL_STATUS also on a change),
+        CTRL_TRANSITION for each transition, the timing frame due."""
+        first = self._n_trans
         if self.events() or self.slow.status_due(k):
             self._send_status()
+        for msg in self.slow.transitions(k, self.sup.transitions, first):
+            self._send(msg)
+        timing = self.timing.frame(k)
+        if timing is not None:
+            self._send(timing)
         if self.step is None:
             return
         # the controller's latest telemetry (its last step's, outside RUNNING too)
@@ -329,6 +338,7 @@ class ControllerNode:
         compute = self.clock() - t0
         self.writer.append((*rec[:-1], *rec.telemetry, late, compute, self.fb_age,
                             float(sup.state), float(sup.fault)))
+        self.timing.sample(late, compute, self.fb_age)
         self.result.ticks += 1
 
     # -- start and end -----------------------------------------------------------------------
@@ -424,9 +434,12 @@ class ControllerNode:
             sup.trip(self.k, t, FaultCode.INTERNAL, "final safe command not sent")
         else:
             sup.stopped(self.k, t)
+        first = self._n_trans
         self.events()
         try:
             self._send_status()
+            for msg in self.slow.transitions(None, self.sup.transitions, first):
+                self._send(msg)
         except Exception as exc:
             if self.event is not None:
                 self.event(f"final status not sent: {exc!r}")

@@ -3,7 +3,9 @@
 Tick k sends CTRL_STATUS when k is a multiple of its period (and on every state change: the
 loop says so), CTRL_TELEM_TRACK, _THETA and _PHYS one, two and three ticks after theirs, so
 the frames of one cycle do not all go out on the same tick. THETA and PHYS go only while the
-controller has thetas (the RAC's telemetry; nan for the PID).
+controller has thetas (the RAC's telemetry; nan for the PID). CTRL_TRANSITION goes on the tick
+of each supervisor transition, one frame each, and repeats the last one on its cycle (eight
+ticks after CTRL_STATUS's).
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import math
 
 import can
 
-from bench.supervisor import Supervisor
+from bench.supervisor import Supervisor, Transition
 from dbc.codec import Codec
 from rac_core.controller import TELEMETRY
 
@@ -31,7 +33,8 @@ class SlowFrames:
         self.codec = codec
         self.periods = {
             name: max(1, round(codec.frame(name).cycle_time / dt))
-            for name in ("CTRL_STATUS", "CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS")
+            for name in ("CTRL_STATUS", "CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS",
+                         "CTRL_TRANSITION")
         }
 
     def status_due(self, k: int) -> bool:
@@ -43,6 +46,23 @@ class SlowFrames:
             "state": int(sup.state), "fault_code": int(sup.fault),
             "overrun_count": overruns, "rx_error_count": rx_errors,
         }, saturate=True)
+
+    def transitions(self, k: int | None, transitions: list[Transition],
+                    first: int) -> list[can.Message]:
+        """CTRL_TRANSITION for each of ``transitions[first:]`` (the new ones); without new ones
+        the last again when tick ``k`` is on its cycle (``k`` None: the new ones only)."""
+        n = len(transitions)
+        if n > first:
+            return [self._transition(transitions[i], i + 1) for i in range(first, n)]
+        p = self.periods["CTRL_TRANSITION"]
+        if n and k is not None and k % p == 8 % p:
+            return [self._transition(transitions[-1], n)]
+        return []
+
+    def _transition(self, tr: Transition, number: int) -> can.Message:
+        return self.codec.encode("CTRL_TRANSITION", {
+            "tr_count": number % 16, "tr_tick": tr.tick, "tr_from": int(tr.frm),
+            "tr_to": int(tr.to), "tr_fault": int(tr.fault)}, saturate=True)
 
     def telemetry(self, k: int, e_y: float, tel: tuple[float, ...]) -> list[can.Message]:
         """The telemetry frames due at tick k: the tick's tracking error e_y = y - y_d [m] and
