@@ -2,10 +2,11 @@
 
 Each tick the loop hands its lateness, compute time and feedback age to
 :meth:`TickTiming.sample` (three stores into preallocated lists, no allocation). Every DBC
-cycle (100 ticks at 1 kHz) the window closes, ``OFFSET`` ticks after CTRL_STATUS's tick: its
-ticks' finite values are sorted (once per window, not per tick) into n, min, p50, p99, max
-(nearest rank), and the three frames go out on that tick and the two after it, so a tick
-encodes at most one of them. Values saturate at the frame's range (``codec.encode``).
+cycle (100 ticks at 1 kHz) the window closes, ``OFFSET`` ticks after CTRL_STATUS's tick (its
+values copied), and its three frames go out on that tick and the two after it: each of those
+ticks sorts one quantity's finite values (once per window, not per tick) into n, min, p50, p99,
+max (nearest rank) and encodes its frame. Values saturate at the frame's range
+(``codec.encode``).
 """
 
 from __future__ import annotations
@@ -24,7 +25,7 @@ OFFSET = 5  # ticks after CTRL_STATUS's (bench.slow_frames staggers the telemetr
 
 def window_stats(values: list[float]) -> tuple[int, float, float, float, float]:
     """n, min, p50, p99, max of the finite ``values`` (nearest rank); zeros when none."""
-    x = [v for v in values if v == v and v not in (math.inf, -math.inf)]
+    x = list(filter(math.isfinite, values))
     n = len(x)
     if not n:
         return 0, 0.0, 0.0, 0.0, 0.0
@@ -44,9 +45,10 @@ class TickTiming:
         self._comp = [0.0] * self._period
         self._age = [0.0] * self._period
         self._n = 0  # samples in the open window
-        self._pending: list[can.Message] = []  # the closed window's frames not sent yet
-        self._signals = tuple(tuple(f"{p}_{s}" for s in ("n", "min", "p50", "p99", "max"))
-                              for _, p in FRAMES)
+        self._signals = tuple(tuple(f"{prefix}_{s}" for s in ("n", "min", "p50", "p99", "max"))
+                              for _, prefix in FRAMES)
+        # the closed window's values not sent yet: (frame, its signals, the values), last first
+        self._pending: list[tuple[str, tuple[str, ...], list[float]]] = []
 
     def sample(self, late_s: float, compute_s: float, fb_age_s: float) -> None:
         """One tick's values (the per-tick call: plain floats into the open window)."""
@@ -58,20 +60,21 @@ class TickTiming:
             self._n = i + 1
 
     def frame(self, k: int) -> can.Message | None:
-        """The timing frame due at tick ``k``, if any (the window closes at its first)."""
+        """The timing frame due at tick ``k``, if any: the window closes at the first of the
+        three ticks; each computes and encodes one frame."""
         if k % self._period == OFFSET % self._period:
-            self._pending = self.close()
-        return self._pending.pop() if self._pending else None
+            self.close()
+        if not self._pending:
+            return None
+        name, signals, values = self._pending.pop()
+        return self.codec.encode(name, dict(zip(signals, window_stats(values), strict=True)),
+                                 saturate=True)
 
-    def close(self) -> list[can.Message]:
-        """The open window's three frames (last first: ``frame`` pops them); a new window."""
+    def close(self) -> None:
+        """The open window's values (copied) for the next three frames; a new window."""
         n = self._n
         self._n = 0
-        out = []
-        for (name, _), signals, buf in zip(FRAMES, self._signals,
-                                           (self._late, self._comp, self._age), strict=True):
-            stats = window_stats(buf[:n])
-            out.append(self.codec.encode(name, dict(zip(signals, stats, strict=True)),
-                                         saturate=True))
-        out.reverse()
-        return out
+        sig = self._signals
+        self._pending = [(FRAMES[2][0], sig[2], self._age[:n]),
+                         (FRAMES[1][0], sig[1], self._comp[:n]),
+                         (FRAMES[0][0], sig[0], self._late[:n])]

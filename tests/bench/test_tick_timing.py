@@ -82,14 +82,15 @@ def test_timing_frames_saturate_and_say_when_there_is_no_value(codec: Codec) -> 
     tt = TickTiming(codec, 1e-3)
     for _ in range(300):  # more than a window: the window keeps its first 100
         tt.sample(5e-3, 20e-3, math.nan)
-    msgs = tt.close()[::-1]
+    msgs = [tt.frame(k) for k in (OFFSET, OFFSET + 1, OFFSET + 2)]
     s = _decode(codec, msgs)
     late, comp, age = (s[name] for name, _ in FRAMES)
     assert late["late_n"] == 100 and late["late_p50"] == pytest.approx(1.023e-3)
     assert late["late_p99"] == pytest.approx(2.047e-3)
     assert comp["compute_max"] == pytest.approx(16.383e-3)
     assert age == {**age, "fbage_n": 0, "fbage_min": 0.0, "fbage_p50": 0.0, "fbage_max": 0.0}
-    assert tt.close() and _decode(codec, tt.close())["CTRL_TIMING_LATE"]["late_n"] == 0
+    empty = _decode(codec, [tt.frame(k) for k in (100 + OFFSET, 101 + OFFSET, 102 + OFFSET)])
+    assert [empty[name][f"{prefix}_n"] for name, prefix in FRAMES] == [0, 0, 0]
 
 
 def test_a_sample_allocates_nothing_and_stores_three_floats(codec: Codec) -> None:
