@@ -204,6 +204,7 @@ def _result(cfg: BenchConfig, spec: RunSpec, plant: Any, step: ControlStep, gain
         "real_time_factor": spec.duration / wall if wall > 0 else float("inf"),
         "build": rac_native.describe(),
         "controller_report": step.controller.report(),
+        "estimate_bounds": step.controller.bounds(),
     }
     return RunResult(log, truth, extra)
 

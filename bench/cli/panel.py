@@ -2,8 +2,8 @@
 
 ``--interface I --channel C``: live, as a MONITOR on the bus (`rac run` on the bench, or
 `rac sim` + `rac run` anywhere), with the operator's controls (OPERATOR_CMD, signed
-PARAM_SET); ``--log DIR``: a recorded run's plots, no controls. Serves on 127.0.0.1 (the
-port printed; ``--port 0``: any free one) until Ctrl-C.
+PARAM_SET); ``--log DIR``: a recorded run's plots (its log and its CAN trace), no
+controls. Serves on 127.0.0.1 (the port printed; ``--port 0``: any free one) until Ctrl-C.
 """
 
 from __future__ import annotations
@@ -26,7 +26,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     add_config_arg(p)
     p.add_argument("--port", type=int, default=8350, metavar="N",
                    help="TCP port on 127.0.0.1 (default 8350; 0: any free port)")
-    p.add_argument("--log", metavar="DIR", help="show a recorded run instead of a bus")
+    p.add_argument("--log", metavar="DIR", help="show a recorded run instead of a bus: its "
+                   "directory (log.csv and its CAN trace, if any) or a trace file (.blf, .asc)")
     p.add_argument("--capacity", type=positive_int, default=120_000, metavar="ROWS",
                    help="rows kept for the plots (default 120000: 2 min at 1 kHz)")
     p.set_defaults(func=run)
@@ -76,7 +77,7 @@ def run(args: argparse.Namespace) -> int:
     if args.log is not None:
         hub = Hub("log", live_params(cfg), live=False)
         try:
-            load_run(args.log, hub)
+            load_run(args.log, hub, cfg)
         except (OSError, ValueError) as exc:
             raise BenchError(f"--log {args.log}: {exc}") from exc
         serve(hub, args.port, ready)
@@ -86,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
     where = resolve(settings)
     hub = Hub("bus", live_params(cfg), capacity=args.capacity)
     source = BusSource(bus, hub, cfg.secoc.key_bytes, [s.name for s in cfg.live],
-                       theta_bounds(cfg), cfg.bus.bitrate).start()
+                       theta_bounds(cfg), cfg.bus.bitrate, cfg.loop.dt).start()
     print(f"panel: listening on {where.interface} {where.channel}", file=sys.stderr)
     try:
         serve(hub, args.port, ready)

@@ -210,7 +210,8 @@ def run(args: argparse.Namespace) -> int:
             bus.shutdown()
         if trace is not None:
             trace.close()
-        meta_ok = write_meta(log_dir, cfg, opts, node)
+        meta_ok = write_meta(log_dir, cfg, opts, node, extra={"trace": str(Path(
+            args.trace).resolve())} if args.trace else None)
         if error is not None:  # nothing moved: the record says why, there is no report
             live.finish(exit_code=code, error=error, ticks=node.result.ticks)
     print(file=sys.stderr)
@@ -300,6 +301,7 @@ def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=No
             "real_time_factor": (r.ticks * cfg.loop.dt / r.wall_s) if r.wall_s > 0 else None,
             "build": rac_native.describe(),
             "log_error": node.writer.error,
+            "estimate_bounds": node.step.controller.bounds() if node.step is not None else {},
             **({"latency_s": opts.latency_s} if opts.mode == "lockstep" else {}),
             **(extra or {}),
         },

@@ -12,6 +12,7 @@ gap or a repeat); :meth:`Feed.window` gives the last ``seconds`` of rows, at mos
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -106,3 +107,42 @@ def histogram(x: np.ndarray, edges: np.ndarray) -> list[int]:
 def normalise(value: float, lo: float, hi: float) -> float:
     """An estimate's place in its projection box: 0 at ``lo``, 1 at ``hi``."""
     return (value - lo) / (hi - lo) if hi > lo else math.nan
+
+
+#: How a window's ticks lie between its quantiles (:func:`window_summary`): (from, to, share).
+_PIECES = ((1, 2, 0.50), (2, 3, 0.49), (3, 4, 0.01))
+
+
+def window_summary(w: np.ndarray, edges: np.ndarray) -> dict[str, Any]:
+    """The timing panel's numbers from windows' (n, min, p50, p99, max) rows (CTRL_TIMING_*):
+    each window's n ticks spread uniformly, half over [min, p50], 49 % over [p50, p99], 1 %
+    over [p99, max]; counts per bin of ``edges`` (the last bin takes the rest), p50 and p99 of
+    that spread (exact when the windows are alike), the largest max, the ticks. The counts
+    are fractional (0.45 of a tick in a bin of the 1 % tail still draws a bar)."""
+    w = np.asarray(w, dtype=float).reshape(-1, 5)
+    w = w[w[:, 0] > 0]
+    nbins = len(edges) - 1
+    if not len(w):
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan, "n": 0, "hist": [0] * nbins}
+    lo = np.concatenate([w[:, a] for a, _, _ in _PIECES])
+    hi = np.concatenate([w[:, b] for _, b, _ in _PIECES])
+    mass = np.concatenate([w[:, 0] * share for _, _, share in _PIECES])
+    a, b = np.clip(lo, edges[0], edges[-1]), np.clip(hi, edges[0], edges[-1])
+    width = b - a
+    span = np.clip(np.minimum(b[:, None], edges[None, 1:])
+                   - np.maximum(a[:, None], edges[None, :-1]), 0.0, None)
+    share = np.where(width[:, None] > 0, span / np.where(width > 0, width, 1.0)[:, None], 0.0)
+    point = np.clip(np.searchsorted(edges, a, side="right") - 1, 0, nbins - 1)
+    share[width <= 0, point[width <= 0]] = 1.0
+    hist = (mass[:, None] * share).sum(axis=0)
+    # the spread's distribution function at every piece's ends, then its quantiles
+    xs = np.unique(np.concatenate((lo, hi)))
+    seg = hi - lo
+    frac = np.where(seg[:, None] > 0,
+                    np.clip((xs[None, :] - lo[:, None]) / np.where(seg > 0, seg, 1.0)[:, None],
+                            0.0, 1.0),
+                    (xs[None, :] >= lo[:, None]).astype(float))
+    cdf = (mass[:, None] * frac).sum(axis=0) / mass.sum()
+    p50, p99 = (float(np.interp(q, cdf, xs)) for q in (0.5, 0.99))
+    return {"p50": p50, "p99": p99, "max": float(w[:, 4].max()), "n": int(w[:, 0].sum()),
+            "hist": np.round(hist, 2).tolist()}  # fractions: a bin of rare ticks shows

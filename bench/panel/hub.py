@@ -10,19 +10,21 @@ import json
 import math
 import threading
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from typing import Any
 
 import numpy as np
 
 from bench.logfile import CONTROLLER_COLUMNS
-from bench.panel.feed import COLUMNS, INDEX, N_EST, Feed, histogram, percentiles
+from bench.panel.feed import COLUMNS, INDEX, N_EST, Feed, histogram, percentiles, window_summary
 from dbc.enums import ControllerState, FaultCode
 from rac_core.controller import TELEMETRY
 
 #: Timing histogram bins [s]: 0..2 ms in 50 us steps (the last bin takes the rest).
 TIMING_EDGES = np.linspace(0.0, 2e-3, 41)
 TIMING_EVERY_S = 0.2
+TIMING = ("tick_late_s", "compute_s", "fb_age_s")
 #: Which requests the supervisor can take in each state (docs/safety.md "Operator path").
 TAKES = {"arm": ("READY",), "stop": ("READY", "ARMED", "RUNNING"), "reset": ("FAULT", "SAFE")}
 
@@ -86,19 +88,46 @@ class Hub:
         self.started = time.monotonic()
         self._timing: dict[str, Any] = {}
         self._timing_at = -math.inf
+        # the loop's timing windows from the bus (CTRL_TIMING_*): (received, n, min, p50,
+        # p99, max) per column of TIMING
+        self.windows: dict[str, deque[tuple[float, ...]]] = {
+            c: deque(maxlen=1200) for c in TIMING}
+        self._seen_transitions: set[tuple[int, int, int, int]] = set()
 
     # -- sources ---------------------------------------------------------------------------
 
-    def set_state(self, state: int, fault: int, t: float, message: str = "") -> None:
-        """A state seen (CTRL_STATUS, a log row); a change goes into the history."""
+    def set_state(self, state: int, fault: int, t: float, message: str = "",
+                  history: bool = True) -> None:
+        """A state seen (CTRL_STATUS, a log row); a change goes into the history (unless
+        ``history`` is False: the source has the transitions themselves)."""
         name, fname = _name(ControllerState, state), _name(FaultCode, fault)
         with self.lock:
-            if name != self.state and self.state != "UNKNOWN" and not message:
+            if (history and name != self.state and self.state != "UNKNOWN"
+                    and not message):
                 code = f" [{fname}]" if fault else ""
                 self.transitions.append(f"t {t:.3f} s: {self.state} -> {name}{code}")
             self.state, self.fault = name, fname
             if message:
                 self.message = message
+
+    def add_transition(self, count: int, tick: int, frm: int, to: int, fault: int,
+                       dt: float) -> None:
+        """One CTRL_TRANSITION (a repeat, same count and tick, is dropped)."""
+        key = (count, tick, frm, to)
+        with self.lock:
+            if key in self._seen_transitions:
+                return
+            self._seen_transitions.add(key)
+            code = f" [{_name(FaultCode, fault)}]" if fault else ""
+            self.transitions.append(
+                f"tick {tick} t {tick * dt:.3f} s: {_name(ControllerState, frm)} -> "
+                f"{_name(ControllerState, to)}{code}")
+
+    def add_window(self, column: str, stats: Sequence[float], at: float) -> None:
+        """One timing window (n, min, p50, p99, max) of ``column`` received at ``at``
+        (monotonic)."""
+        with self.lock:
+            self.windows[column].append((at, *stats))
 
     def add_transitions(self, lines: Sequence[str]) -> None:
         with self.lock:
@@ -160,7 +189,16 @@ class Hub:
         if now - self._timing_at >= TIMING_EVERY_S:
             rows = self.feed.window(timing_s, 10**9)
             timing = {}
-            for col in ("tick_late_s", "compute_s", "fb_age_s"):
+            for col in TIMING:
+                with self.lock:
+                    win = self.windows[col]
+                    end = now if self.live or not win else win[-1][0]  # a trace: its end
+                    w = [r[1:] for r in win if r[0] >= end - timing_s]
+                if w:  # the bus: the controller's 100 ms windows
+                    summary = window_summary(np.array(w), TIMING_EDGES)
+                    hist = summary.pop("hist")
+                    timing[col] = {**_finite(summary), "hist": hist, "windows": len(w)}
+                    continue
                 x = rows[:, INDEX[col]] if len(rows) else np.empty(0)
                 timing[col] = {**_finite(percentiles(x)), "hist": histogram(x, TIMING_EDGES)}
             self._timing, self._timing_at = timing, now

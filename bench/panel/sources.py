@@ -5,14 +5,17 @@
   pressures, command, tracking error (y_d = y - e) and estimates; CTRL_STATUS gives state,
   overruns and the controller's rejected-frame count; frames per second per frame and the bus
   load they make (``dbc.busload.frame_bits``) against the DBC's worst case; its own decode
-  errors by status. The loop's timing columns are not on the bus (nan here).
+  errors by status. The loop's timing comes as the controller's 100 ms windows
+  (CTRL_TIMING_*: n, min, p50, p99, max; ``Hub.add_window``), its transitions with their
+  ticks as CTRL_TRANSITION (``Hub.add_transition``); the rows' timing columns stay nan.
 - :class:`DemoTap` (``rac demo --panel``, in the demo's process, off the tick path): every
   ``period_s`` it copies the log rows the loop appended since (``LogWriter.log``, the rows the
   writer thread writes), the supervisor's new transitions, the parameter decisions and the
   counters into a pipe to the panel's own process (:func:`read_pipe` there); requests come
   back the same way and go out as ``rac ctl`` sends them, on the tap's own bus. The panel's
   web server, JSON and websockets so run in another process and take no GIL from the loop.
-- :func:`load_run` (``rac panel --log DIR``): a recorded run's log.csv (or log.bin).
+- :func:`load_run` (``rac panel --log DIR``): a recorded run's log.csv (or log.bin) and its
+  CAN trace (``rac run --trace``, any format python-can reads), or a trace file alone.
 
 Operator requests (:func:`operator_command`) are OPERATOR_CMD sessions and signed
 PARAM_SYNC/PARAM_SET sessions, exactly as ``rac ctl`` sends them.
@@ -32,15 +35,21 @@ import can
 import numpy as np
 
 from bench.cli.ctl import REQUESTS, send_request
+from bench.config import BenchConfig, load_config
+from bench.errors import BenchError
 from bench.operator import send_param
 from bench.panel.feed import COLUMNS, INDEX
-from bench.panel.hub import Hub, LogRows
+from bench.panel.hub import TIMING, Hub, LogRows
+from bench.tick_timing import FRAMES
 from canbus.receive import BUS_ERRORS
 from dbc.busload import bus_load, frame_bits
 from dbc.codec import Codec
 from dbc.param_auth import ACK, ParamSigner, decode_ack
 
 _THETA = ("theta1_hat", "theta2_hat", "theta3_hat")
+#: CTRL_TIMING_* frame -> (the hub's timing column, its signals n, min, p50, p99, max)
+_TIMING = {frame: (col, tuple(f"{prefix}_{s}" for s in ("n", "min", "p50", "p99", "max")))
+           for (frame, prefix), col in zip(FRAMES, TIMING, strict=True)}
 
 
 def operator_command(bus: can.BusABC, key: bytes | None, names: list[str], op: str,
@@ -69,29 +78,97 @@ def operator_command(bus: can.BusABC, key: bytes | None, names: list[str], op: s
         hub.outcome(op, f"not sent: {type(exc).__name__}: {exc}")
 
 
+class BusFrames:
+    """The bus's frames as the panel's rows and the hub's state: one row per valid POS_FB
+    (the newest pressures, command, tracking error, estimates), CTRL_STATUS, the timing
+    windows, transitions, parameter decisions, decode errors by status. Live (``BusSource``)
+    and from a recorded trace (:func:`load_run`)."""
+
+    def __init__(self, hub: Hub, names: list[str],
+                 theta_bounds: tuple[tuple[float, float], ...] = (), dt: float = 1e-3,
+                 transitions: bool = True) -> None:
+        self.hub, self.names = hub, names
+        self.dt = dt  # the controller's tick [s]: a transition's time from its tick
+        self.transitions = transitions  # False: the source has them otherwise
+        self.codec = Codec.load()
+        self.rx = self.codec.receiver()
+        self.bounds = theta_bounds
+        self._row = np.full(len(COLUMNS), np.nan)
+        self._t0: float | None = None
+        self.bad: dict[str, int] = {}
+
+    def frame(self, msg: can.Message, now: float) -> np.ndarray | None:
+        """One frame into the current row; a finished row (at POS_FB) is returned."""
+        r = self.rx.decode(msg)
+        if not r.ok:
+            if r.name not in ("OPERATOR_CMD", "PARAM_SYNC", "PARAM_SET"):  # new sessions
+                self.bad[r.status.name] = self.bad.get(r.status.name, 0) + 1
+            return None
+        s, row, ix = r.signals, self._row, INDEX
+        name = r.name
+        if name == "POS_FB":
+            t = msg.timestamp
+            if self._t0 is None:
+                self._t0 = t
+            row[ix["t"]] = t - self._t0
+            row[ix["y"]] = s["position"]
+            if math.isfinite(row[ix["e"]]):
+                row[ix["y_d"]] = s["position"] - row[ix["e"]]
+            return row.copy()
+        if name == "PRES_FB":
+            row[ix["p1"]], row[ix["p2"]], row[ix["ps"]] = s["p1"], s["p2"], s["ps"]
+        elif name == "PRES_TANK_FB":
+            row[ix["pt"]] = s["pt"]
+        elif name == "VALVE_CMD":
+            row[ix["u"]] = s["command"] if s["enable"] else 0.0
+        elif name == "CTRL_TELEM_TRACK":
+            row[ix["e"]] = s["tracking_error"]
+        elif name == "CTRL_TELEM_THETA":
+            for n, (lo, hi) in enumerate(self.bounds):
+                row[ix[f"est{n + 1}"]] = (s[_THETA[n]] - lo) / (hi - lo)
+        elif name == "CTRL_STATUS":
+            row[ix["state"]], row[ix["fault"]] = s["state"], s["fault_code"]
+            t = row[ix["t"]]
+            self.hub.set_state(s["state"], s["fault_code"], 0.0 if t != t else t,
+                               history=False)  # CTRL_TRANSITION has them, with their ticks
+            with self.hub.lock:
+                self.hub.counters.update(overruns=s["overrun_count"],
+                                         controller_rx_errors=s["rx_error_count"])
+        elif name in _TIMING:
+            col, signals = _TIMING[name]
+            self.hub.add_window(col, [s[k] for k in signals], now)
+        elif name == "CTRL_TRANSITION":
+            if self.transitions:
+                self.hub.add_transition(s["tr_count"], s["tr_tick"], s["tr_from"], s["tr_to"],
+                                        s["tr_fault"], self.dt)
+        elif name == ACK:
+            i, result, value = decode_ack(r)
+            pname = self.names[i] if 0 <= i < len(self.names) else f"#{i}"
+            t = row[ix["t"]]
+            self.hub.add_decision((None, 0.0 if t != t else t, self.hub.state, pname, None,
+                                   result.name, value))
+        return None
+
+
 class BusSource:
     """The panel as a MONITOR node: see the module docstring."""
 
     def __init__(self, bus: can.BusABC, hub: Hub, key: bytes | None, names: list[str],
                  theta_bounds: tuple[tuple[float, float], ...] = (),
-                 bitrate: int = 1_000_000) -> None:
+                 bitrate: int = 1_000_000, dt: float = 1e-3) -> None:
         self.bus, self.hub, self.key, self.names = bus, hub, key, names
-        self.codec = Codec.load()
-        self.rx = self.codec.receiver()
-        self.bounds = theta_bounds
+        self.frames = BusFrames(hub, names, theta_bounds, dt)
+        self.codec = self.frames.codec
         hub.est_labels = list(_THETA[:len(theta_bounds)])
         self.bitrate = bitrate
         self.budget = bus_load(self.codec.database, bitrate).total
         self._bits = {f.frame_id: frame_bits(f.length) for f in self.codec.frames.values()}
-        self._row = np.full(len(COLUMNS), np.nan)
-        self._t0: float | None = None
         self._seen: deque[tuple[float, int]] = deque()  # (receive time, frame id) of 1 s
-        self._bad: dict[str, int] = {}
         self._stop = threading.Event()
         self._send_lock = threading.Lock()
         self.thread = threading.Thread(target=self._run, name="panel-bus", daemon=True)
         hub.command = self._command
-        hub.counters = {"panel_rx_bad": self._bad}
+        hub.counters = {"panel_rx_bad": self.frames.bad}
 
     def start(self) -> BusSource:
         self.thread.start()
@@ -120,7 +197,8 @@ class BusSource:
                 continue
             now = time.monotonic()
             if msg is not None:
-                row = self.frame(msg, now)
+                self._seen.append((now, msg.arbitration_id))
+                row = self.frames.frame(msg, now)
                 if row is not None:
                     pending.append(row)
             if now >= next_flush:
@@ -129,51 +207,6 @@ class BusSource:
                     self.hub.feed.extend(np.array(pending))
                     pending.clear()
                 self._rates(now)
-
-    def frame(self, msg: can.Message, now: float) -> np.ndarray | None:
-        """One frame into the current row; a finished row (at POS_FB) is returned."""
-        self._seen.append((now, msg.arbitration_id))
-        r = self.rx.decode(msg)
-        if not r.ok:
-            if r.name not in ("OPERATOR_CMD", "PARAM_SYNC", "PARAM_SET"):  # new sessions
-                self._bad[r.status.name] = self._bad.get(r.status.name, 0) + 1
-            return None
-        s, row, ix = r.signals, self._row, INDEX
-        name = r.name
-        if name == "POS_FB":
-            t = msg.timestamp
-            if self._t0 is None:
-                self._t0 = t
-            row[ix["t"]] = t - self._t0
-            row[ix["y"]] = s["position"]
-            if math.isfinite(row[ix["e"]]):
-                row[ix["y_d"]] = s["position"] - row[ix["e"]]
-            return row.copy()
-        if name == "PRES_FB":
-            row[ix["p1"]], row[ix["p2"]], row[ix["ps"]] = s["p1"], s["p2"], s["ps"]
-        elif name == "PRES_TANK_FB":
-            row[ix["pt"]] = s["pt"]
-        elif name == "VALVE_CMD":
-            row[ix["u"]] = s["command"] if s["enable"] else 0.0
-        elif name == "CTRL_TELEM_TRACK":
-            row[ix["e"]] = s["tracking_error"]
-        elif name == "CTRL_TELEM_THETA":
-            for n, (lo, hi) in enumerate(self.bounds):
-                row[ix[f"est{n + 1}"]] = (s[_THETA[n]] - lo) / (hi - lo)
-        elif name == "CTRL_STATUS":
-            row[ix["state"]], row[ix["fault"]] = s["state"], s["fault_code"]
-            t = row[ix["t"]]
-            self.hub.set_state(s["state"], s["fault_code"], 0.0 if t != t else t)
-            with self.hub.lock:
-                self.hub.counters.update(overruns=s["overrun_count"],
-                                         controller_rx_errors=s["rx_error_count"])
-        elif name == ACK:
-            i, result, value = decode_ack(r)
-            pname = self.names[i] if 0 <= i < len(self.names) else f"#{i}"
-            t = row[ix["t"]]
-            self.hub.add_decision((None, 0.0 if t != t else t, self.hub.state, pname, None,
-                                   result.name, value))
-        return None
 
     def _rates(self, now: float) -> None:
         seen = self._seen
@@ -315,31 +348,138 @@ def read_pipe(conn: Any, hub: Hub, columns: list[str]) -> threading.Thread:
     return th
 
 
-def load_run(run_dir: str | Path, hub: Hub) -> None:
-    """A recorded run (log.csv, else log.bin) into ``hub``; estimates within the ARC's or
-    the RAC's bounds from meta.json when it has them."""
+def load_run(path: str | Path, hub: Hub, cfg: BenchConfig | None = None) -> None:
+    """A recorded run into ``hub``: ``path`` a run's directory (log.csv, else log.bin, and
+    its CAN trace when it has one: :func:`run_trace`) or a trace file alone. The log's rows
+    are the plots, the estimates placed within their bounds (:func:`estimate_bounds`); the
+    trace gives the frame rates, the bus load, the controller's timing windows and
+    transitions, and the plots when there is no log (the bus's view, as ``rac panel
+    --interface`` shows it)."""
     from bench.logfile import read_csv
     from bench.logwriter import read_bin
 
-    d = Path(run_dir)
-    log = read_csv(d / "log.csv") if (d / "log.csv").exists() else read_bin(d)
-    bounds: dict[str, tuple[float, float]] = {}
-    rows = LogRows(log.columns, bounds)
-    hub.est_labels = rows.labels
-    data = rows.convert(log.data)
-    hub.feed = type(hub.feed)(max(1, len(data)))
-    hub.feed.extend(data)
-    if len(data) and "state" in log.columns:
-        st = log["state"]
-        changes = np.flatnonzero(np.diff(st)) + 1
-        for i in [0, *changes.tolist()]:
-            hub.set_state(int(st[i]), int(log["fault"][i]), float(log["t"][i]))
-    for name in ("params.csv",):
-        path = d / name
-        if path.exists():
-            import csv
+    p = Path(path)
+    trace = p if p.is_file() else None
+    d = p.parent if trace is not None else p
+    meta = _read_meta(d)
+    has_log = trace is None and ((d / "log.csv").exists() or (d / "log.bin").exists())
+    if trace is None:
+        trace = run_trace(d, meta)
+    if not has_log and trace is None:
+        raise ValueError("no log.csv, log.bin or CAN trace in it")
+    log = None
+    if has_log:
+        log = read_csv(d / "log.csv") if (d / "log.csv").exists() else read_bin(d)
+    cfg = cfg or load_config()
+    bounds = estimate_bounds(meta, cfg)
+    named = [tr for tr in (meta.get("extra") or {}).get("transitions", []) if "->" in tr]
+    if log is not None:
+        rows = LogRows(log.columns, bounds)
+        hub.est_labels = rows.labels
+        data = rows.convert(log.data)
+        hub.feed = type(hub.feed)(max(1, len(data)))
+        hub.feed.extend(data)
+        if len(data) and "state" in log.columns:
+            st = log["state"]
+            changes = np.flatnonzero(np.diff(st)) + 1
+            for i in [0, *changes.tolist()]:
+                hub.set_state(int(st[i]), int(log["fault"][i]), float(log["t"][i]),
+                              history=not named)
+    if named:  # the run's own record of them: ticks and messages
+        hub.add_transitions(named)
+    if trace is not None:
+        _load_trace(trace, hub, cfg, rows_wanted=log is None, transitions=not named)
+    path_params = d / "params.csv"
+    if path_params.exists():
+        import csv
 
-            with path.open() as f:
-                for r in csv.DictReader(f):
-                    hub.add_decision((int(r["tick"]), float(r["t"]), r["state"], r["name"],
-                                      float(r["requested"]), r["result"], float(r["value"])))
+        with path_params.open() as f:
+            for r in csv.DictReader(f):
+                hub.add_decision((int(r["tick"]), float(r["t"]), r["state"], r["name"],
+                                  float(r["requested"]), r["result"], float(r["value"])))
+
+
+#: Trace files python-can reads (``can.LogReader``; not .csv: that is the run's log).
+TRACE_SUFFIXES = (".blf", ".asc", ".log", ".trc")
+
+
+def run_trace(run_dir: Path, meta: dict[str, Any]) -> Path | None:
+    """The run's CAN trace: ``rac run --trace``'s file as meta.json names it, if it is still
+    there, else the one trace file in the run's directory."""
+    named = (meta.get("extra") or {}).get("trace")
+    if named and Path(named).is_file():
+        return Path(named)
+    found = sorted(f for f in run_dir.iterdir() if f.suffix in TRACE_SUFFIXES and f.is_file())
+    return found[0] if found else None
+
+
+def estimate_bounds(meta: dict[str, Any], cfg: BenchConfig) -> dict[str, tuple[float, float]]:
+    """The projection box of each adapted estimate of a recorded run: meta.json's
+    ``estimate_bounds`` (written by the run), else the controller meta.json names built from
+    its config (``config``, when the file is still there, else ``cfg``); {} when unknown."""
+    extra = meta.get("extra") or {}
+    if extra.get("estimate_bounds"):
+        return {k: (float(lo), float(hi)) for k, (lo, hi) in extra["estimate_bounds"].items()}
+    kind, gains = extra.get("controller"), extra.get("gains")
+    if not kind or not gains:
+        return {}
+    from bench.control_step import build_controller
+
+    try:
+        if extra.get("config") and Path(extra["config"]).is_file():
+            cfg = load_config(extra["config"])
+        return dict(build_controller(cfg, kind, gains).bounds())
+    except (ValueError, KeyError, OSError, BenchError):
+        return {}
+
+
+def _read_meta(d: Path) -> dict[str, Any]:
+    import json
+
+    try:
+        meta = json.loads((d / "meta.json").read_text())
+    except (OSError, ValueError):
+        return {}
+    return meta if isinstance(meta, dict) else {}
+
+
+def _load_trace(trace: Path, hub: Hub, cfg: BenchConfig, rows_wanted: bool,
+                transitions: bool) -> None:
+    """A recorded CAN trace through :class:`BusFrames`: rows (if ``rows_wanted``), windows,
+    transitions (if ``transitions``), decisions; the frames per second over the trace and
+    the bus load they made."""
+    from bench.cli.panel import theta_bounds
+
+    names = [s.name for s in cfg.live]
+    frames = BusFrames(hub, names, theta_bounds(cfg), cfg.loop.dt, transitions=transitions)
+    if rows_wanted:
+        hub.est_labels = list(_THETA)
+    rows: list[np.ndarray] = []
+    counts: dict[int, int] = {}
+    first = last = None
+    with can.LogReader(str(trace)) as reader:
+        for msg in reader:
+            if msg.is_error_frame or msg.is_remote_frame:
+                continue
+            first = msg.timestamp if first is None else first
+            last = msg.timestamp
+            counts[msg.arbitration_id] = counts.get(msg.arbitration_id, 0) + 1
+            row = frames.frame(msg, msg.timestamp)
+            if row is not None and rows_wanted:
+                rows.append(row)
+    if rows:
+        hub.feed = type(hub.feed)(len(rows))
+        hub.feed.extend(np.array(rows))
+    span = (last - first) if first is not None and last is not None else 0.0
+    codec = frames.codec
+    with hub.lock:
+        hub.counters.update(trace=trace.name, trace_frames=sum(counts.values()),
+                            trace_rx_bad=dict(frames.bad),
+                            bus_load_budget=bus_load(codec.database, cfg.bus.bitrate).total)
+        if span > 0:
+            by_id = codec.by_id
+            hub.rates = {(by_id[f].name if f in by_id else hex(f)): round(n / span, 1)
+                         for f, n in sorted(counts.items())}
+            bits = sum(frame_bits(by_id[f].length if f in by_id else 8) * n
+                       for f, n in counts.items())
+            hub.bus_load = bits / span / cfg.bus.bitrate
