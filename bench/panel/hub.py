@@ -184,23 +184,26 @@ class Hub:
 
     def status(self, timing_s: float = 5.0) -> dict[str, Any]:
         """State, history, counters and the timing statistics over the last ``timing_s``
-        (recomputed at most every ``TIMING_EVERY_S``: every browser's push shares them)."""
+        (recomputed at most every ``TIMING_EVERY_S``: every browser's push shares them): of
+        the rows' timing columns (the loop's log, every tick) where they have values, else of
+        the controller's timing windows (the bus)."""
         now = time.monotonic()
         if now - self._timing_at >= TIMING_EVERY_S:
             rows = self.feed.window(timing_s, 10**9)
             timing = {}
             for col in TIMING:
+                x = rows[:, INDEX[col]] if len(rows) else np.empty(0)
+                stats = percentiles(x)
                 with self.lock:
                     win = self.windows[col]
                     end = now if self.live or not win else win[-1][0]  # a trace: its end
                     w = [r[1:] for r in win if r[0] >= end - timing_s]
-                if w:  # the bus: the controller's 100 ms windows
+                if w and not stats["n"]:  # the bus: the controller's 100 ms windows
                     summary = window_summary(np.array(w), TIMING_EDGES)
                     hist = summary.pop("hist")
                     timing[col] = {**_finite(summary), "hist": hist, "windows": len(w)}
-                    continue
-                x = rows[:, INDEX[col]] if len(rows) else np.empty(0)
-                timing[col] = {**_finite(percentiles(x)), "hist": histogram(x, TIMING_EDGES)}
+                else:  # every tick's (the loop's log)
+                    timing[col] = {**_finite(stats), "hist": histogram(x, TIMING_EDGES)}
             self._timing, self._timing_at = timing, now
         timing = self._timing
         with self.lock:

@@ -21,6 +21,7 @@ from bench.panel import free_port
 from bench.panel.hub import Hub
 from bench.panel.server import serve
 from bench.panel.sources import BusSource, DemoTap, read_pipe
+from bench.trace import CanTrace
 from canbus.clock import VirtualClock
 from dbc.codec import Codec
 from sim_bus.node import SimNode
@@ -53,9 +54,12 @@ class PanelRun:
                            sync_to_feedback=False, spin_s=0.0)
         self.events: list[str] = []
         self._end = threading.Event()
+        self.opts = opts
+        out_dir.mkdir(parents=True, exist_ok=True)
+        self.trace = CanTrace(out_dir / "trace.blf")  # as `rac run --trace` records it
         self.node = ControllerNode(ctl_bus, self.cfg, opts, out_dir, clock=self.clock,
                                    sleep=self.clock.sleep, wall=self.clock, peer=self._peer,
-                                   event=self.events.append)
+                                   event=self.events.append, trace=self.trace.record)
         self.hub = Hub("bus" if source == "bus" else "demo", live_params(self.cfg))
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}/"
@@ -104,5 +108,8 @@ class PanelRun:
         self.server.join(10)
         for b in self.buses:
             b.shutdown()
+        if self.trace is not None:
+            self.trace.close()
+            self.trace = None
         if self.error is not None:
             raise self.error

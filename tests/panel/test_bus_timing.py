@@ -128,7 +128,9 @@ def test_a_run_with_a_trace_shows_its_log_estimates_in_bounds_and_its_frames(tra
     assert hub.rates["POS_FB"] == pytest.approx(1000, rel=0.05)  # frames per second of run
     assert hub.rates["CTRL_TIMING_LATE"] == pytest.approx(10, rel=0.3)
     assert 0.2 < hub.bus_load < 0.6 and hub.counters["trace"] == "trace.blf"
-    assert len(hub.windows["tick_late_s"]) == 6  # the controller's timing windows
+    assert len(hub.windows["tick_late_s"]) == 6  # the controller's timing windows, but ...
+    late = hub.status()["timing"]["tick_late_s"]
+    assert "windows" not in late and late["n"] == node.result.ticks  # ... the log's every tick
     ticks = [tr.tick for tr in node.sup.transitions]
     assert [int(line.split()[1]) for line in hub.transitions] == ticks  # meta.json's, ticks
     assert hub.state == "SAFE"

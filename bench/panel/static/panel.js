@@ -150,7 +150,8 @@ function showStatus(s) {
   state.slowAt = performance.now();
   showTiming(s);
   setHtml($("counters"), Object.entries(s.counters).map(([k, v]) =>
-    `<span>${k}</span><span>${typeof v === "object" ? escapeHtml(JSON.stringify(v)) : fmt(v, 6)}</span>`).join(""));
+    `<span>${k}</span><span>${typeof v === "object" ? escapeHtml(JSON.stringify(v))
+      : typeof v === "string" ? escapeHtml(v) : fmt(v, 6)}</span>`).join(""));
   const rates = Object.entries(s.rates);
   let html = rates.map(([k, v]) => `<span>${k}</span><span>${v} /s</span>`).join("");
   if (s.bus_load !== null) {
@@ -172,8 +173,11 @@ function showTiming(s) {
   for (const [k, label] of Object.entries(names)) {
     const t = s.timing[k];
     const us = (x) => (x === null ? "—" : (x * 1e6).toFixed(0));
+    // on the bus: the controller's 100 ms windows (CTRL_TIMING_*), p50/p99 of their spread
+    const approx = t.windows ? "≈" : "";
     setText($("lab-" + k), t.n
-      ? `${label}: p50 ${us(t.p50)} µs · p99 ${us(t.p99)} µs · max ${us(t.max)} µs`
+      ? `${label}: p50 ${approx}${us(t.p50)} µs · p99 ${approx}${us(t.p99)} µs · max ${us(t.max)} µs` +
+        (t.windows ? ` · ${t.n} ticks in ${t.windows} windows` : ` · ${t.n} ticks`)
       : `${label}: not on this source`);
     const cv = $("hist-" + k);
     const ctx = cv.getContext("2d");
