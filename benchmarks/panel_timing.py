@@ -2,7 +2,8 @@
 
 Alternates ``rac demo`` runs (A: no panel; B: ``--panel`` with a headless Chromium, driven by
 Playwright, showing the page for the whole run; C, with ``--modes ABC``: ``--panel`` and no
-browser, which tells the panel's process from the browser), ``--rounds`` of each, and prints
+browser, which tells the panel's process from the browser; D: as B, the page not adapting its
+drawing, ``?adaptive=0``), ``--rounds`` of each, and prints
 each run's tick lateness (p50, p99, max; the log's ``tick_late_s``; a tick later than a
 period is an overrun, skipped, so p99 stays below 1 ms), overruns, the final state and the CPU
 seconds its processes used (the demo with its report, for B and C the panel's process), then
@@ -58,27 +59,45 @@ class Browser:
                                                 args=["--no-sandbox", "--disable-gpu"])
         self.page = self.browser.new_page(viewport={"width": 1500, "height": 1050})
 
-    def watch(self, port: int, proc: subprocess.Popen) -> int:
-        """Show the panel until the demo ends; the page's highest updates per second."""
+    def watch(self, port: int, proc: subprocess.Popen, query: str = "") -> tuple[int, int]:
+        """Show the panel until the demo ends; the page's highest updates per second and the
+        points per series it drew at the end."""
         page = self.page
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline and proc.poll() is None:
             try:
-                page.goto(f"http://127.0.0.1:{port}/")
+                page.goto(f"http://127.0.0.1:{port}/{query}")
                 break
             except Exception:
                 time.sleep(0.2)
-        updates = 0
+        updates = points = 0
         while proc.poll() is None:
             time.sleep(0.5)
             with contextlib.suppress(Exception):
                 updates = max(updates, int(page.evaluate("window.panel ? window.panel.ups : 0")))
+                points = int(page.evaluate("window.panel ? window.panel.maxPoints : 0"))
         page.goto("about:blank")
-        return updates
+        return updates, points
 
     def close(self) -> None:
         self.browser.close()
         self._pw.stop()
+
+
+def _chromium_cpu() -> float:
+    """CPU seconds (user + system) the running Chromium processes have used (/proc)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        with contextlib.suppress(OSError, IndexError, ValueError):
+            stat = (d / "stat").read_text()
+            comm, rest = stat[stat.index("(") + 1:stat.rindex(")")], stat[stat.rindex(")") + 2:]
+            if "chrom" in comm:
+                fields = rest.split()
+                total += int(fields[11]) + int(fields[12])  # utime, stime
+    return total / tick
 
 
 def _children_cpu() -> float:
@@ -102,7 +121,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--modes", default="AB", help="A no panel, B panel + browser, C panel only")
+    ap.add_argument("--modes", default="AB", help="A no panel, B panel + browser, C panel "
+                    "only, D panel + browser, the page not adapting (?adaptive=0)")
     ap.add_argument("--rt", type=int, default=0, metavar="PRIO",
                     help="run each demo under `chrt -f PRIO` (SCHED_FIFO, root; its panel's "
                     "process drops back to SCHED_OTHER)")
@@ -120,18 +140,21 @@ def main() -> None:
             for label in args.modes:
                 out = Path(tmp) / f"{label}{k}"
                 port = free_port()
-                browser = Browser(chromium) if label == "B" else None
+                browser = Browser(chromium) if label in "BD" else None
                 time.sleep(2.0)  # the browser's start-up settles
-                cpu0 = _children_cpu()
-                proc = demo(out, args.duration, label in "BC", port, args.rt)
-                ups = browser.watch(port, proc) if browser is not None else 0
+                cpu0, chrome0, wall0 = _children_cpu(), _chromium_cpu(), time.monotonic()
+                proc = demo(out, args.duration, label in "BCD", port, args.rt)
+                query = "?adaptive=0" if label == "D" else ""
+                ups, points = browser.watch(port, proc, query) if browser is not None else (0, 0)
                 proc.wait()
+                chrome = (_chromium_cpu() - chrome0) / (time.monotonic() - wall0)
                 if browser is not None:
                     browser.close()
                 s = stats(out)
                 s["cpu"] = _children_cpu() - cpu0
                 pooled[label].append(s)
-                extra = f"  page {ups} updates/s" if label == "B" else ""
+                extra = (f"  page {ups} updates/s, {points} points, Chromium "
+                         f"{100 * chrome:.0f} % of a CPU") if browser else ""
                 print(f"{label} round {k}: tick lateness p50 {s['p50']:7.1f} us  p99 "
                       f"{s['p99']:8.1f} us  max {s['max']:9.1f} us  overruns {s['overruns']:5d}"
                       f" / {s['ticks']} ticks  {s['state']}  CPU {s['cpu']:5.1f} s{extra}",

@@ -23,6 +23,7 @@ from bench.cli.common import (
     add_config_arg,
     add_record_args,
     check_reference,
+    rt_priority,
     seconds,
     seed_arg,
 )
@@ -32,7 +33,7 @@ from bench.control_step import CONTROLLERS
 from bench.errors import BenchError
 from bench.loop import BUS_LOG_COLUMNS, ControllerNode, LoopOptions
 from bench.records import LiveRun, check_ticks
-from bench.rt import NoGc
+from bench.rt import NoGc, describe, setup_realtime
 from canbus.factory import open_bus
 from dbc.codec import Codec
 from sim_bus.node import SimNode
@@ -56,6 +57,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
                    "path (docs/panel.md; needs the panel extra)")
     p.add_argument("--panel-port", type=int, default=8350, metavar="N",
                    help="the panel's port on 127.0.0.1 (default 8350; 0: any free port)")
+    p.add_argument("--rt-priority", type=rt_priority, default=None, metavar="N",
+                   help="run the demo's loop at SCHED_FIFO priority N (root or an rtprio "
+                   "limit; default: not): with --panel on a small machine it keeps the loop's "
+                   "timing while a browser draws (docs/panel.md)")
     add_config_arg(p)
     p.set_defaults(func=run)
 
@@ -100,6 +105,14 @@ def run(args: argparse.Namespace) -> int:
 
         require()
         panel = DemoPanel(node, bus_cfg, args.panel_port or free_port())
+        if args.rt_priority is None and (os.cpu_count() or 1) <= 4:
+            print(f"panel: a browser on this {os.cpu_count()}-CPU machine takes CPU from the "
+                  "loop (docs/panel.md): --rt-priority 80 keeps its timing (SCHED_FIFO), or "
+                  "open the page from another machine", file=sys.stderr)
+    if args.rt_priority is not None:  # after the panel's start: its process is not real time
+        print("real-time set-up: " + describe(setup_realtime(args.rt_priority,
+                                                             lock_memory=False)),
+              file=sys.stderr)
     print(f"demo: {args.controller} on the {args.plant} model, {args.duration:g} s in real time"
           f" on the virtual bus {channel!r}; {rac_native.describe()}", file=sys.stderr)
     try:

@@ -389,6 +389,11 @@ def load_run(path: str | Path, hub: Hub, cfg: BenchConfig | None = None) -> None
         hub.add_transitions(named)
     if trace is not None:
         _load_trace(trace, hub, cfg, rows_wanted=log is None, transitions=not named)
+    extra = meta.get("extra") or {}
+    if extra.get("final_state"):  # after the last logged tick: the run's own record of it
+        with hub.lock:
+            hub.state, hub.fault = extra["final_state"], extra.get("fault") or "NONE"
+            hub.message = extra.get("fault_message") or ""
     path_params = d / "params.csv"
     if path_params.exists():
         import csv

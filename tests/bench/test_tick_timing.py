@@ -125,7 +125,7 @@ def test_a_virtual_time_run_sends_its_timing_and_each_transition_with_its_tick(
     cfg = load_config()
     clock = VirtualClock()
     virtual_wall_clock(monkeypatch, clock)
-    channel = f"test-tt-{uuid.uuid4().hex[:8]}"
+    channel = f"test-tt-{uuid.uuid4().hex[:8]}-vbus"
     buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True) for _ in range(3)]
     sim_bus, ctl_bus, mon = buses
     try:

@@ -38,7 +38,7 @@ class PanelRun:
 
     def __init__(self, out_dir: Path, source: str, monkeypatch: Any, pace_s: float = 0.001,
                  duration_s: float = 600.0) -> None:
-        self.channel = f"test-panel-{uuid.uuid4().hex[:8]}"
+        self.channel = f"test-panel-{uuid.uuid4().hex[:8]}-vbus"  # .blf: no trailing digits
         self.cfg = load_config()
         self.source = source
         self.pace_s = pace_s

@@ -89,7 +89,7 @@ def traced_run(tmp_path_factory):
     d = tmp_path_factory.mktemp("traced") / "run"
     cfg = load_config()
     clock = VirtualClock()
-    channel = f"test-trace-{uuid.uuid4().hex[:8]}"
+    channel = f"test-trace-{uuid.uuid4().hex[:8]}-vbus"  # .blf: no trailing number (16-bit channel)
     with pytest.MonkeyPatch.context() as mp:
         virtual_wall_clock(mp, clock)
         buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True)

@@ -4,11 +4,19 @@
 
 const KEEP_S = 130;
 const MAX_POINTS = 1500;
+// Adaptive drawing: the page times its redraws (uPlot's included) and draws fewer points per
+// series while they take more than DRAW_BUDGET_MS (10 % of a CPU at 25 updates/s), more again
+// when well under it; the update rate stays. ?adaptive=0 draws MAX_POINTS always. A hidden
+// page (a background tab) draws nothing until it shows again.
+const MIN_POINTS = 300;
+const DRAW_BUDGET_MS = 4;
+const ADAPTIVE = new URLSearchParams(location.search).get("adaptive") !== "0";
 const SLOW_MS = 200;
 const $ = (id) => document.getElementById(id);
 const state = {
   meta: null, cols: {}, data: [], paused: false, windowS: 10, updates: 0, ups: 0,
   plots: [], status: null, ws: null, lastT: NaN, slowAt: -1e9,
+  maxPoints: MAX_POINTS, drawMs: 0,
 };
 window.panel = state; // for the browser tests and the curious
 
@@ -91,11 +99,12 @@ function lowerBound(arr, x) {
 }
 
 function redraw() {
-  if (state.paused || !state.data.length) return;
+  if (state.paused || !state.data.length || document.hidden) return;
+  const started = performance.now();
   const t = state.data[0];
   const i0 = lowerBound(t, t[t.length - 1] - state.windowS);
-  // at most MAX_POINTS per series (a long window): every k-th point, back from the newest
-  const k = Math.max(1, Math.ceil((t.length - i0) / MAX_POINTS));
+  // at most maxPoints per series (a long window): every k-th point, back from the newest
+  const k = Math.max(1, Math.ceil((t.length - i0) / state.maxPoints));
   const pick = (arr) => {
     if (k === 1) return arr.slice(i0);
     const out = [];
@@ -107,6 +116,17 @@ function redraw() {
     const ys = spec.series.map(([col, , , scale]) =>
       pick(state.data[state.cols[col]]).map((v) => (v === null ? null : v * scale)));
     plot.setData([ts].concat(ys));
+  }
+  queueMicrotask(() => adapt(performance.now() - started));  // after uPlot's own commit
+}
+
+function adapt(ms) {
+  state.drawMs = 0.9 * state.drawMs + 0.1 * ms;
+  if (!ADAPTIVE) return;
+  if (state.drawMs > DRAW_BUDGET_MS && state.maxPoints > MIN_POINTS) {
+    state.maxPoints = Math.max(MIN_POINTS, Math.floor(state.maxPoints * 0.8));
+  } else if (state.drawMs < DRAW_BUDGET_MS / 3 && state.maxPoints < MAX_POINTS) {
+    state.maxPoints = Math.min(MAX_POINTS, Math.ceil(state.maxPoints * 1.05));
   }
 }
 
@@ -241,7 +261,12 @@ function connect() {
   ws.onclose = () => { $("outcome").textContent = "disconnected: retrying"; setTimeout(connect, 1000); };
 }
 
-setInterval(() => { state.ups = state.updates; state.updates = 0; $("ups").textContent = state.ups; }, 1000);
+setInterval(() => {
+  state.ups = state.updates; state.updates = 0;
+  $("ups").textContent = state.ups;
+  $("pts").textContent = `${state.maxPoints} points · draw ${state.drawMs.toFixed(1)} ms`;
+}, 1000);
+document.addEventListener("visibilitychange", redraw);
 document.querySelectorAll(".controls button").forEach((b) =>
   b.addEventListener("click", () => send({ op: b.dataset.op })));
 $("btn-pause").addEventListener("click", () => setPaused(!state.paused));
