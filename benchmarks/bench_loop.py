@@ -92,11 +92,21 @@ def bench_tick(n: int = 5000, backend: str = "virtual") -> list[float]:
 def report_tick(n: int = 5000) -> None:
     """The tick on the `virtual` bus, and without a bus backend (memory deques)."""
     virtual = percentiles(bench_tick(n, "virtual"))
-    memory = percentiles(bench_tick(n, "memory"))
+    memory_us = bench_tick(n, "memory")
+    memory = percentiles(memory_us)
     print(f"full tick, virtual bus [us]:          {fmt(virtual)}")
     print(f"full tick, no backend (memory) [us]:  {fmt(memory)}")
     share = virtual["median"] - memory["median"]
     print(f"the virtual backend's share of the median: {share:.1f} us")
+    from bench.tick_timing import OFFSET  # the ticks that send a CTRL_TIMING_* frame
+
+    # against the ticks at the same place in the 10 ms cycle (no telemetry frame on either)
+    timing = [u for k, u in enumerate(memory_us) if (k - OFFSET) % 100 in (0, 1, 2)]
+    other = [u for k, u in enumerate(memory_us)
+             if (k - OFFSET) % 10 in (0, 1, 2) and (k - OFFSET) % 100 > 2]
+    print(f"memory: the ticks sending a CTRL_TIMING_* frame [us]: median "
+          f"{percentiles(timing)['median']:.1f}; the others at their place in the 10 ms cycle "
+          f"{percentiles(other)['median']:.1f} ({len(timing)} and {len(other)} ticks)")
 
 
 def bench_roundtrip(n: int = 5000) -> None:
