@@ -157,3 +157,21 @@ def test_a_blf_copy_of_the_trace_converts_and_resimulates_alike(recorded):
     out_dir = tmp / "resim-blf"
     assert main(["resim", str(blf), "--out", str(out_dir), "--no-plots"]) == 0
     assert json.loads((out_dir / "resim.json").read_text())["identical"]
+
+
+def test_rac_panel_log_reads_the_trace_rac_run_named_in_meta_json(recorded) -> None:
+    """`rac run --trace` names its trace in meta.json; `rac panel --log DIR` reads it beside
+    the log: the frame rates, the controller's timing windows, its estimates' bounds."""
+    from bench.panel.hub import Hub
+    from bench.panel.sources import load_run
+
+    _, run_dir, trace = recorded
+    meta = json.loads((run_dir / "meta.json").read_text())["extra"]
+    assert meta["trace"] == str(trace.resolve())
+    assert set(meta["estimate_bounds"]) == {"th1", "th2", "th3"}
+    hub = Hub("log", live=False)
+    load_run(run_dir, hub)
+    assert hub.feed.count == round(DURATION * 1000)  # the log's rows
+    assert hub.counters["trace"] == trace.name and hub.rates["VALVE_CMD"] > 0
+    assert len(hub.windows["compute_s"]) == round(DURATION * 10)  # one window per 100 ms
+    assert hub.est_labels == ["theta1_hat", "theta2_hat", "theta3_hat"]
