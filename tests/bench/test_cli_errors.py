@@ -39,6 +39,7 @@ def no_bus(monkeypatch):
     ["run", "--duration", "inf"], ["demo", "--duration", "-1"],
     ["compare", "--duration", "0"], ["ctl", "arm", "--timeout", "-1"],
     ["run", "--rt-priority", "1000"], ["run", "--rt-priority", "0"],
+    ["demo", "--rt-priority", "0"], ["demo", "--rt-priority", "100"],
     ["simulate", "--change", "nan:beta=1e9"], ["simulate", "--change", "0.2:beta=inf"],
     ["simulate", "--keep-runs", "0"], ["run", "--keep-gib", "nan"],
 ], ids=lambda a: " ".join(a))
