@@ -144,8 +144,11 @@ def test_a_trace_alone_gives_the_plots_the_timing_and_the_transitions(traced_run
     for target in (only, only / "trace.blf"):  # a directory holding a trace, or the file
         hub = Hub("log", live=False)
         load_run(target, hub)
-        n_pos = hub.counters["trace_frames"]
-        assert 0.9 * node.result.ticks <= hub.feed.count <= node.result.ticks + 5 < n_pos
+        rx = Codec.load().receiver()  # one row per valid POS_FB, as the panel decodes them
+        with can.LogReader(str(d / "trace.blf")) as reader:
+            n_pos = sum(r.ok and r.name == "POS_FB" for r in map(rx.decode, reader))
+        assert hub.feed.count == n_pos >= node.result.ticks  # and those before the first tick
+        assert hub.counters["trace_frames"] > n_pos
         rows = hub.feed.window(math.inf, 10**9)
         assert np.isfinite(rows[-100:, [INDEX["y"], INDEX["p1"], INDEX["u"]]]).all()
         assert [int(line.split()[1]) for line in hub.transitions] == [
