@@ -98,8 +98,14 @@ def run_offline(
     cfg: BenchConfig,
     spec: RunSpec,
     progress: bool = False,
+    lean: bool = False,
 ) -> RunResult:
     """Run the closed loop for spec.duration seconds of virtual time.
+
+    lean: a sweep's run: the true acceleration and flows are not evaluated (one plant
+    derivative fewer per tick; a_true is NaN in the log, y_true and v_true are logged) and the
+    divergence check sees y and v (a pressure that went non-finite shows in v a tick later).
+    Only with the estimated state; the other columns are those of a full run, bit for bit.
 
     Raises ``PlantDiverged`` (its ``partial``: the ``RunResult`` of the ticks before, with
     ``extra["diverged"]``) at the first tick whose true state is not finite.
@@ -115,6 +121,9 @@ def run_offline(
     if spec.state == "full" and (math.isnan(tr0.v) or math.isnan(tr0.a)):
         raise ConfigError(f"--state full needs the true velocity and acceleration: {spec.plant} "
                           "gives none ([fmu] velocity, acceleration)")
+    lean = lean and spec.state != "full" and hasattr(plant, "state")
+    plant_state = plant.state if lean else None
+    nan = math.nan
     meas = plant.measure()  # tick 0's sample: the blend starts from it, as on the bus
     gains = spec.gains or default_gains(spec.plant)
     step = ControlStep(cfg, spec.controller, gains, meas[0], spec.trajectory,
@@ -142,14 +151,25 @@ def run_offline(
         if frames is not None:
             meas = frames.feedback(k, meas)
         ym, p1m, p2m, psm, ptm = meas
-        tr = plant.truth()
-        v = tr.v if has_v else 0.0  # an FMU may give no true velocity (nan by design)
-        if not math.isfinite(tr.y + v + tr.p1 + tr.p2 + tr.ps):
-            try:
-                check_finite(k, k * dt, y=tr.y, v=v, p1=tr.p1, p2=tr.p2, ps=tr.ps)
-            except PlantDiverged as exc:  # with the ticks before it
-                raise _diverged(exc, _result(cfg, spec, plant, step, gains, acting, log,
-                                             t0)) from None
+        if plant_state is not None:
+            ty, tv = plant_state()[:2]
+            ta = nan
+            if not math.isfinite(ty + tv):
+                try:
+                    check_finite(k, k * dt, y=ty, v=tv)
+                except PlantDiverged as exc:
+                    raise _diverged(exc, _result(cfg, spec, plant, step, gains, acting, log,
+                                                 t0)) from None
+        else:
+            tr = plant.truth()
+            ty, tv, ta = tr.y, tr.v, tr.a
+            v = tv if has_v else 0.0  # an FMU may give no true velocity (nan by design)
+            if not math.isfinite(ty + v + tr.p1 + tr.p2 + tr.ps):
+                try:
+                    check_finite(k, k * dt, y=ty, v=v, p1=tr.p1, p2=tr.p2, ps=tr.ps)
+                except PlantDiverged as exc:  # with the ticks before it
+                    raise _diverged(exc, _result(cfg, spec, plant, step, gains, acting, log,
+                                                 t0)) from None
         if full_state:
             u = step(k * dt, ym, (tr.p1, tr.p2, tr.ps, tr.pt), (tr.y, tr.v, tr.a))
         else:
@@ -159,7 +179,7 @@ def run_offline(
             tk = k * dt
             u += sum(a * sin(w * tk + ph) for a, w, ph in dither)
             rec = rec._replace(u=u)
-        append((*rec[:-1], *rec.telemetry, tr.y, tr.v, tr.a))
+        append((*rec[:-1], *rec.telemetry, ty, tv, ta))
         try:
             delay.step(plant, u if frames is None else frames.command(u))
         except ArithmeticError as exc:  # an overflow in the physics: diverged too

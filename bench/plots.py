@@ -9,7 +9,7 @@ Long logs are min/max-decimated for drawing only (peaks kept); statistics never 
 
 from __future__ import annotations
 
-from collections.abc import Mapping
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
 import numpy as np
@@ -152,29 +152,38 @@ def _estimate(
 
 
 def paper_figures(
-    log: LogLike, out_dir: StrPath, truth: Mapping[str, float | None] | None = None
+    log: LogLike, out_dir: StrPath, truth: Mapping[str, float | None] | None = None,
+    only: Iterable[int] | None = None,
 ) -> list[Path]:
-    """Write ``FIGURE_FILES`` (paper Figs. 1-10) into ``out_dir``; return their paths."""
+    """Write ``FIGURE_FILES`` (paper Figs. 1-10) into ``out_dir``; return their paths.
+    only: the indices into FIGURE_FILES to draw (None: all; bench.figure_workers splits them)."""
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     truth = truth or {}
     f = [out / name for name in FIGURE_FILES]
-    paths = [
-        _tracking(log, "y", 1, "position", "mm", 1e3, f[0]),
-        _error(log, "y", 2, "position", "um", 1e6, f[1]),
-        _tracking(log, "v", 3, "velocity", "mm/s", 1e3, f[2]),
-        _error(log, "v", 4, "velocity", "mm/s", 1e3, f[3]),
-        _tracking(log, "a", 5, "acceleration", "m/s²", 1.0, f[4]),
-        _error(log, "a", 6, "acceleration", "m/s²", 1.0, f[5]),
-        _estimate(log, "eta", truth.get("eta"), 7, "flow gain eta", ETA_UNIT, 1e7, f[6]),
-        _estimate(log, "beta", truth.get("beta"), 8, "bulk modulus beta", "bar", 1e-5, f[7]),
-        _estimate(log, "b", truth.get("b"), 9, "viscous friction b", "N·s/m", 1.0, f[8]),
+    draw: list[Callable[[], Path]] = [
+        lambda: _tracking(log, "y", 1, "position", "mm", 1e3, f[0]),
+        lambda: _error(log, "y", 2, "position", "um", 1e6, f[1]),
+        lambda: _tracking(log, "v", 3, "velocity", "mm/s", 1e3, f[2]),
+        lambda: _error(log, "v", 4, "velocity", "mm/s", 1e3, f[3]),
+        lambda: _tracking(log, "a", 5, "acceleration", "m/s²", 1.0, f[4]),
+        lambda: _error(log, "a", 6, "acceleration", "m/s²", 1.0, f[5]),
+        lambda: _estimate(log, "eta", truth.get("eta"), 7, "flow gain eta", ETA_UNIT, 1e7, f[6]),
+        lambda: _estimate(log, "beta", truth.get("beta"), 8, "bulk modulus beta", "bar", 1e-5,
+                          f[7]),
+        lambda: _estimate(log, "b", truth.get("b"), 9, "viscous friction b", "N·s/m", 1.0,
+                          f[8]),
+        lambda: _control(log, f[9]),
     ]
+    return [draw[i]() for i in (range(len(draw)) if only is None else only)]
+
+
+def _control(log: LogLike, path: Path) -> Path:
+    """Fig. 10: the valve command."""
     t = np.asarray(log["t"], dtype=float)
     fig, (ax,) = _new("Fig. 10 - control law (valve command)", "u [V]")
     _line(ax, t, np.asarray(log["u"], dtype=float), 1.0, color=MAIN, lw=0.8)
-    paths.append(_save(fig, f[9]))
-    return paths
+    return _save(fig, path)
 
 
 def compare_plot(logs: Mapping[str, LogLike], path: StrPath) -> Path:

@@ -182,16 +182,19 @@ def read_run_log(run_dir: Path) -> tuple[Any, str]:
     return read_csv(run_dir / "log.csv"), "log.csv"
 
 
-def report(run_dir: StrPath, plots: bool = True) -> dict[str, Any]:
+def report(run_dir: StrPath, plots: bool = True, log: LogLike | None = None) -> dict[str, Any]:
     """Read ``DIR/log.csv`` or ``log.mf4`` (+ ``meta.json``), write ``summary.json`` and
     Figs. 1-10; return it.
 
     From ``meta.json``: ``truth`` gives the true values; the items of its ``extra`` dict and
     its other scalar top-level items (str, number, bool, null) go into the summary as
     ``extra``; other nested items are skipped. ``plots=False`` writes the summary only.
+    log: the run's log when the caller holds it (not read back from the file it wrote).
     """
     run_dir = Path(run_dir)
-    log, name = read_run_log(run_dir)
+    name = "log"
+    if log is None:
+        log, name = read_run_log(run_dir)
     if len(log) == 0:
         raise ValueError(f"{run_dir / name}: a header and no rows: nothing to report")
     meta = read_meta(run_dir)

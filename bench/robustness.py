@@ -148,7 +148,7 @@ def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
                    valve_policy="on-arrival",  # each command acts `latency` after its sample
                    seed=seed, state=state)
     try:
-        res = run_offline(cfg, spec)
+        res = run_offline(cfg, spec, lean=True)  # y_true, y_d and u are all it reads
     except (PlantDiverged, ArithmeticError, ValueError) as exc:  # diverged: the case is lost
         return {"rms_um": math.inf, "max_um": math.inf, "max_u": math.nan, "error": str(exc)}
     log = res.log.to_log()

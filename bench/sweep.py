@@ -21,6 +21,7 @@ pool; both give the same table (rows sorted by index).
 from __future__ import annotations
 
 import csv
+import functools
 import hashlib
 import itertools
 import json
@@ -185,20 +186,43 @@ def read_table(path: Path) -> dict[str, dict[str, str]]:
         return {r["key"]: r for r in csv.DictReader(f) if r.get("key")}
 
 
-def _local(fn: Callable, todo: list[dict[str, Any]], workers: int) -> Iterable[dict[str, Any]]:
+def run_batch(fn: Callable[[dict[str, Any]], dict[str, Any]],
+              batch: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Several runs in one task (a worker's imports and set-up are paid once per batch)."""
+    return [fn(r) for r in batch]
+
+
+def batches(todo: list[dict[str, Any]], workers: int,
+            size: int | None = None) -> list[list[dict[str, Any]]]:
+    """``todo`` in batches of ``size`` runs (None: about eight batches per worker, at most
+    MAX_BATCH runs each, so that progress and resumption stay fine-grained)."""
+    if size is None:
+        size = max(1, min(MAX_BATCH, len(todo) // (8 * max(1, workers))))
+    return [todo[i:i + size] for i in range(0, len(todo), size)]
+
+
+MAX_BATCH = 8
+
+
+def _local(fn: Callable, todo: list[dict[str, Any]], workers: int,
+           batch: int | None = None) -> Iterable[dict[str, Any]]:
     if workers <= 1:
         yield from map(fn, todo)
         return
+    import multiprocessing
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(workers) as ex:
-        futures = [ex.submit(fn, r) for r in todo]
+    # forked workers inherit this process's imports: no start-up import per worker
+    ctx = (multiprocessing.get_context("fork")
+           if "fork" in multiprocessing.get_all_start_methods() else None)
+    with ProcessPoolExecutor(workers, mp_context=ctx) as ex:
+        futures = [ex.submit(run_batch, fn, b) for b in batches(todo, workers, batch)]
         for f in as_completed(futures):
-            yield f.result()
+            yield from f.result()
 
 
 def _dask(fn: Callable, todo: list[dict[str, Any]], workers: int,
-          scheduler: str | None) -> Iterable[dict[str, Any]]:
+          scheduler: str | None, batch: int | None = None) -> Iterable[dict[str, Any]]:
     try:
         from dask.distributed import Client, LocalCluster, as_completed
     except ImportError:
@@ -211,9 +235,11 @@ def _dask(fn: Callable, todo: list[dict[str, Any]], workers: int,
                                dashboard_address=None)
         client = Client(cluster)
     try:
-        futures = client.map(fn, todo, pure=False)
+        n = workers if cluster is not None else max(1, len(client.scheduler_info()["workers"]))
+        futures = client.map(functools.partial(run_batch, fn), batches(todo, n, batch),
+                             pure=False)
         for f in as_completed(futures):
-            yield f.result()
+            yield from f.result()
     finally:
         client.close()
         if cluster is not None:
@@ -228,24 +254,54 @@ def engine_available() -> str:
     return "dask"
 
 
+TABLE_FORMATS = ("csv", "parquet")
+
+
+def table_format(path: Path, fmt: str | None = None) -> str:
+    """The table's format: ``fmt``, else by the file's suffix (.parquet/.pq, else csv)."""
+    if fmt is None:
+        fmt = "parquet" if path.suffix.lower() in (".parquet", ".pq") else "csv"
+    if fmt not in TABLE_FORMATS:
+        raise ConfigError(f"sweep: table format must be one of {TABLE_FORMATS}, not {fmt!r}")
+    return fmt
+
+
+def journal_path(table: Path, fmt: str) -> Path:
+    """Where rows are appended as runs finish: the CSV table itself, or beside a Parquet one
+    (``results.parquet`` -> ``results.parquet.partial.csv``, removed once it is written)."""
+    return table if fmt == "csv" else table.with_name(table.name + ".partial.csv")
+
+
 def run_sweep(runs: list[dict[str, Any]], table: Path, engine: str = "auto",
               workers: int = 2, scheduler: str | None = None, progress: bool = False,
               fn: Callable[[dict[str, Any]], dict[str, Any]] = run_single,
+              fmt: str | None = None, batch: int | None = None,
               ) -> list[dict[str, Any]]:
     """Run what the table does not hold yet, appending each row as it finishes; then
-    rewrite the table sorted by index. Returns every row (as read back: strings)."""
+    rewrite the table sorted by index (CSV, or Parquet: ``fmt`` or the suffix). Returns
+    every row (as read back from the CSV rows: strings). batch: runs per worker task (None:
+    ``batches``' choice)."""
     engine = engine_available() if engine == "auto" else engine
-    done = read_table(table)
+    fmt = table_format(table, fmt)
+    if fmt == "parquet":
+        from bench.parquet_table import read_parquet_rows, write_parquet
+
+    journal = journal_path(table, fmt)
+    done = read_table(journal)
+    if fmt == "parquet" and table.is_file():
+        done = read_parquet_rows(table) | done
     todo = [r for r in runs if key(r) not in done]
     cols = columns(runs)
     table.parent.mkdir(parents=True, exist_ok=True)
-    new = not table.is_file()
-    with open(table, "a", newline="", encoding="utf-8") as f:
+    if fmt == "parquet" and not journal.is_file() and done:
+        _write_csv(journal, cols, done.values())  # resume from the Parquet table's rows
+    new = not journal.is_file()
+    with open(journal, "a", newline="", encoding="utf-8") as f:
         w = csv.DictWriter(f, cols, extrasaction="ignore")
         if new:
             w.writeheader()
-        it = (_dask(fn, todo, workers, scheduler) if engine == "dask"
-              else _local(fn, todo, workers))
+        it = (_dask(fn, todo, workers, scheduler, batch) if engine == "dask"
+              else _local(fn, todo, workers, batch))
         for n, row in enumerate(it, 1):
             w.writerow(_csv_row(row))
             f.flush()
@@ -254,14 +310,22 @@ def run_sweep(runs: list[dict[str, Any]], table: Path, engine: str = "auto",
                 sys.stderr.flush()
     if progress:
         sys.stderr.write("\n")
-    rows = read_table(table)
+    rows = read_table(journal)
     wanted = {key(r) for r in runs}
     out = sorted((r for k, r in rows.items() if k in wanted), key=lambda r: int(r["index"]))
-    with open(table, "w", newline="", encoding="utf-8") as f:
+    if fmt == "parquet":
+        write_parquet(table, cols, out)
+        journal.unlink()
+    else:
+        _write_csv(table, cols, out)
+    return out
+
+
+def _write_csv(path: Path, cols: list[str], rows: Iterable[dict[str, str]]) -> None:
+    with open(path, "w", newline="", encoding="utf-8") as f:
         w = csv.DictWriter(f, cols, extrasaction="ignore")
         w.writeheader()
-        w.writerows(out)
-    return out
+        w.writerows(rows)
 
 
 def _csv_row(row: dict[str, Any]) -> dict[str, str]:

@@ -14,6 +14,7 @@ from bench.cli.common import (
     load_run_config,
 )
 from bench.config import BenchConfig
+from bench.figure_workers import FigureWorkers
 from bench.logfile import LOG_COLUMNS
 from bench.logwriter import write_csv_whole
 from bench.mf4log import apply_log_format, require_for
@@ -32,6 +33,8 @@ from bench.records import (
 from bench.report import report
 from bench.timing import run_latency
 from sim_bus.diverged import PlantDiverged
+
+FIGURE_WORKERS = 2  # processes drawing the ten figures (this machine has two cores)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
@@ -66,14 +69,21 @@ def spec_from_args(args: argparse.Namespace, cfg: BenchConfig,
 
 
 def save_run(result: RunResult, out: Path, plots: bool = True, log_format: str = "csv",
-             summary: bool = True) -> dict:
+             summary: bool = True, figures: FigureWorkers | None = None) -> dict:
     """Write log.csv (and/or log.mf4) and meta.json, then summary.json and the figures; return
-    the summary (none with ``summary=False``)."""
+    the summary (none with ``summary=False``). figures: workers that draw the figures while
+    this process writes the log (``bench.figure_workers``)."""
     out.mkdir(parents=True, exist_ok=True)
-    write_csv_whole(out / "log.csv", result.log.columns, result.log.array())
+    log = result.log.to_log()
+    if plots and figures is not None:
+        figures.submit(log, out, result.truth)
+    write_csv_whole(out / "log.csv", log.columns, log.data)
     write_json(out / "meta.json", {"truth": result.truth, "extra": result.extra})
     apply_log_format(out, log_format)
-    return report(out, plots=plots) if summary else {}
+    s = report(out, plots=plots and figures is None, log=log) if summary else {}
+    if plots and figures is not None:
+        figures.wait()
+    return s
 
 
 def prepare(args: argparse.Namespace, runs: int = 1, cfg: BenchConfig | None = None):
@@ -106,6 +116,13 @@ def retain(target: Target, args: argparse.Namespace) -> None:
 def run(args: argparse.Namespace) -> int:
     cfg, target = prepare(args)
     spec = spec_from_args(args, cfg)
+    # the figures' processes import matplotlib on the other core while this one simulates
+    with FigureWorkers(0 if args.no_plots else FIGURE_WORKERS) as figures:
+        return _run(args, cfg, target, spec, figures)
+
+
+def _run(args: argparse.Namespace, cfg: BenchConfig, target: Target, spec: RunSpec,
+         figures: FigureWorkers) -> int:
     diverged: PlantDiverged | None = None
     try:
         result = run_offline(cfg, spec, progress=True)
@@ -122,7 +139,8 @@ def run(args: argparse.Namespace) -> int:
             finish_record(stage, rec, exit_code=diverged.exit_code, error=str(diverged),
                           ticks=len(result.log))
         else:
-            summary = save_run(result, stage, plots=not args.no_plots, log_format=fmt)
+            summary = save_run(result, stage, plots=not args.no_plots, log_format=fmt,
+                               figures=figures)
             finish_record(stage, rec, exit_code=0)
     retain(target, args)
     if diverged is not None:

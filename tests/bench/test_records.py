@@ -112,8 +112,8 @@ def test_offline_output_on_a_full_disk_leaves_the_old_result_whole(tmp_path, mon
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     real = bench.cli.simulate.report
 
-    def full(run_dir, plots=True):
-        real(run_dir, plots)
+    def full(run_dir, plots=True, **kw):
+        real(run_dir, plots, **kw)
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(bench.cli.simulate, "report", full)

@@ -1,0 +1,106 @@
+"""The paper's figures drawn beside the run: forked workers that import matplotlib while the
+simulation goes on, then draw Figs. 1-10 in parallel once the log is there.
+
+`rac simulate` starts them before it simulates (the import and the first figure's set-up,
+about a second of CPU each, then happen on the other core) and hands them the log at the
+end; each draws every ``n``-th figure. Where ``fork`` is not available, or a worker died,
+the figures are drawn in this process (the same ``bench.plots.paper_figures``).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+from collections.abc import Mapping
+from multiprocessing.connection import Connection
+from pathlib import Path
+from typing import Any
+
+from bench.logfile import Log
+
+N_FIGURES = 10  # bench.plots.FIGURE_FILES (not imported here: matplotlib)
+
+
+def _serve(conn: Connection) -> None:
+    """A worker: import and warm matplotlib, then draw what it is sent until told to stop."""
+    import io
+
+    from bench import plots
+
+    fig, _ = plots._new("warm-up", "")  # fonts and the Agg canvas loaded before the log comes
+    fig.savefig(io.BytesIO(), format="png")
+    while True:
+        job = conn.recv()
+        if job is None:
+            return
+        columns, data, out_dir, truth, only = job
+        try:
+            paths = plots.paper_figures(Log(columns, data), out_dir, truth, only)
+            conn.send((True, [str(p) for p in paths]))
+        except Exception as exc:  # reported to the parent, which raises it
+            conn.send((False, f"{type(exc).__name__}: {exc}"))
+
+
+class FigureWorkers:
+    """``n`` forked figure workers (none where fork is not available)."""
+
+    def __init__(self, n: int = 2) -> None:
+        self._workers: list[tuple[Any, Connection]] = []
+        self._pending: list[tuple[Any, Connection]] = []
+        try:
+            ctx = multiprocessing.get_context("fork")
+        except ValueError:
+            return
+        for i in range(n):
+            mine, theirs = ctx.Pipe()
+            proc = ctx.Process(target=_serve, args=(theirs,), name=f"figures-{i}", daemon=True)
+            proc.start()
+            theirs.close()
+            self._workers.append((proc, mine))
+
+    def submit(self, log: Log, out_dir: str | Path,
+               truth: Mapping[str, float | None] | None = None) -> None:
+        """Start drawing Figs. 1-10 of ``log`` into ``out_dir``, split over the workers (in
+        this process, at once, when there are none); ``wait`` for them."""
+        alive = [(p, c) for p, c in self._workers if p.is_alive()]
+        self._pending = alive
+        if not alive:
+            from bench.plots import paper_figures
+
+            paper_figures(log, out_dir, truth)
+            return
+        n = len(alive)
+        for i, (_, conn) in enumerate(alive):
+            conn.send((list(log.columns), log.data, str(out_dir), dict(truth or {}),
+                       tuple(range(i, N_FIGURES, n))))
+
+    def wait(self) -> None:
+        """Until the figures ``submit`` started are written (RuntimeError if one failed)."""
+        errors = []
+        for _, conn in self._pending:
+            try:
+                ok, value = conn.recv()
+            except EOFError:
+                ok, value = False, "a figure worker died"
+            if not ok:
+                errors.append(value)
+        self._pending = []
+        if errors:
+            raise RuntimeError(f"figures: {'; '.join(errors)}")
+
+    def close(self) -> None:
+        for _, conn in self._workers:
+            with contextlib.suppress(BrokenPipeError, OSError):
+                conn.send(None)
+            conn.close()
+        for proc, _ in self._workers:
+            proc.join(5.0)
+            if proc.is_alive():
+                proc.kill()
+        self._workers = []
+
+    def __enter__(self) -> FigureWorkers:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
