@@ -31,6 +31,7 @@ FIGURE_FILES = (
 MAX_POINTS = 20_000  # per drawn line; above this, min/max decimation
 DPI = 110
 SIZE = (8.0, 4.2)
+MARGIN_IN = (0.95, 0.15, 0.5, 0.4)  # left, right, bottom, top
 MAIN, DESIRED, USED, TRUTH = "C0", "k", "C1", "C3"
 # the signal the controller used, drawn lighter and behind the true one
 LIGHT: dict[str, object] = {"color": USED, "lw": 0.7, "alpha": 0.5, "zorder": 1}
@@ -77,7 +78,13 @@ def _save(fig: Figure, path: Path) -> Path:
         if handles:
             ax.legend(loc="lower right", bbox_to_anchor=(1.0, 1.0), ncols=min(len(handles), 4),
                       fontsize="small", frameon=False, borderaxespad=0.2)  # fmt: skip
-    fig.tight_layout()
+    # fixed margins [in] instead of tight_layout, which draws the figure once more to measure
+    # it (a third of the drawing time); room for 7-character tick labels and the axis label
+    w, h = fig.get_size_inches()
+    rows = len(fig.axes)
+    fig.subplots_adjust(left=MARGIN_IN[0] / w, right=1.0 - MARGIN_IN[1] / w,
+                        bottom=MARGIN_IN[2] / h, top=1.0 - MARGIN_IN[3] / h,
+                        hspace=0.12 if rows > 1 else 0.2)
     fig.savefig(path)
     return path
 

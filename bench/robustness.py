@@ -177,6 +177,18 @@ def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
 #: The PID gains the tuner searches (multiplied), in the order it visits them.
 TUNED = ("kp", "ki", "ka", "kff_a", "block")
 SWEEPS = ((0.5, 2.0), (0.7, 1.4))  # multipliers per sweep: coarse, then fine
+#: Per controller, the knobs the tuner multiplies, in the order it visits them, and the
+#: fields of its gain set each one scales (one factor for several: they move together).
+#: PID: loop gain, integral, acceleration feedback, the valve-lag feed-forward and the block
+#: resistances the feed-forward subtracts. ARC: the velocity-error filter H(s)'s k1 and ki
+#: and the pressure loop's k3. RAC: the error dynamics' pole k (eq. (11)), the proportional
+#: robust gain k1 and the adaptation gains Gamma (eq. (17)) scaled together.
+KNOBS: dict[str, dict[str, tuple[str, ...]]] = {
+    "pid": {"kp": ("kp",), "ki": ("ki",), "ka": ("ka",), "kff_a": ("kff_a",),
+            "block": ("block_laminar", "block_turbulent")},
+    "arc": {"k1": ("k1",), "ki": ("ki",), "k3": ("k3",)},
+    "rac": {"k": ("k",), "k1": ("k1",), "gamma": ("gamma1", "gamma2", "gamma3")},
+}
 
 
 def tune_pid(case: Case, latency: float, duration: float = 4.0) -> tuple[Table, float]:
@@ -195,37 +207,49 @@ def tune_pid_cases(cases: Sequence[Case], latency: float, duration: float = 4.0,
     """``tune_pid`` over several plant cases at once (`rac tune`): the cost of a gain set is
     the ``quantile`` (1: the worst case) of the cases' second-half RMS. base: the PID gains
     to start from (an override table like the result; None: the shipped set)."""
-    gains = gain_set(cases[0], "pid", latency)
+    over, cost, _ = tune_cases("pid", cases, latency, duration, quantile, base)
+    return over, cost
+
+
+def tune_cases(controller: str, cases: Sequence[Case], latency: float, duration: float = 4.0,
+               quantile: float = 1.0, base: Table | None = None,
+               ) -> tuple[Table, float, list[tuple[str, float, float]]]:
+    """The coordinate search of ``tune_pid`` for any controller of KNOBS: each knob's factor
+    multiplied by a sweep's steps (SWEEPS), the best kept; a knob whose fields are all 0 in
+    the starting set is left alone. The cost of a gain set is the ``quantile`` of the cases'
+    second-half RMS over ``duration``; the shipped set (or ``base``) is the start, so the
+    result never costs more than it on these runs. Returns the override table (every knob's
+    fields), its cost [um] and the search's history (knob, factor, cost), the start first."""
+    knobs = KNOBS[controller]
+    gains = gain_set(cases[0], controller, latency)
     # a mid-run change is tuned for too: the tuning run goes 3 s past the last one
     duration = max([duration, *(t + 3.0 for c in cases for t, _, _ in c.changes)])
-    shipped = config_for(merge_tables(cases[0].over, base or {})).pid[gains]
-    start = {k: getattr(shipped, k) for k in ("kp", "ki", "ka", "kff_a")}
-    rl, rt = shipped.block_laminar, shipped.block_turbulent
-    factors = dict.fromkeys(TUNED, 1.0)
+    shipped = getattr(config_for(merge_tables(cases[0].over, base or {})), controller)[gains]
+    start = {f: float(getattr(shipped, f)) for fields in knobs.values() for f in fields}
+    factors = dict.fromkeys(knobs, 1.0)
 
-    def table(f: dict[str, float]) -> Table:
-        g = {k: start[k] * f[k] for k in start}
-        g["block_laminar"], g["block_turbulent"] = rl * f["block"], rt * f["block"]
-        return {"pid": {gains: g}}
+    def table(fs: dict[str, float]) -> Table:
+        return {controller: {gains: {f: start[f] * fs[k] for k, fields in knobs.items()
+                                     for f in fields}}}
 
-    def cost(f: dict[str, float]) -> float:
-        rms = [run_one(c, "pid", latency, duration, table(f))["rms_um"] for c in cases]
+    def cost(fs: dict[str, float]) -> float:
+        rms = [run_one(c, controller, latency, duration, table(fs))["rms_um"] for c in cases]
         return float(np.quantile(rms, quantile)) if len(rms) > 1 else rms[0]
 
     best = cost(factors)
+    history = [("start", 1.0, best)]
     for steps in SWEEPS:
-        for name in TUNED:
-            if name == "block" and rl == 0.0 and rt == 0.0:
-                continue
-            if start.get(name, 1.0) == 0.0:
+        for name, fields in knobs.items():
+            if all(start[f] == 0.0 for f in fields):
                 continue
             first = factors[name]
             for step in steps:
                 trial = dict(factors, **{name: first * step})
                 c = cost(trial)
+                history.append((name, first * step, c))
                 if c < best:
                     best, factors = c, trial
-    return table(factors), best
+    return table(factors), best, history
 
 
 def pick_tuned(case: Case, latency: float, duration: float) -> dict[str, Any]:

@@ -5,8 +5,11 @@ lies next to it, the fit's report (``identified.json``): each fitted parameter's
 standard deviation. The uncertainty box: +-``sigmas`` standard deviations of a parameter the
 fit called identifiable (at least ``floor``), +-``unknown`` for one it did not. The cases are
 the identified plant itself and ``samples`` Latin-hypercube draws from the box (seeded,
-log-uniform per parameter); the tuner is ``bench.robustness.tune_pid_cases``, judged by the
-``quantile`` (1: worst case) of the cases' second-half RMS.
+log-uniform per parameter); the tuner is ``bench.robustness.tune_cases`` (a coordinate
+search over the controller's ``KNOBS``: the PID's kp, ki, ka, kff_a and block; the ARC's k1,
+ki and k3; the RAC's k, k1 and its adaptation gains together), judged by the ``quantile`` (1:
+worst case) of the cases' second-half RMS. The starting gains are the config's (shipped) set
+for the plant, read at run time.
 """
 
 from __future__ import annotations
@@ -20,11 +23,11 @@ from typing import Any
 
 from bench.config import merge_tables
 from bench.errors import ConfigError
-from bench.robustness import Case, Table, run_one, tune_pid_cases
+from bench.robustness import KNOBS, Case, Table, run_one, tune_cases
 from bench.sweep import load_spec, nested
 from sim_bus.params import ParamError, PlantParams
 
-TUNABLE = ("pid",)
+TUNABLE = tuple(KNOBS)
 
 
 @dataclass(frozen=True)
@@ -107,25 +110,31 @@ def tune(controller: str, plant_file: str | Path, samples: int = 6, seed: int = 
          **box_kw: Any) -> dict[str, Any]:
     """Tune, then check the tuned and the shipped gains on every case (longer runs)."""
     if controller not in TUNABLE:
-        raise ConfigError(f"rac tune: --controller {controller}: only {', '.join(TUNABLE)} "
-                          "is tuned so far (docs/commissioning.md)")
+        raise ConfigError(f"rac tune: --controller {controller}: one of {', '.join(TUNABLE)}")
     box = uncertainty(plant_file, **box_kw)
     cs = cases(plant_file, box, samples, seed, trajectory)
-    over, cost = tune_pid_cases(cs, latency, duration, quantile)
-    check = {c.name: {"shipped": run_one(c, "pid", latency, check_duration)["rms_um"],
-                      "tuned": run_one(c, "pid", latency, check_duration, over)["rms_um"]}
+    over, cost, history = tune_cases(controller, cs, latency, duration, quantile)
+    check = {c.name: {"shipped": run_one(c, controller, latency, check_duration)["rms_um"],
+                      "tuned": run_one(c, controller, latency, check_duration, over)["rms_um"]}
              for c in cs}
-    return {"gains": over, "tuning_cost_um": cost, "cases": [(c.name, c.what) for c in cs],
-            "check": check, "box": {n: list(r) for n, r in box.ranges.items()},
-            "quantile": quantile, "latency_s": latency}
+    return {"controller": controller, "gains": over, "tuning_cost_um": cost,
+            "shipped_cost_um": history[0][2], "history": history,
+            "cases": [(c.name, c.what) for c in cs], "check": check,
+            "box": {n: list(r) for n, r in box.ranges.items()},
+            "quantile": quantile, "latency_s": latency, "duration_s": duration,
+            "check_duration_s": check_duration}
 
 
 def toml_fragment(result: dict[str, Any], source: str) -> str:
     """The tuned gains as a ``--config`` fragment, with the figures that justify them."""
-    lines = [f"# rac tune on {source}: quantile {result['quantile']:g} of the second-half RMS "
-             f"over {len(result['cases'])} plant cases",
-             f"# worst case [um]: shipped {_worst(result, 'shipped'):.3g}, tuned "
-             f"{_worst(result, 'tuned'):.3g}", ""]
+    lines = [f"# rac tune --controller {result.get('controller', 'pid')} on {source}: quantile "
+             f"{result['quantile']:g} of the second-half RMS over {len(result['cases'])} plant "
+             "cases",
+             f"# tuning runs ({result.get('duration_s', 0):g} s) [um]: shipped "
+             f"{result.get('shipped_cost_um', math.nan):.3g}, tuned "
+             f"{result['tuning_cost_um']:.3g}",
+             f"# worst case of the check runs [um]: shipped {_worst(result, 'shipped'):.3g}, "
+             f"tuned {_worst(result, 'tuned'):.3g}", ""]
     for ctrl, sets in result["gains"].items():
         for name, gains in sets.items():
             lines.append(f"[{ctrl}.{name}]")
@@ -147,3 +156,48 @@ def markdown(result: dict[str, Any]) -> str:
     lines.append(f"Worst case: shipped {_worst(result, 'shipped'):.3g} um, tuned "
                  f"{_worst(result, 'tuned'):.3g} um (second-half RMS of y_true - y_d).")
     return "\n".join(lines) + "\n"
+
+
+def figure(result: dict[str, Any], path: str | Path) -> Path:
+    """What justifies the gains: each case's second-half RMS with the shipped and the tuned
+    gains (the check runs), and the search's cost at each trial (the tuning runs)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    names = [n for n, _ in result["cases"]]
+    fig, (ax, ax_h) = plt.subplots(1, 2, figsize=(11, 4),
+                                   gridspec_kw={"width_ratios": [max(2, len(names)), 3]})
+    x = np.arange(len(names))
+    for i, which in enumerate(("shipped", "tuned")):
+        vals = [result["check"][n][which] for n in names]
+        ax.bar(x + (i - 0.5) * 0.4, [v if math.isfinite(v) else 1e4 for v in vals], 0.4,
+               label=which)
+    ax.set_xticks(x, names, rotation=30, ha="right", fontsize=8)
+    ax.set_yscale("log")
+    ax.set_ylabel("2nd-half RMS [um]")
+    ax.set_title(f"{result.get('controller', 'pid')}: check runs "
+                 f"({result.get('check_duration_s', 0):g} s)", loc="left")
+    ax.grid(axis="y", which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    hist = result.get("history", [])
+    costs = [c if math.isfinite(c) else np.nan for _, _, c in hist]
+    ax_h.plot(range(len(costs)), costs, "o-", ms=3, lw=0.8)
+    ax_h.plot(range(len(costs)), np.fmin.accumulate(np.nan_to_num(costs, nan=np.inf)), "k--",
+              lw=0.8, label="best so far")
+    for i, (knob, factor, _) in enumerate(hist):
+        ax_h.annotate(f"{knob} x{factor:.3g}", (i, costs[i]), fontsize=6, rotation=60,
+                      xytext=(2, 4), textcoords="offset points")
+    ax_h.set_yscale("log")
+    ax_h.set_xlabel("trial")
+    ax_h.set_ylabel(f"quantile {result['quantile']:g} of the RMS [um]")
+    ax_h.set_title(f"search ({result.get('duration_s', 0):g} s tuning runs)", loc="left")
+    ax_h.grid(alpha=0.3)
+    ax_h.legend(fontsize=8)
+    fig.tight_layout()
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

@@ -1,14 +1,18 @@
 """Throughput of `rac sweep`: simulated seconds per wall second by engine and workers (not a test).
 
-    .venv/bin/python benchmarks/bench_sweep.py [RUNS] [DURATION_S]
+    RAC_NATIVE=0 .venv/bin/python benchmarks/bench_sweep.py [RUNS] [DURATION_S]
+    RAC_NATIVE=1 .venv/bin/python benchmarks/bench_sweep.py [RUNS] [DURATION_S]   # make native
 
 A grid of RUNS runs (pid and arc over block.scale) of DURATION_S each, no figures, timed from
 the first submission to the last row written, on the local pool (1 and 2 processes) and, when
-Dask distributed is installed, a LocalCluster of 2 workers (its start-up counted).
+Dask distributed is installed, a LocalCluster of 2 workers (its start-up counted). Each line
+ends with the load average when it finished (the machine is shared: compare lines of one
+invocation, not across days).
 """
 
 from __future__ import annotations
 
+import os
 import sys
 import tempfile
 import time
@@ -37,7 +41,8 @@ def main() -> None:
             wall = time.perf_counter() - t0
         sim = len(runs) * duration
         print(f"{engine:5s} x{workers}: {len(runs)} runs of {duration:g} s in {wall:.1f} s "
-              f"wall: {sim / wall:.1f} simulated s per wall s")
+              f"wall: {sim / wall:.1f} simulated s per wall s (load {os.getloadavg()[0]:.1f})",
+              flush=True)
 
 
 if __name__ == "__main__":

@@ -8,17 +8,19 @@ from pathlib import Path
 
 from bench.cli.common import positive_float, positive_int, seed_arg
 from bench.errors import ConfigError
-from bench.tune import load_plant, markdown, toml_fragment, tune
+from bench.tune import figure, load_plant, markdown, toml_fragment, tune
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "tune",
         help="tune a controller's gains on the identified plant across its uncertainty",
-        description="Coordinate search of the PID's gains (bench.robustness) judged by the "
-        "worst case (or --quantile) of the second-half RMS over the identified plant and "
-        "Latin-hypercube samples of its remaining uncertainty (the fit's intervals from "
-        "identified.json next to --plant); writes the gains as a --config fragment.",
+        description="Coordinate search of a controller's gains (bench.robustness.KNOBS: the "
+        "PID's kp, ki, ka, kff_a, block; the ARC's k1, ki, k3; the RAC's k, k1, gamma) from "
+        "the config's set, judged by the worst case (or --quantile) of the second-half RMS "
+        "over the identified plant and Latin-hypercube samples of its remaining uncertainty "
+        "(the fit's intervals from identified.json next to --plant); writes the gains as a "
+        "--config fragment, a table (.md), the figures that justify them (.png) and .json.",
     )
     p.add_argument("--controller", default="pid", choices=("pid", "arc", "rac"))
     p.add_argument("--plant", required=True, metavar="FILE.toml",
@@ -41,10 +43,9 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
 def prepare(args: argparse.Namespace) -> Path:
     if not 0.0 < args.quantile <= 1.0:
         raise ConfigError("--quantile must be within 0..1")
-    if args.controller != "pid":
-        raise ConfigError(f"--controller {args.controller}: only pid is tuned so far")
     load_plant(args.plant)
-    return Path(args.out) if args.out else Path(args.plant).with_name("tuned.toml")
+    name = "tuned.toml" if args.controller == "pid" else f"tuned-{args.controller}.toml"
+    return Path(args.out) if args.out else Path(args.plant).with_name(name)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -57,6 +58,7 @@ def run(args: argparse.Namespace) -> int:
     out.with_suffix(".md").write_text(text, encoding="utf-8")
     out.with_suffix(".json").write_text(json.dumps(result, indent=1, default=str),
                                         encoding="utf-8")
+    png = figure(result, out.with_suffix(".png"))
     print(text)
-    print(f"-> {out}, {out.with_suffix('.md')}, {out.with_suffix('.json')}")
+    print(f"-> {out}, {out.with_suffix('.md')}, {png}, {out.with_suffix('.json')}")
     return 0

@@ -121,3 +121,53 @@ def test_a_gain_can_be_swept_and_changes_the_run() -> None:
     assert run_single(runs[0]) == a  # deterministic
     with pytest.raises(ConfigError, match="unknown gain"):
         expand({"grid": {"pid.full.nonsense": [1.0]}})
+
+
+def _identified(tmp_path):
+    plant = tmp_path / "identified.toml"
+    plant.write_text("[plant]\neta = 2.8e-7\nb = 520.0\n[plant.block]\nlaminar = 1.4e9\n")
+    plant.with_suffix(".json").write_text(json.dumps({
+        "identifiable": ["eta", "b"],
+        "parameters": {"eta": {"rel_std": 0.001}, "b": {"rel_std": 0.01},
+                       "block.laminar": {"rel_std": None}}}))
+    return plant
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["arc", "rac"])
+def test_tuned_arc_and_rac_gains_load_and_do_not_lose_on_their_cases(tmp_path,
+                                                                       controller) -> None:
+    from bench.robustness import KNOBS, SWEEPS, config_for
+
+    plant = _identified(tmp_path)
+    result = tune(controller, plant, samples=1, duration=1.0, check_duration=1.0)
+    assert result["tuning_cost_um"] <= result["shipped_cost_um"]
+    worst = {w: max(v[w] for v in result["check"].values()) for w in ("shipped", "tuned")}
+    assert math.isfinite(worst["tuned"]) and worst["tuned"] <= worst["shipped"]
+    frag = tmp_path / "tuned.toml"
+    frag.write_text(toml_fragment(result, str(plant)))
+    tuned = getattr(load_config(frag), controller)["full"]
+    shipped = getattr(config_for({}), controller)["full"]  # the config's set: the start
+    steps = {a * b for a in (1.0, *SWEEPS[0]) for b in (1.0, *SWEEPS[1])}
+    for knob, fields in KNOBS[controller].items():
+        for f in fields:
+            assert getattr(tuned, f) == pytest.approx(result["gains"][controller]["full"][f],
+                                                      rel=1e-5)
+            if getattr(shipped, f):  # tuned = shipped x one factor per knob from the sweeps
+                ratio = getattr(tuned, f) / getattr(shipped, f)
+                assert any(ratio == pytest.approx(s, rel=1e-4) for s in steps), (knob, ratio)
+
+
+def test_rac_tune_for_the_rac_writes_a_fragment_and_its_figure(tmp_path, capsys) -> None:
+    from bench.cli.main import main
+
+    plant = _identified(tmp_path)
+    assert main(["tune", "--controller", "rac", "--plant", str(plant), "--samples", "1",
+                 "--duration", "0.6", "--check-duration", "0.6"]) == 0
+    out = tmp_path / "tuned-rac.toml"
+    assert out.is_file() and out.with_suffix(".png").stat().st_size > 10_000
+    assert "[rac.full]" in out.read_text()
+    cfg = load_config(out)
+    assert cfg.rac["full"].k > 0
+    report = json.loads(out.with_suffix(".json").read_text())
+    assert report["tuning_cost_um"] <= report["shipped_cost_um"]
