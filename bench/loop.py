@@ -28,6 +28,7 @@ import can
 from bench.config import BenchConfig
 from bench.console import status_line
 from bench.control_step import ControlStep
+from bench.dither import Dither
 from bench.errors import BenchError, BusError
 from bench.feedback import Feedback
 from bench.intake import WATCHED, Intake
@@ -77,6 +78,9 @@ class LoopOptions:
     sync_wait_margin_s: float = 300e-6  # a late sample is awaited until this before the next tick
     lock_in_s: float = 0.3  # READY: phase-lock this long before the first control tick
     latency_s: float = 0.0  # lockstep: the simulator's command latency (bench.timing.run_latency)
+    # identification (`rac run --dither`, bench.excite): sines (amplitude [V], frequency [Hz],
+    # phase [rad]) added to the controller's command from the run's start, within +-u_max
+    dither: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -170,6 +174,9 @@ class ControllerNode:
         self._run_no = 0  # the supervisor's run count the current control step belongs to
         self._sync_every = max(1, round(self.codec.frame("SECOC_SYNC").cycle_time / self.dt))
         self._sync_left = 0  # commands until the next SECOC_SYNC (0: before the next one)
+        self._dither = Dither(opts.dither)
+        self._dither_t0 = 0.0  # the current control run's start (the dither's time origin)
+        self._u_max = cfg.plant.valve.u_max
 
     @property
     def state(self) -> ControllerState:
@@ -294,6 +301,7 @@ class ControllerNode:
             sup.estimate_bounds = tuple((n, TELEMETRY.index(n), lo, hi)
                                         for n, (lo, hi) in self.step.controller.bounds().items())
             self.live.attach(self.step, t)
+            self._dither_t0 = t
         if self.live.busy:
             self._live_tick(k, t)
         if control and self.step is not None:
@@ -309,6 +317,10 @@ class ControllerNode:
             else:
                 u = self.step(t, fb.y, p, repeat=repeat)
             rec = self.step.record
+            if self._dither:  # the command sent (and logged) is the controller's plus it
+                um = self._u_max
+                u = min(um, max(-um, u + self._dither(t - self._dither_t0)))
+                rec = rec._replace(u=u)
             tel = rec.telemetry
             u_ok = sup.command(k, t, u, rec.y - rec.y_d, tel)
             if u_ok != u:  # tripped on this tick's output: log what was sent

@@ -16,6 +16,7 @@ import rac_native
 from bench.config import GAIN_SETS, BenchConfig
 from bench.config_ranges import RANGES
 from bench.control_step import CONTROLLERS, ControlStep
+from bench.dither import Dither
 from bench.errors import ConfigError
 from bench.logfile import LOG_COLUMNS, TickLog
 from dbc.codec import Codec
@@ -140,8 +141,7 @@ def run_offline(
     bar = _Progress(n) if progress else None
     t0 = time.perf_counter()
     changes = sorted(spec.changes)
-    dither = [(a, 2.0 * math.pi * f, ph) for a, f, ph in spec.dither]
-    sin = math.sin
+    dither = Dither(spec.dither)
     for k in range(n):
         while changes and changes[0][0] <= k * dt + 1e-12:  # robustness studies (set_param)
             _, name, value = changes.pop(0)
@@ -176,8 +176,7 @@ def run_offline(
             u = step(k * dt, ym, (p1m, p2m, psm, ptm))
         rec = step.record
         if dither:
-            tk = k * dt
-            u += sum(a * sin(w * tk + ph) for a, w, ph in dither)
+            u += dither(k * dt)
             rec = rec._replace(u=u)
         append((*rec[:-1], *rec.telemetry, ty, tv, ta))
         try:

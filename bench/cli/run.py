@@ -40,6 +40,7 @@ from bench.config import GAIN_SETS, BenchConfig, load_config
 from bench.console import print_status
 from bench.control_step import CONTROLLERS
 from bench.errors import BenchError, ConfigError
+from bench.excite import Design
 from bench.loop import BUS_LOG_COLUMNS, MODES, ControllerNode, LoopOptions
 from bench.mf4log import apply_log_format, require_for
 from bench.records import LiveRun, NoSpaceError, RecordWriteError, check_ticks, write_json
@@ -79,6 +80,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--latency", type=parse_latency, default=None, metavar="S|model|tick",
                    help="lockstep: when the simulator's valve gets each command (as `rac sim "
                    "--latency`; default: [timing] latency); the predictor counts it in flight")
+    p.add_argument("--dither", type=float, default=0.0, metavar="V",
+                   help="identification: `rac excite`'s command dither (7 sines, 7-197 Hz, V "
+                   "each) added to the controller's command within the valve's range (0: none)")
+    p.add_argument("--dither-seed", type=int, default=0, help="the dither's phases")
     p.set_defaults(func=run)
 
 
@@ -133,9 +138,11 @@ def prepare(args: argparse.Namespace) -> tuple[BenchConfig, LoopOptions, LiveRun
     full disk; no bad value is found mid-run): config, options, the run directory."""
     cfg = with_arm_mode(load_config(args.config), args.arm)
     gains = args.gains or ("bench" if args.mode == "realtime" else "full")
+    design = Design(dither_v=args.dither, seed=args.dither_seed)
+    design.check(cfg.plant.stroke, cfg.plant.valve.u_max)  # its peak within half the valve's
     opts = LoopOptions(mode=args.mode, duration_s=args.duration, controller=args.controller,
                        gain_set=gains, trajectory=args.trajectory,
-                       latency_s=run_latency(cfg, args.latency))
+                       latency_s=run_latency(cfg, args.latency), dither=design.dither())
     check_reference(cfg, opts.trajectory, opts.duration_s)
     n_ticks = check_ticks(opts.duration_s, cfg.loop.dt, len(BUS_LOG_COLUMNS))
     if args.trace:
@@ -301,6 +308,7 @@ def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=No
             "build": rac_native.describe(),
             "log_error": node.writer.error,
             **({"latency_s": opts.latency_s} if opts.mode == "lockstep" else {}),
+            **({"dither": [list(d) for d in opts.dither]} if opts.dither else {}),
             **(extra or {}),
         },
     }
