@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import os
 from collections.abc import Mapping
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -19,18 +20,27 @@ from typing import Any
 from bench.logfile import Log
 
 N_FIGURES = 10  # bench.plots.FIGURE_FILES (not imported here: matplotlib)
+WARMUP_NICE = 10
 
 
 def _serve(conn: Connection) -> None:
-    """A worker: import and warm matplotlib, then draw what it is sent until told to stop."""
+    """A worker: import and warm matplotlib, then draw what it is sent until told to stop.
+
+    The warm-up runs WARMUP_NICE lower in priority (it must not take CPU from the simulation
+    on a busy machine); the drawing at the parent's priority again where that is allowed."""
     import io
 
+    base = os.getpriority(os.PRIO_PROCESS, 0)
+    with contextlib.suppress(OSError):
+        os.setpriority(os.PRIO_PROCESS, 0, base + WARMUP_NICE)
     from bench import plots
 
     fig, _ = plots._new("warm-up", "")  # fonts and the Agg canvas loaded before the log comes
     fig.savefig(io.BytesIO(), format="png")
     while True:
         job = conn.recv()
+        with contextlib.suppress(OSError):  # lowering a nice value needs the privilege
+            os.setpriority(os.PRIO_PROCESS, 0, base)
         if job is None:
             return
         columns, data, out_dir, truth, only = job
