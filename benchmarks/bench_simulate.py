@@ -1,4 +1,4 @@
-"""Wall time of one `rac simulate` with its log and ten figures, against its simulation (not a test).
+"""Wall time of `rac simulate` with its log and ten figures, against its simulation (not a test).
 
     RAC_NATIVE=0 .venv/bin/python benchmarks/bench_simulate.py [DURATION_S] [ROUNDS]
 

@@ -10,7 +10,7 @@ import pytest
 
 from bench.config import load_config
 from bench.errors import ConfigError
-from bench.sweep import expand, key, read_table, run_sweep
+from bench.sweep import expand, journal_path, key, read_table, run_sweep, table_format
 from bench.tune import cases, toml_fragment, tune, uncertainty
 
 SPEC = {"duration": 0.8, "controller": "pid",
@@ -52,9 +52,13 @@ def _fake(inputs):
     return row
 
 
-def test_an_interrupted_sweep_resumes_without_rerunning_finished_runs(tmp_path) -> None:
+@pytest.mark.parametrize("name", ["results.csv", "results.parquet"])
+def test_an_interrupted_sweep_resumes_without_rerunning_finished_runs(tmp_path, name) -> None:
+    if name.endswith(".parquet"):
+        pytest.importorskip("pyarrow")
     runs = expand(SPEC)
-    table = tmp_path / "results.csv"
+    table = tmp_path / name
+    journal = journal_path(table, table_format(table))  # the CSV table itself, for CSV
     calls = []
 
     def dies_after_two(inputs):
@@ -65,7 +69,8 @@ def test_an_interrupted_sweep_resumes_without_rerunning_finished_runs(tmp_path) 
 
     with pytest.raises(KeyboardInterrupt):
         run_sweep(runs, table, "local", 1, fn=dies_after_two)
-    assert len(read_table(table)) == 2
+    assert len(read_table(journal)) == 2
+    assert journal == table or not table.exists()  # a Parquet table is written at the end
     again = []
 
     def counts(inputs):
@@ -74,6 +79,8 @@ def test_an_interrupted_sweep_resumes_without_rerunning_finished_runs(tmp_path) 
 
     rows = run_sweep(runs, table, "local", 1, fn=counts)
     assert again == [2, 3] and [int(r["index"]) for r in rows] == [0, 1, 2, 3]
+    # a finished table (either format) is a resume point: nothing reruns, the rows are equal
+    assert run_sweep(runs, table, "local", 1, fn=counts) == rows and again == [2, 3]
 
 
 @pytest.mark.slow
@@ -88,14 +95,19 @@ def test_the_local_pool_and_a_dask_cluster_give_identical_tables(tmp_path) -> No
     assert all(math.isfinite(float(r["rms_um"])) for r in rows.values())
 
 
-@pytest.mark.slow
-def test_tuned_pid_gains_do_not_lose_to_the_shipped_ones_on_their_cases(tmp_path) -> None:
+def _identified(tmp_path):
     plant = tmp_path / "identified.toml"
     plant.write_text("[plant]\neta = 2.8e-7\nb = 520.0\n[plant.block]\nlaminar = 1.4e9\n")
     plant.with_suffix(".json").write_text(json.dumps({
         "identifiable": ["eta", "b"],
         "parameters": {"eta": {"rel_std": 0.001}, "b": {"rel_std": 0.01},
                        "block.laminar": {"rel_std": None}}}))
+    return plant
+
+
+@pytest.mark.slow
+def test_tuned_pid_gains_do_not_lose_to_the_shipped_ones_on_their_cases(tmp_path) -> None:
+    plant = _identified(tmp_path)
     box = uncertainty(plant)
     assert box.ranges["eta"][1] == pytest.approx(0.02)  # the floor
     assert box.ranges["b"][1] == pytest.approx(0.02)
@@ -121,16 +133,6 @@ def test_a_gain_can_be_swept_and_changes_the_run() -> None:
     assert run_single(runs[0]) == a  # deterministic
     with pytest.raises(ConfigError, match="unknown gain"):
         expand({"grid": {"pid.full.nonsense": [1.0]}})
-
-
-def _identified(tmp_path):
-    plant = tmp_path / "identified.toml"
-    plant.write_text("[plant]\neta = 2.8e-7\nb = 520.0\n[plant.block]\nlaminar = 1.4e9\n")
-    plant.with_suffix(".json").write_text(json.dumps({
-        "identifiable": ["eta", "b"],
-        "parameters": {"eta": {"rel_std": 0.001}, "b": {"rel_std": 0.01},
-                       "block.laminar": {"rel_std": None}}}))
-    return plant
 
 
 @pytest.mark.slow

@@ -1,5 +1,5 @@
-"""The sweep's table: Parquet equal to the CSV, resumable, a clear error without pyarrow; runs
-batched per worker give the table of one run per task."""
+"""The sweep's table: Parquet equal to the CSV (its resumption: tests/bench/test_sweep.py), a
+clear error without pyarrow; runs batched per worker give the table of one run per task."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import pytest
 
 from bench.cli.main import main
 from bench.errors import ConfigError
-from bench.sweep import batches, expand, journal_path, key, read_table, run_sweep
+from bench.sweep import batches, expand, journal_path, key, run_sweep
 
 SPEC = {"duration": 0.3, "grid": {"controller": ["pid", "arc"], "block.scale": [0.5, 2.0]}}
 
@@ -48,32 +48,14 @@ def test_the_parquet_table_equals_the_csv_table(tmp_path) -> None:
     assert all(math.isfinite(x) and x > 0 for x in data["rms_um"])
 
 
-def test_a_parquet_sweep_resumes_and_keeps_its_rows(tmp_path) -> None:
-    pytest.importorskip("pyarrow")
-    runs = expand(SPEC)
-    table = tmp_path / "results.parquet"
-    calls = []
+def test_parquet_columns_are_typed_and_an_empty_cell_is_null() -> None:
+    from bench.parquet_table import typed_columns
 
-    def dies_after_two(inputs):
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        calls.append(inputs["index"])
-        return _fake(inputs)
-
-    with pytest.raises(KeyboardInterrupt):
-        run_sweep(runs, table, "local", 1, fn=dies_after_two)
-    assert not table.exists() and len(read_table(journal_path(table, "parquet"))) == 2
-    again = []
-
-    def counts(inputs):
-        again.append(inputs["index"])
-        return _fake(inputs)
-
-    rows = run_sweep(runs, table, "local", 1, fn=counts)
-    assert again == [2, 3] and [int(r["index"]) for r in rows] == [0, 1, 2, 3]
-    # a finished Parquet table is a resume point too: nothing reruns, the rows are the same
-    assert run_sweep(runs, table, "local", 1, fn=counts) == rows and again == [2, 3]
-    assert [r["max_um"] for r in rows] == ["inf"] * 4
+    rows = [{"index": "0", "x": "inf", "t": "", "c": "pid"},
+            {"index": "1", "x": "0.5", "t": "", "c": "arc"}]
+    cols = typed_columns(["index", "x", "t", "c"], rows)
+    assert cols == {"index": [0, 1], "x": [math.inf, 0.5], "t": [None, None],
+                    "c": ["pid", "arc"]}
 
 
 def test_without_pyarrow_a_parquet_table_is_one_clear_error(tmp_path, monkeypatch,
