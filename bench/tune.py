@@ -23,7 +23,7 @@ from typing import Any
 
 from bench.config import merge_tables
 from bench.errors import ConfigError
-from bench.robustness import KNOBS, Case, Table, run_one, tune_cases
+from bench.robustness import KNOBS, Case, Table, config_for, gain_set, run_one, tune_cases
 from bench.sweep import load_spec, nested
 from sim_bus.params import ParamError, PlantParams
 
@@ -117,7 +117,13 @@ def tune(controller: str, plant_file: str | Path, samples: int = 6, seed: int = 
     check = {c.name: {"shipped": run_one(c, controller, latency, check_duration)["rms_um"],
                       "tuned": run_one(c, controller, latency, check_duration, over)["rms_um"]}
              for c in cs}
-    return {"controller": controller, "gains": over, "tuning_cost_um": cost,
+    # the short tuning runs need not stand for the longer check: keep the better of the two
+    # there (as `rac robustness`'s pid-tuned does), the shipped set written out in full
+    kept = ("tuned" if _quantile(check, "tuned", quantile) <= _quantile(check, "shipped", quantile)
+            else "shipped")
+    gains = over if kept == "tuned" else _shipped_table(controller, cs[0], latency, over)
+    return {"controller": controller, "gains": gains, "kept": kept, "searched": over,
+            "tuning_cost_um": cost,
             "shipped_cost_um": history[0][2], "history": history,
             "cases": [(c.name, c.what) for c in cs], "check": check,
             "box": {n: list(r) for n, r in box.ranges.items()},
@@ -133,14 +139,30 @@ def toml_fragment(result: dict[str, Any], source: str) -> str:
              f"# tuning runs ({result.get('duration_s', 0):g} s) [um]: shipped "
              f"{result.get('shipped_cost_um', math.nan):.3g}, tuned "
              f"{result['tuning_cost_um']:.3g}",
-             f"# worst case of the check runs [um]: shipped {_worst(result, 'shipped'):.3g}, "
-             f"tuned {_worst(result, 'tuned'):.3g}", ""]
+             f"# worst case of the check runs ({result.get('check_duration_s', 0):g} s) [um]: "
+             f"shipped {_worst(result, 'shipped'):.3g}, tuned {_worst(result, 'tuned'):.3g}",
+             f"# kept: {result.get('kept', 'tuned')}"
+             + (" (the tuned set lost on the check runs: these are the config's gains)"
+                if result.get("kept") == "shipped" else ""), ""]
     for ctrl, sets in result["gains"].items():
         for name, gains in sets.items():
             lines.append(f"[{ctrl}.{name}]")
             lines += [f"{k} = {v:.6g}" for k, v in gains.items()]
             lines.append("")
     return "\n".join(lines)
+
+
+def _quantile(check: dict[str, dict[str, float]], which: str, q: float) -> float:
+    import numpy as np
+
+    return float(np.quantile([v[which] for v in check.values()], q))
+
+
+def _shipped_table(controller: str, case: Case, latency: float, like: Table) -> Table:
+    """The config's gains for the fields of ``like`` (the search's table)."""
+    (name, fields), = like[controller].items()
+    shipped = getattr(config_for(case.over), controller)[gain_set(case, controller, latency)]
+    return {controller: {name: {f: float(getattr(shipped, f)) for f in fields}}}
 
 
 def _worst(result: dict[str, Any], which: str) -> float:
@@ -154,7 +176,8 @@ def markdown(result: dict[str, Any]) -> str:
         lines.append(f"| {name} | {c['shipped']:.3g} | {c['tuned']:.3g} | {what} |")
     lines.append("")
     lines.append(f"Worst case: shipped {_worst(result, 'shipped'):.3g} um, tuned "
-                 f"{_worst(result, 'tuned'):.3g} um (second-half RMS of y_true - y_d).")
+                 f"{_worst(result, 'tuned'):.3g} um (second-half RMS of y_true - y_d); kept: "
+                 f"{result.get('kept', 'tuned')}.")
     return "\n".join(lines) + "\n"
 
 
@@ -179,7 +202,8 @@ def figure(result: dict[str, Any], path: str | Path) -> Path:
     ax.set_yscale("log")
     ax.set_ylabel("2nd-half RMS [um]")
     ax.set_title(f"{result.get('controller', 'pid')}: check runs "
-                 f"({result.get('check_duration_s', 0):g} s)", loc="left")
+                 f"({result.get('check_duration_s', 0):g} s), kept: "
+                 f"{result.get('kept', 'tuned')}", loc="left")
     ax.grid(axis="y", which="both", alpha=0.3)
     ax.legend(fontsize=8)
     hist = result.get("history", [])

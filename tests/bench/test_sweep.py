@@ -145,7 +145,15 @@ def test_tuned_arc_and_rac_gains_load_and_do_not_lose_on_their_cases(tmp_path,
     result = tune(controller, plant, samples=1, duration=1.0, check_duration=1.0)
     assert result["tuning_cost_um"] <= result["shipped_cost_um"]
     worst = {w: max(v[w] for v in result["check"].values()) for w in ("shipped", "tuned")}
-    assert math.isfinite(worst["tuned"]) and worst["tuned"] <= worst["shipped"]
+    assert math.isfinite(worst["tuned"])
+    # the fragment holds the better of the two on the check runs
+    assert result["kept"] == ("tuned" if worst["tuned"] <= worst["shipped"] else "shipped")
+    assert worst[result["kept"]] <= worst["shipped"]
+    assert result["gains"] == (result["searched"] if result["kept"] == "tuned" else
+                               {controller: {"full": {
+                                   f: float(getattr(getattr(config_for({}), controller)["full"],
+                                                    f))
+                                   for f in result["searched"][controller]["full"]}}})
     frag = tmp_path / "tuned.toml"
     frag.write_text(toml_fragment(result, str(plant)))
     tuned = getattr(load_config(frag), controller)["full"]
