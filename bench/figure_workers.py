@@ -1,17 +1,17 @@
 """The paper's figures drawn beside the run: forked workers that import matplotlib while the
 simulation goes on, then draw Figs. 1-10 in parallel once the log is there.
 
-`rac simulate` starts them before it simulates (the import and the first figure's set-up,
-about a second of CPU each, then happen on the other core) and hands them the log at the
-end; each draws every ``n``-th figure. Where ``fork`` is not available, or a worker died,
-the figures are drawn in this process (the same ``bench.plots.paper_figures``).
+`rac simulate` starts them (one: ``FIGURE_WORKERS``) before it simulates (the import and the
+first figure's set-up, about 0.6 s of CPU each, then happen on the other core) and hands them
+the log at the end, writing the CSV meanwhile; each draws every ``n``-th figure. Where
+``fork`` is not available, or a worker died, the figures are drawn in this process (the same
+``bench.plots.paper_figures``).
 """
 
 from __future__ import annotations
 
 import contextlib
 import multiprocessing
-import os
 from collections.abc import Mapping
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -20,27 +20,21 @@ from typing import Any
 from bench.logfile import Log
 
 N_FIGURES = 10  # bench.plots.FIGURE_FILES (not imported here: matplotlib)
-WARMUP_NICE = 10
 
 
 def _serve(conn: Connection) -> None:
     """A worker: import and warm matplotlib, then draw what it is sent until told to stop.
 
-    The warm-up runs WARMUP_NICE lower in priority (it must not take CPU from the simulation
-    on a busy machine); the drawing at the parent's priority again where that is allowed."""
+    At the parent's priority: a lower one would make the figures wait for a warm-up starved
+    on a busy machine (measured: 4-6 s more wall time at load 3-4 with nice 10)."""
     import io
 
-    base = os.getpriority(os.PRIO_PROCESS, 0)
-    with contextlib.suppress(OSError):
-        os.setpriority(os.PRIO_PROCESS, 0, base + WARMUP_NICE)
     from bench import plots
 
     fig, _ = plots._new("warm-up", "")  # fonts and the Agg canvas loaded before the log comes
     fig.savefig(io.BytesIO(), format="png")
     while True:
         job = conn.recv()
-        with contextlib.suppress(OSError):  # lowering a nice value needs the privilege
-            os.setpriority(os.PRIO_PROCESS, 0, base)
         if job is None:
             return
         columns, data, out_dir, truth, only = job

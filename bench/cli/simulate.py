@@ -34,7 +34,8 @@ from bench.report import report
 from bench.timing import run_latency
 from sim_bus.diverged import PlantDiverged
 
-FIGURE_WORKERS = 2  # processes drawing the ten figures (this machine has two cores)
+FIGURE_WORKERS = 1  # processes drawing the ten figures: one (a second costs its own
+# matplotlib import, 0.6 s CPU: slower on this shared 2-core machine, benchmarks/bench_simulate.py)
 
 
 def add_subparser(sub: argparse._SubParsersAction) -> None:
