@@ -10,7 +10,7 @@ import pytest
 
 from bench.config import load_config
 from bench.errors import ConfigError
-from bench.sweep import expand, key, read_table, run_sweep
+from bench.sweep import expand, journal_path, key, read_table, run_sweep, table_format
 from bench.tune import cases, toml_fragment, tune, uncertainty
 
 SPEC = {"duration": 0.8, "controller": "pid",
@@ -52,9 +52,13 @@ def _fake(inputs):
     return row
 
 
-def test_an_interrupted_sweep_resumes_without_rerunning_finished_runs(tmp_path) -> None:
+@pytest.mark.parametrize("name", ["results.csv", "results.parquet"])
+def test_an_interrupted_sweep_resumes_without_rerunning_finished_runs(tmp_path, name) -> None:
+    if name.endswith(".parquet"):
+        pytest.importorskip("pyarrow")
     runs = expand(SPEC)
-    table = tmp_path / "results.csv"
+    table = tmp_path / name
+    journal = journal_path(table, table_format(table))  # the CSV table itself, for CSV
     calls = []
 
     def dies_after_two(inputs):
@@ -65,7 +69,8 @@ def test_an_interrupted_sweep_resumes_without_rerunning_finished_runs(tmp_path) 
 
     with pytest.raises(KeyboardInterrupt):
         run_sweep(runs, table, "local", 1, fn=dies_after_two)
-    assert len(read_table(table)) == 2
+    assert len(read_table(journal)) == 2
+    assert journal == table or not table.exists()  # a Parquet table is written at the end
     again = []
 
     def counts(inputs):
@@ -74,6 +79,8 @@ def test_an_interrupted_sweep_resumes_without_rerunning_finished_runs(tmp_path) 
 
     rows = run_sweep(runs, table, "local", 1, fn=counts)
     assert again == [2, 3] and [int(r["index"]) for r in rows] == [0, 1, 2, 3]
+    # a finished table (either format) is a resume point: nothing reruns, the rows are equal
+    assert run_sweep(runs, table, "local", 1, fn=counts) == rows and again == [2, 3]
 
 
 @pytest.mark.slow
@@ -88,14 +95,19 @@ def test_the_local_pool_and_a_dask_cluster_give_identical_tables(tmp_path) -> No
     assert all(math.isfinite(float(r["rms_um"])) for r in rows.values())
 
 
-@pytest.mark.slow
-def test_tuned_pid_gains_do_not_lose_to_the_shipped_ones_on_their_cases(tmp_path) -> None:
+def _identified(tmp_path):
     plant = tmp_path / "identified.toml"
     plant.write_text("[plant]\neta = 2.8e-7\nb = 520.0\n[plant.block]\nlaminar = 1.4e9\n")
     plant.with_suffix(".json").write_text(json.dumps({
         "identifiable": ["eta", "b"],
         "parameters": {"eta": {"rel_std": 0.001}, "b": {"rel_std": 0.01},
                        "block.laminar": {"rel_std": None}}}))
+    return plant
+
+
+@pytest.mark.slow
+def test_tuned_pid_gains_do_not_lose_to_the_shipped_ones_on_their_cases(tmp_path) -> None:
+    plant = _identified(tmp_path)
     box = uncertainty(plant)
     assert box.ranges["eta"][1] == pytest.approx(0.02)  # the floor
     assert box.ranges["b"][1] == pytest.approx(0.02)
@@ -121,3 +133,51 @@ def test_a_gain_can_be_swept_and_changes_the_run() -> None:
     assert run_single(runs[0]) == a  # deterministic
     with pytest.raises(ConfigError, match="unknown gain"):
         expand({"grid": {"pid.full.nonsense": [1.0]}})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("controller", ["arc", "rac"])
+def test_tuned_arc_and_rac_gains_load_and_do_not_lose_on_their_cases(tmp_path,
+                                                                       controller) -> None:
+    from bench.robustness import KNOBS, SWEEPS, config_for
+
+    plant = _identified(tmp_path)
+    result = tune(controller, plant, samples=1, duration=1.0, check_duration=1.0)
+    assert result["tuning_cost_um"] <= result["shipped_cost_um"]
+    worst = {w: max(v[w] for v in result["check"].values()) for w in ("shipped", "tuned")}
+    assert math.isfinite(worst["tuned"])
+    # the fragment holds the better of the two on the check runs
+    assert result["kept"] == ("tuned" if worst["tuned"] <= worst["shipped"] else "shipped")
+    assert worst[result["kept"]] <= worst["shipped"]
+    assert result["gains"] == (result["searched"] if result["kept"] == "tuned" else
+                               {controller: {"full": {
+                                   f: float(getattr(getattr(config_for({}), controller)["full"],
+                                                    f))
+                                   for f in result["searched"][controller]["full"]}}})
+    frag = tmp_path / "tuned.toml"
+    frag.write_text(toml_fragment(result, str(plant)))
+    tuned = getattr(load_config(frag), controller)["full"]
+    shipped = getattr(config_for({}), controller)["full"]  # the config's set: the start
+    steps = {a * b for a in (1.0, *SWEEPS[0]) for b in (1.0, *SWEEPS[1])}
+    for knob, fields in KNOBS[controller].items():
+        for f in fields:
+            assert getattr(tuned, f) == pytest.approx(result["gains"][controller]["full"][f],
+                                                      rel=1e-5)
+            if getattr(shipped, f):  # tuned = shipped x one factor per knob from the sweeps
+                ratio = getattr(tuned, f) / getattr(shipped, f)
+                assert any(ratio == pytest.approx(s, rel=1e-4) for s in steps), (knob, ratio)
+
+
+def test_rac_tune_for_the_rac_writes_a_fragment_and_its_figure(tmp_path, capsys) -> None:
+    from bench.cli.main import main
+
+    plant = _identified(tmp_path)
+    assert main(["tune", "--controller", "rac", "--plant", str(plant), "--samples", "1",
+                 "--duration", "0.6", "--check-duration", "0.6"]) == 0
+    out = tmp_path / "tuned-rac.toml"
+    assert out.is_file() and out.with_suffix(".png").stat().st_size > 10_000
+    assert "[rac.full]" in out.read_text()
+    cfg = load_config(out)
+    assert cfg.rac["full"].k > 0
+    report = json.loads(out.with_suffix(".json").read_text())
+    assert report["tuning_cost_um"] <= report["shipped_cost_um"]
