@@ -8,11 +8,9 @@ is ``dbc.receiver``; bus load and the tables of docs/can.md ``dbc.busload``.
 Sending (``Codec``, one per sending node: it owns the per-frame alive counters):
 
 1. the payload packed by the frame's precompiled ``dbc.layout.Layout`` (cantools' own rules,
-   without its generic machinery): the fused ``pack`` (payload only, with the finiteness,
-   saturation and range checks), the counter OR-ed in; anything it does not take goes the
-   checked way, ``signals + counter + crc=0`` through the layout's ``encode`` or, for frames a
-   layout does not cover and choice names, ``message.encode(..., strict=True)``, which words
-   the error;
+   without its generic machinery; the only encode path): the generated ``pack`` (payload
+   only, with the finiteness, saturation and range checks), the counter OR-ed in; values it
+   refuses raise ``EncodeError`` with the layout's ``refusal`` (which signal, and why);
 2. CRC-8 SAE J1850 over the frame's data ID and the encoded bytes except the CRC byte (one
    generated expression per frame, ``e2e.frame_crc_function``), written into the CRC byte.
 
@@ -24,7 +22,9 @@ receiver with the key rebuilds FV from the counter and checks the MAC (``AUTH_ER
 a key the ``mac`` signal is ignored and the frame is handled as before.
 
 Physical values in the DBC are SI (m, Pa, V, s), so there is no unit conversion: scaled
-signals decode to ``float``, enumerations, flags and counts to ``int``.
+signals decode to ``float``, enumerations, flags and counts to ``int``; values are numbers
+(enumeration members, not choice names). cantools is the reference the tests hold the
+layouts to (``tests/dbc/test_layout.py``, ``tests/support/reference_codec.py``).
 """
 
 from __future__ import annotations
@@ -37,26 +37,21 @@ from typing import Any
 import can
 import cantools
 from cantools.database.can import Database
-from cantools.database.errors import Error as _CantoolsError
 
 import dbc
 from dbc import e2e, secoc
 from dbc.enums import SensorStatus, ValveMode
 from dbc.frames import (
     CODEC_SIGNALS,
-    COUNTER_SIGNAL,
-    CRC_SIGNAL,
     MAC_SIGNAL,
     SECURED_FRAME,
     SYNC_FRAME,
     DatabaseError,
     EncodeError,
     FrameSpec,
-    cantools_decode,
     frame_spec,
     macs,
 )
-from dbc.layout import LayoutError
 from dbc.receiver import Receiver
 
 # beside the package's __init__, not this file: compiled (rac_native), this module is elsewhere
@@ -174,22 +169,7 @@ class Codec:
         spec = self.frames.get(name)
         if spec is None:
             raise EncodeError(f"no frame {name!r}; known: {sorted(self.frames)}")
-        msg = self._fused(spec, signals, True, saturate)
-        if msg is not None:
-            return msg
-        # the checks below word the error (or cantools encodes a choice name)
-        if not CODEC_SIGNALS.isdisjoint(signals):
-            raise EncodeError(f"{name}: crc, counter and mac are set by the codec")
-        values = dict(signals)
-        for key, value in values.items():
-            if isinstance(value, float) and not math.isfinite(value):
-                raise EncodeError(f"{name}.{key} is not finite: {value}")
-        if saturate:
-            for key, lo, hi in spec.clamps:
-                value = values.get(key)
-                if isinstance(value, int | float):
-                    values[key] = min(max(value, lo), hi)
-        return self._pack(spec, values)
+        return self._encode(spec, signals, True, saturate)
 
     def encode_valve_command(
         self, u: float, enable: bool = True, mode: int = ValveMode.NORMAL, fb_counter: int = 0
@@ -207,9 +187,7 @@ class Codec:
             raise EncodeError(f"VALVE_CMD: fb_counter {fb_counter} or mode {mode} out of range")
         values = {"enable": bool(enable), "valve_mode": mode, "command": u,
                   "fb_counter": fb_counter}
-        spec = self.frame("VALVE_CMD")
-        msg = self._fused(spec, values, False, False)  # every value is checked above
-        return msg if msg is not None else self._pack(spec, values, strict=False)
+        return self._encode(self.frame("VALVE_CMD"), values, False, False)  # checked above
 
     def encode_secoc_sync(self) -> can.Message:
         """``SECOC_SYNC`` with where ``VALVE_CMD``'s freshness value stands (needs a key);
@@ -217,15 +195,15 @@ class Codec:
         if self._key is None:
             raise EncodeError(f"{SYNC_FRAME}: SecOC is off (no key)")
         fv_high = self._fv >> secoc.COUNTER_BITS
-        spec = self.by_id[self._sync_id]
-        return self._pack(spec, {"sync_fv_high": fv_high})
+        return self._encode(self.by_id[self._sync_id], {"sync_fv_high": fv_high}, True, False)
 
     def encode_valve_fv(self, fv: int) -> can.Message:
         """``VALVE_FV``: the valve announces ``fv``, the last freshness value it accepted
         (needs a key; 0: none)."""
         if self._key is None:
             raise EncodeError("VALVE_FV: SecOC is off (no key)")
-        return self._pack(self.frames["VALVE_FV"], {"valve_fv_high": fv >> secoc.COUNTER_BITS})
+        return self._encode(self.frames["VALVE_FV"], {"valve_fv_high": fv >> secoc.COUNTER_BITS},
+                            True, False)
 
     def start_above(self, fv_high: int) -> bool:
         """Move this sender's freshness past a valve's ``VALVE_FV.valve_fv_high``, to the first
@@ -248,37 +226,15 @@ class Codec:
         """``PRES_FB`` with chamber and supply pressures [Pa]."""
         return self.encode("PRES_FB", {"pres_status": status, "p1": p1, "p2": p2, "ps": ps})
 
-    def _pack(self, spec: FrameSpec, values: dict[str, Any], strict: bool = True) -> can.Message:
-        """The slow path: every signal through the layout's checked encode, or cantools."""
-        counter = self._tx_counter[spec.frame_id]
-        values[COUNTER_SIGNAL] = counter
-        values[CRC_SIGNAL] = 0
-        if spec.mac_index >= 0:
-            values[MAC_SIGNAL] = 0
-        data = None
-        if spec.layout is not None:
-            try:
-                data = spec.layout.encode(values, check=strict)
-            except LayoutError:
-                data = None  # cantools decides below, and words the error
-        if data is None:  # no layout for this frame, or a value it does not take (a choice name)
-            try:
-                data = spec.message.encode(values, scaling=True, padding=False, strict=strict)
-            except (_CantoolsError, KeyError, TypeError, ValueError, AttributeError,
-                    OverflowError) as exc:  # OverflowError: a huge value in round()
-                raise EncodeError(f"{spec.name}: {exc}") from exc
-        return self._frame(spec, bytearray(data), counter)
-
-    def _fused(self, spec: FrameSpec, values: Mapping[str, Any], check: bool,
-               saturate: bool) -> can.Message | None:
-        """The fast path (``spec.pack``, the counter OR-ed in); None when the frame has no
-        layout or ``pack`` refuses the values: then the slow path decides and words why."""
-        if spec.pack is None:
-            return None
+    def _encode(self, spec: FrameSpec, values: Mapping[str, Any], check: bool,
+                saturate: bool) -> can.Message:
+        """The one encode path: ``spec.pack`` (``check``: ranges and exact signal set;
+        ``saturate``: clamps first), the counter OR-ed in, then MAC and CRC; a refusal
+        raises ``EncodeError`` saying which signal and why (the counter stays)."""
         try:
             word = spec.pack(values, check, saturate)
         except (KeyError, TypeError, ValueError, OverflowError):
-            return None
+            raise EncodeError(_refusal(spec, values, check, saturate)) from None
         counter = self._tx_counter[spec.frame_id]
         data = bytearray((word | counter << spec.counter_shift).to_bytes(spec.length, "little"))
         return self._frame(spec, data, counter)
@@ -292,7 +248,7 @@ class Codec:
                 fv = self._fv
                 self._fv = fv + 1
             else:  # a sync-like frame: over the FV its one payload signal announces (bits 4..)
-                announced = cantools_decode(spec.message, bytes(data))[spec.payload[0]]
+                announced = spec.unpack(data)[0][spec.payload[0]]
                 fv = int(announced) << secoc.COUNTER_BITS
             tag = self._macs[spec.frame_id](fv, data[1:mac_index])
             data[mac_index:] = tag.to_bytes(spec.mac_bytes, "little")
@@ -304,3 +260,16 @@ class Codec:
 
 
 _VALVE_MODES = frozenset(int(m) for m in ValveMode)
+
+
+def _refusal(spec: FrameSpec, values: Mapping[str, Any], check: bool, saturate: bool) -> str:
+    """Why ``spec.pack`` refused ``values``, in words (the error path, not a second encoder)."""
+    if not CODEC_SIGNALS.isdisjoint(values):
+        return f"{spec.name}: crc, counter and mac are set by the codec"
+    values = dict(values)
+    if saturate:  # what pack checks comes after its clamp
+        for key, lo, hi in spec.clamps:
+            value = values.get(key)
+            if isinstance(value, int | float) and math.isfinite(value):
+                values[key] = min(max(value, lo), hi)
+    return spec.layout.refusal(values, spec.payload, check)

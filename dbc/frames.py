@@ -2,8 +2,9 @@
 
 ``frame_spec(message)`` checks a cantools message against the codec's rules (classic 11-bit
 frames, byte-aligned CRC and counter, E2E data ID and max delta, a MAC in the last bytes) and
-derives the constants the hot path needs: the precompiled layout's pack and unpack, the
-generated CRC, ranges and clamps. ``macs`` builds each frame's MAC for a SecOC key.
+derives the constants the hot path needs: the precompiled layout's pack and unpack (the
+codec's one encode and one decode path), the generated CRC, ranges and clamps. ``macs`` builds
+each frame's MAC for a SecOC key.
 """
 
 from __future__ import annotations
@@ -56,10 +57,10 @@ class FrameSpec:
     data_id: int
     max_delta: int
     message: Message
-    layout: Layout | None  # the precompiled fast path; None: cantools' generic codec
-    pack: Callable[..., int] | None  # payload -> the frame's integer (Layout.compile_pack)
-    unpack: Callable[..., tuple[Any, ...]] | None  # bytes -> (signals, raw E2E, in range)
-    counter_shift: int  # the counter's bit in the frame's integer (frames with a layout)
+    layout: Layout  # the precompiled bit layout (its ``refusal`` words an encode error)
+    pack: Callable[..., int]  # payload -> the frame's integer (Layout.compile_pack)
+    unpack: Callable[..., tuple[Any, ...]]  # bytes -> (signals, raw E2E, in range)
+    counter_shift: int  # the counter's bit in the frame's integer
     crc: Callable[[Any], int]  # the frame's E2E CRC, generated (e2e.frame_crc_function)
     payload: tuple[str, ...]  # the signals a caller supplies (all but crc and counter)
     crc_start: int  # CRC register after the data ID bytes
@@ -68,7 +69,6 @@ class FrameSpec:
     mac_bytes: int
     limits: tuple[tuple[str, float, float], ...]  # (signal, min, max) with cantools' tolerance
     clamps: tuple[tuple[str, float, float], ...]  # (signal, min, max) of non-enum signals
-    to_float: tuple[str, ...]  # scaled integer signals, decoded as float
     ieee: tuple[str, ...]  # IEEE float signals, checked for finiteness
 
 
@@ -142,13 +142,13 @@ def frame_spec(message: Message) -> FrameSpec:
             clamps.append((s.name, s.minimum, s.maximum))
     payload = tuple(s.name for s in signals)
     layout = Layout.of(message)
-    pack = unpack = None
-    counter_shift = -1
-    if layout is not None:
-        apart = (CRC_SIGNAL, COUNTER_SIGNAL) + ((MAC_SIGNAL,) if mac_index >= 0 else ())
-        pack = layout.compile_pack(payload, {n: (lo, hi) for n, lo, hi in clamps})
-        unpack = layout.compile_unpack(payload, apart, limits)
-        counter_shift = layout.field(COUNTER_SIGNAL)[1].shift
+    if layout is None:
+        raise DatabaseError(f"{name}: only little-endian integer and 32/64-bit IEEE float "
+                            "signals are supported")
+    apart = (CRC_SIGNAL, COUNTER_SIGNAL) + ((MAC_SIGNAL,) if mac_index >= 0 else ())
+    pack = layout.compile_pack(payload, {n: (lo, hi) for n, lo, hi in clamps})
+    unpack = layout.compile_unpack(payload, apart, limits)
+    counter_shift = layout.field(COUNTER_SIGNAL)[1].shift
     crc_start = e2e.data_id_start(data_id)
     return FrameSpec(
         name=name,
@@ -172,11 +172,6 @@ def frame_spec(message: Message) -> FrameSpec:
         mac_bytes=mac_bytes,
         limits=tuple(limits),
         clamps=tuple(clamps),
-        to_float=tuple(
-            s.name
-            for s in signals
-            if not s.conversion.is_float and (s.conversion.scale != 1 or s.conversion.offset != 0)
-        ),
         ieee=tuple(s.name for s in signals if s.conversion.is_float),
     )
 
@@ -186,11 +181,3 @@ def macs(key: bytes | None, specs: Iterable[FrameSpec]) -> dict[int, secoc.Mac]:
     if key is None:
         return {}
     return {f.frame_id: secoc.Mac(key, f.data_id, f.mac_bytes) for f in specs if f.mac_index >= 0}
-
-
-
-def cantools_decode(message: Message, data: bytes) -> dict[str, Any]:
-    """cantools' checked decode of a frame without choices: signal name to raw or SI value."""
-    out = message.decode(data, decode_choices=False, scaling=True, allow_excess=False)
-    assert isinstance(out, dict)  # a plain frame (not a container) decodes to a dict
-    return out

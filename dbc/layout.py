@@ -2,18 +2,21 @@
 
 cantools' generic path (signal dicts through ``bitstruct``, choices, multiplexers, padding
 masks) is too slow for the 1 kHz path (docs/can.md). A classic frame whose signals
-are all little-endian integers (every frame of ``rac_bench.dbc``) is one integer of at most 64
-bits, so ``Layout`` keeps, per signal, what cantools derived from the DBC at load (start bit,
-length, sign, scale, offset, range) and packs or unpacks with shifts and masks.
+are all little-endian integers or IEEE floats (every frame of ``rac_bench.dbc``: integers) is one
+integer of at most 64 bits, so ``Layout`` keeps, per signal, what cantools derived from the DBC
+at load (start bit, length, sign, scale, offset, range) and packs or unpacks with shifts and
+masks.
 
 The DBC stays the truth: a layout is built only from the cantools ``Message``, reproduces its
 rounding and range rules (``tests/dbc/test_layout.py`` holds both byte-identical over random
-values), and ``Layout.of`` returns ``None`` for anything it does not cover (big-endian or IEEE
-float signals, multiplexing), which the codec then hands to cantools.
+values), and ``Layout.of`` returns ``None`` for anything it does not cover (big-endian signals,
+floats other than 32 or 64 bits, multiplexing): the codec refuses such a frame at load.
 """
 
 from __future__ import annotations
 
+import math
+import struct
 from collections.abc import Iterable, Mapping, Sequence
 from typing import Any, NamedTuple
 
@@ -21,6 +24,7 @@ from cantools.database.can import Message
 from cantools.database.conversion import IdentityConversion, LinearIntegerConversion
 
 _NUMBER = (int, float)  # a tuple: ``int | float`` would build a UnionType on every call
+_IEEE = {32: struct.Struct("<f"), 64: struct.Struct("<d")}  # SIG_VALTYPE_ 1 and 2
 
 
 class LayoutError(ValueError):
@@ -43,6 +47,7 @@ class Field(NamedTuple):
     choices: frozenset[int]  # raw values of the VAL_ table (exempt from the range check)
     raw_lo: int  # raw range the bits can hold
     raw_hi: int
+    ieee: int  # 32 or 64: an IEEE float signal (raw is its bit pattern); 0: an integer
 
 
 def _field(signal: Any) -> Field:
@@ -51,7 +56,9 @@ def _field(signal: Any) -> Field:
     tolerance = abs(conversion.scale) * 1e-6
     lo = -float("inf") if signal.minimum is None else signal.minimum - tolerance
     hi = float("inf") if signal.maximum is None else signal.maximum + tolerance
-    if signal.is_signed:
+    if conversion.is_float:  # raw is the bit pattern
+        raw_lo, raw_hi = 0, (1 << length) - 1
+    elif signal.is_signed:
         raw_lo, raw_hi = -(1 << (length - 1)), (1 << (length - 1)) - 1
     else:
         raw_lo, raw_hi = 0, (1 << length) - 1
@@ -69,6 +76,7 @@ def _field(signal: Any) -> Field:
         choices=frozenset(int(k) for k in (signal.choices or {})),
         raw_lo=raw_lo,
         raw_hi=raw_hi,
+        ieee=length if conversion.is_float else 0,
     )
 
 
@@ -94,7 +102,8 @@ class Layout:
         if message.is_container or message.is_multiplexed():
             return None
         for s in message.signals:
-            if s.byte_order != "little_endian" or s.conversion.is_float:
+            if s.byte_order != "little_endian" or (s.conversion.is_float
+                                                    and s.length not in _IEEE):
                 return None
             if s.start + s.length > 8 * message.length:
                 return None
@@ -102,8 +111,8 @@ class Layout:
 
     def encode(self, values: dict[str, Any], check: bool = True) -> bytes:
         """Bytes of ``values`` (SI, every signal); as ``Message.encode(scaling=True,
-        strict=check, padding=False)``. Raises ``LayoutError``; a non-numeric value (a
-        choice name) raises too, so the caller can hand it to cantools."""
+        strict=check, padding=False)``, but numbers only (no choice names). Raises
+        ``LayoutError``, worded by ``refusal``."""
         raise NotImplementedError  # replaced per instance by the generated function
 
     def decode(self, data: bytes) -> dict[str, float | int]:
@@ -115,31 +124,45 @@ class Layout:
 
     def _namespace(self) -> dict[str, Any]:
         ns: dict[str, Any] = {"_NUMBER": _NUMBER, "_INF": float("inf"), "_names": self.names,
-                              "_fail": self._fail}
+                              "_fail": self._fail, "_float_bits": _float_bits,
+                              "_bits_float": _bits_float}
         for i, f in enumerate(self.fields):
             ns.update({f"lo{i}": f.lo, f"hi{i}": f.hi, f"ch{i}": f.choices, f"sc{i}": f.scale,
                        f"of{i}": f.offset})
         return ns
 
     def _fail(self, values: dict[str, Any], check: bool) -> None:
-        """Why ``values`` cannot be encoded (the generated code's slow path): LayoutError."""
-        if check and values.keys() != self.names:
-            missing = sorted(self.names - values.keys())
-            extra = sorted(values.keys() - self.names)
-            raise LayoutError(f"{self.name}: missing {missing}, unknown {extra}")
+        """The generated ``encode``'s error path: ``LayoutError`` with ``refusal``'s reason."""
+        raise LayoutError(self.refusal(values, self.names, check))
+
+    def refusal(self, values: Mapping[str, Any], names: Iterable[str], check: bool) -> str:
+        """Why ``values`` (exactly the signals ``names``) cannot be encoded, in words: a missing
+        or (``check``) unknown signal, a non-number, a non-finite value, a value out of range
+        (``check``) or too large for its bits."""
+        wanted = frozenset(names)
+        missing = sorted(wanted - values.keys())
+        extra = sorted(values.keys() - wanted)
+        if missing or (check and extra):
+            return f"{self.name}: missing {missing}, unknown {extra}"
         for f in self.fields:
+            if f.name not in wanted:
+                continue
             value = values[f.name]
             if not isinstance(value, _NUMBER):
-                raise LayoutError(f"{self.name}.{f.name}: not a number: {value!r}")
+                return f"{self.name}.{f.name}: not a number: {value!r}"
+            if not math.isfinite(value):
+                return f"{self.name}.{f.name}: not finite: {value}"
             try:
-                raw = _raw(f, value)
-            except (ValueError, OverflowError):  # round() of nan or inf
-                raise LayoutError(f"{self.name}.{f.name}: not finite: {value}") from None
-            if check and not (f.lo <= value <= f.hi) and raw not in f.choices:
-                raise LayoutError(f"{self.name}.{f.name}: {value} outside [{f.lo}, {f.hi}]")
+                raw: int | None = _raw(f, value)
+            except OverflowError:  # a float beyond the IEEE signal's range
+                raw = None
+            if check and (value < f.lo or value > f.hi) and raw not in f.choices:
+                return f"{self.name}.{f.name}: {value} outside [{f.lo}, {f.hi}]"
+            if raw is None:
+                return f"{self.name}.{f.name}: {value} does not fit a {f.ieee}-bit float"
             if not f.raw_lo <= raw <= f.raw_hi:
-                raise LayoutError(f"{self.name}.{f.name}: raw {raw} does not fit the signal")
-        raise AssertionError(f"{self.name}: _fail found nothing wrong")  # pragma: no cover
+                return f"{self.name}.{f.name}: raw {raw} does not fit the signal"
+        return f"{self.name}: cannot encode {dict(values)}"
 
     def _compile_encode(self) -> Any:
         lines = ["def encode(values, check=True):",
@@ -228,6 +251,11 @@ class Layout:
 
 def _raw_lines(i: int, f: Field, indent: str) -> list[str]:
     """Generated code: raw ``r{i}`` of value ``v{i}`` by ``_raw``'s rules, range-checked."""
+    if f.ieee:
+        scaled = f"v{i}" if f.identity else f"(v{i} - of{i}) / sc{i}"
+        lines = [f"r{i} = _float_bits({scaled}, {f.ieee})",
+                 f"if check and (v{i} < lo{i} or v{i} > hi{i}): raise ValueError"]
+        return [indent + line for line in lines]
     if f.identity:
         lines = [f"r{i} = round(v{i})"]
     elif f.integer:  # as cantools: exact when the scale divides (value - offset)
@@ -235,7 +263,8 @@ def _raw_lines(i: int, f: Field, indent: str) -> list[str]:
                  f"r{i} = round(q{i} if m{i} == 0 else (v{i} - of{i}) / sc{i})"]
     else:
         lines = [f"r{i} = round((v{i} - of{i}) / sc{i})"]
-    lines += [f"if check and not (lo{i} <= v{i} <= hi{i}) and r{i} not in ch{i}: raise ValueError",
+    lines += [f"if check and (v{i} < lo{i} or v{i} > hi{i}) and r{i} not in ch{i}:"
+              " raise ValueError",
               f"if not {f.raw_lo} <= r{i} <= {f.raw_hi}: raise ValueError"]
     return [indent + line for line in lines]
 
@@ -248,7 +277,9 @@ def _word(fields: Iterable[tuple[int, Field]]) -> str:
 def _unpack_lines(i: int, f: Field) -> list[str]:
     """Generated code: raw ``r{i}`` of field ``f`` out of the frame's integer ``w``."""
     lines = [f"    r{i} = (w >> {f.shift}) & {f.mask}"]
-    if f.sign_bit:
+    if f.ieee:
+        lines.append(f"    r{i} = _bits_float(r{i}, {f.ieee})")
+    elif f.sign_bit:
         lines.append(f"    if r{i} & {f.sign_bit}: r{i} -= {f.mask + 1}")
     return lines
 
@@ -263,10 +294,24 @@ def _value(i: int, f: Field, si: bool) -> str:
 
 
 def _raw(f: Field, value: float | int) -> int:
-    """cantools' scaled-to-raw conversion of one value (rounded to the integer grid)."""
+    """cantools' scaled-to-raw conversion of one value (rounded to the integer grid; an IEEE
+    float signal's bit pattern)."""
+    if f.ieee:
+        return _float_bits(value if f.identity else (value - f.offset) / f.scale, f.ieee)
     if f.identity:
         return round(value)
     if f.integer:
         q, r = divmod(value - f.offset, f.scale)
         return round(q if r == 0 else (value - f.offset) / f.scale)
     return round((value - f.offset) / f.scale)
+
+
+def _float_bits(value: float, bits: int) -> int:
+    """The IEEE bit pattern of ``value`` as a ``bits``-bit float (OverflowError beyond it)."""
+    return int.from_bytes(_IEEE[bits].pack(value), "little")
+
+
+def _bits_float(raw: int, bits: int) -> float:
+    """The float whose ``bits``-bit IEEE pattern is ``raw``."""
+    value: float = _IEEE[bits].unpack(raw.to_bytes(bits // 8, "little"))[0]
+    return value

@@ -12,11 +12,10 @@ from collections.abc import Mapping
 from typing import NamedTuple
 
 import can
-from cantools.database.errors import DecodeError as _CantoolsDecodeError
 
 from dbc import e2e, secoc
 from dbc.enums import Status
-from dbc.frames import COUNTER_SIGNAL, CRC_SIGNAL, MAC_SIGNAL, FrameSpec, cantools_decode, macs
+from dbc.frames import FrameSpec, macs
 
 SignalValue = float | int
 
@@ -135,26 +134,12 @@ class Receiver:
         data: bytes | bytearray = msg.data
         if data is None or len(data) != spec.length or msg.dlc != spec.length:
             return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
-        unpack = spec.unpack
-        if unpack is not None:  # the fused path: signals, raw E2E signals, range in one call
-            signals, raw, in_range = unpack(data)
-            if raw[0] != spec.crc(data):
-                return Decoded(name, Status.CRC_ERROR, -1, {}, frame_id)
-            counter = raw[1]
-            tag = raw[2] if spec.mac_index >= 0 else 0
-        else:
-            data = bytes(data)
-            try:
-                signals = cantools_decode(spec.message, data)
-            except (_CantoolsDecodeError, ValueError):  # only on a length let by above
-                return Decoded(name, Status.WRONG_LENGTH, -1, {}, frame_id)
-            if signals.pop(CRC_SIGNAL) != spec.crc(data):
-                return Decoded(name, Status.CRC_ERROR, -1, {}, frame_id)
-            counter = int(signals.pop(COUNTER_SIGNAL))
-            tag = signals.pop(MAC_SIGNAL) if spec.mac_index >= 0 else 0
-            for key in spec.to_float:
-                signals[key] = float(signals[key])
-            in_range = all(lo <= signals[key] <= hi for key, lo, hi in spec.limits)
+        # the one decode path: signals, raw E2E signals and the range check in one call
+        signals, raw, in_range = spec.unpack(data)
+        if raw[0] != spec.crc(data):
+            return Decoded(name, Status.CRC_ERROR, -1, {}, frame_id)
+        counter = raw[1]
+        tag = raw[2] if spec.mac_index >= 0 else 0
 
         status = Status.OK
         if spec.mac_index >= 0:

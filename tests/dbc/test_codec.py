@@ -342,6 +342,7 @@ def test_saturate_clamps_counts_but_never_enumerations(codec: Codec) -> None:
         ('BA_ "E2EDataID" BO_ 16 4112;\n', "", "VALVE_CMD: no E2EDataID"),
         ('BA_ "E2EDataID" BO_ 16 4112;', 'BA_ "E2EDataID" BO_ 16 4128;', "not unique"),
         ('BA_ "GenMsgCycleTime" BO_ 16 1;\n', "", "VALVE_CMD: no GenMsgCycleTime"),
+        (" SG_ position : 16|24@1- ", " SG_ position : 23|24@0- ", "POS_FB: only little-endian"),
     ],
 )
 def test_database_rules(old: str, new: str, match: str) -> None:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import can
 import cantools
 import pytest
@@ -14,6 +12,7 @@ from dbc.codec import DEFAULT_DBC, Codec
 from dbc.frames import EncodeError
 from dbc.layout import Layout, LayoutError
 from tests.support.e2e import reference_frame_crc
+from tests.support.reference_codec import reference
 
 DB = cantools.database.load_file(str(DEFAULT_DBC), database_format="dbc", strict=True)
 MESSAGES = sorted(DB.messages, key=lambda m: m.frame_id)
@@ -104,7 +103,7 @@ def test_raw_overflow_is_refused_even_without_the_range_check() -> None:
         pos.encode({"crc": 0, "counter": 0, "pos_status": 0, "position": 1.0}, check=False)
 
 
-def test_frames_a_layout_does_not_cover_go_to_cantools() -> None:
+def test_big_endian_frames_have_no_layout_and_ieee_floats_match_cantools() -> None:
     text = """VERSION ""
 BS_:
 BU_: A
@@ -115,8 +114,13 @@ BO_ 101 F32: 4 A
 SIG_VALTYPE_ 101 value : 1;
 """
     db = cantools.database.load_string(text, database_format="dbc")
-    assert Layout.of(db.get_message_by_name("BE")) is None
-    assert Layout.of(db.get_message_by_name("F32")) is None
+    assert Layout.of(db.get_message_by_name("BE")) is None  # the codec refuses it at load
+    f32 = db.get_message_by_name("F32")
+    layout = Layout.of(f32)
+    for value in (1.5, -2.75e-3, 0.0):
+        expected = f32.encode({"value": value}, scaling=True, padding=False, strict=False)
+        assert layout.encode({"value": value}, check=False) == expected
+        assert layout.decode(expected) == f32.decode(expected, decode_choices=False)
 
 
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
@@ -134,12 +138,8 @@ FUSED = settings(derandomize=True, max_examples=120, deadline=None)
 
 
 def _slow(fv: int) -> Codec:
-    """A codec with every frame on the slow path (no fused pack and unpack)."""
-    slow = Codec.load(secoc_key=KEY, fv=fv)
-    for name, spec in slow.frames.items():
-        plain = dataclasses.replace(spec, pack=None, unpack=None)
-        slow.frames[name] = slow.by_id[spec.frame_id] = plain
-    return slow
+    """A codec whose frames cantools packs and unpacks (the reference for the generated ones)."""
+    return reference(Codec.load(secoc_key=KEY, fv=fv))
 
 
 # one pair for all examples (a DBC load each is slow): they fail and count together
