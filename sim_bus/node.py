@@ -13,20 +13,10 @@ bus"):
   (``frame_clock_offset``: timestamp minus ``clock()``; measured at start by default). Per
   command the node keeps its latency from the sample it answers, to arrival and to acting
   (``latency_stats``). No valid command for ``valve_watchdog_s`` drives
-  the valve to 0 V, as a real valve amplifier does. Physics does not wait for a late process:
-  when a tick comes n > 1 periods after the last (the node, or ``rac demo``'s shared loop,
-  stalled), the plant first integrates the n - 1 missed ticks with the command that was
-  acting (the watchdog applied at each), and those ticks' frames are not sent, as from a
-  sensor node that stalled; never past the run's last tick.
-- ``lockstep``: per tick k send ``SIM_STATUS`` (``sim_time = k*dt``) on its DBC cycle, the
-  tank frame on its decimation, then ``POS_FB`` and ``PRES_FB``; wait for a valid ``VALVE_CMD``
-  whose ``fb_counter`` is the alive counter of the ``POS_FB`` just sent (others are stale:
-  ignored and counted); re-send tick k (same values, new alive counters, so a new expected
-  ``fb_counter``), always with its ``SIM_STATUS`` first, every ``resend_s`` without an answer;
-  then apply, step, k += 1; the command acts ``latency_s`` after the sample, inside the tick
-  (``sim_bus.latency.DelayedCommand``, as offline). A feedback pair without a ``SIM_STATUS``
-  before it is the tick after the last one; with one it is the tick of its ``sim_time``, so
-  the controller answers a re-send of a tick it has already stepped without stepping again.
+  the valve to 0 V, as a real valve amplifier does. After a stall the plant first integrates
+  the missed ticks, unsent (``sim_bus.stall_catch_up``).
+- ``lockstep``: publish tick k, wait for the command that answers its ``POS_FB`` (re-sending
+  every ``resend_s``), step: ``sim_bus.lockstep_protocol``.
 
 Per tick the feedback is ``measure()`` of the sample k, taken before the step (as the offline
 loop does), delayed by ``round(sensor_delay_s/dt)`` ticks through a ring buffer (the first
@@ -40,7 +30,8 @@ Which commands and SecOC syncs the valve takes (one alive-counter stream, sessio
 only at start or while idle): ``sim_bus.command_gate``. SIM_STATUS fault flags:
 ``sim_bus.fault_flags``.
 
-``faults``: an optional ``sim_bus.faults.FaultInjector`` between the node and its bus.
+``faults``: an optional ``sim_bus.faults.FaultInjector`` between the node and its bus. The
+counters and the console line: ``sim_bus.node_stats``.
 """
 
 from __future__ import annotations
@@ -55,7 +46,7 @@ from typing import Literal
 import can
 
 from canbus.rate import FixedRate
-from canbus.receive import drain, recv_foreign
+from canbus.receive import drain
 from canbus.spin import lockstep_spin
 from dbc.codec import Codec
 from dbc.enums import PlantModel, SimMode, Status, ValveMode
@@ -65,8 +56,11 @@ from sim_bus.fault_flags import FAULT_FLAGS, ParamFlags
 from sim_bus.faults import FaultInjector
 from sim_bus.freshness_store import FreshnessStore
 from sim_bus.latency import VALVE_POLICIES, DelayedCommand, ValvePolicy
+from sim_bus.lockstep_protocol import LockstepProtocol
+from sim_bus.node_stats import NodeStats
 from sim_bus.plant import Plant
 from sim_bus.publisher import FeedbackPublisher
+from sim_bus.stall_catch_up import StallCatchUp
 
 Mode = Literal["realtime", "lockstep"]
 MODES: tuple[Mode, ...] = ("realtime", "lockstep")
@@ -74,10 +68,9 @@ NODE = "SIMULATOR"
 CONTROLLER = "CONTROLLER"
 NULL_COMMAND = 0.0  # HOLD: spool to null [V]
 FAILSAFE_COMMAND = 0.0  # enable = 0 or FAILSAFE: the fail-safe spool position [V]
-POLL_S = 0.05  # lockstep: longest blocking receive, so a stop request is seen this fast [s]
 
 
-class SimNode:
+class SimNode(NodeStats, StallCatchUp, LockstepProtocol):
     """The plant on the bus; ``run()`` it, or drive ``realtime_tick`` / ``lockstep_tick``.
 
     clock() -> s and sleep(s) drive the real-time ticker, the watchdog, the lockstep re-send
@@ -196,34 +189,17 @@ class SimNode:
         self.command_age_ticks = -1  # ticks from that POS_FB to its command (realtime latency)
         self.max_command_age_ticks = -1
 
-        self.commands_ok = 0
-        self.commands_stale = 0  # lockstep: valid, but fb_counter of an older POS_FB
-        self.ctrl_status_rejected = 0
-        self.frames_ignored = 0  # foreign frames not for us: telemetry, unknown or rogue IDs
-        self.watchdog_trips = 0
-        self.overruns = 0
-        self.max_lateness = 0.0  # realtime: worst tick wake-up after its deadline [s]
-        self.resends = 0
-        self.tx_frames = 0
-        self.rx_frames = 0
-        self.tx_errors = 0
-        self._rate_snapshot = (clock(), 0, 0)
-        self._rates = (0.0, 0.0)
+        self._init_stats(clock)
         self.diverged: PlantDiverged | None = None  # why run() returned "diverged"
         self.faults = faults
         if faults is not None:
             faults.bind(self)
 
-    # -- counters and status -----------------------------------------------------------------
+    # -- state -----------------------------------------------------------------
     @property
     def ticks(self) -> int:
         """Ticks stepped so far."""
         return self.k
-
-    @property
-    def sim_time(self) -> float:
-        """Simulated time of the sample being published [s]."""
-        return self.k * self.dt
 
     @property
     def accepted_counter(self) -> int:
@@ -234,90 +210,6 @@ class SimNode:
     def expected_fb(self) -> int:
         """fb_counter the next command must carry: the last POS_FB's (-1: none yet)."""
         return self.publisher.expected_fb
-
-    @property
-    def commands_rejected(self) -> dict[Status, int]:
-        """VALVE_CMD rejections by status (``CommandGate``)."""
-        return self.gate.rejected
-
-    @property
-    def syncs_adopted(self) -> int:
-        return self.gate.syncs_adopted
-
-    @property
-    def syncs_refused(self) -> int:
-        return self.gate.syncs_refused
-
-    @property
-    def syncs_rejected(self) -> int:
-        return self.gate.syncs_rejected
-
-    @property
-    def commands_rejected_total(self) -> int:
-        return sum(self.commands_rejected.values())
-
-    def frame_rates(self) -> tuple[float, float]:
-        """(tx, rx) frames per second since the previous call (clock time)."""
-        now = self._clock()
-        t0, tx0, rx0 = self._rate_snapshot
-        if now - t0 > 0.0:
-            self._rates = ((self.tx_frames - tx0) / (now - t0), (self.rx_frames - rx0) / (now - t0))
-            self._rate_snapshot = (now, self.tx_frames, self.rx_frames)
-        return self._rates
-
-    def stats(self) -> dict[str, int | float]:
-        """Every counter as a number (rejections by status as ``rejected_<STATUS>``)."""
-        tx, rx = self._rates
-        out: dict[str, int | float] = {
-            "ticks": self.k, "sim_time": self.sim_time, "commands_ok": self.commands_ok,
-            "commands_rejected": self.commands_rejected_total,
-            "commands_stale": self.commands_stale, "frames_ignored": self.frames_ignored,
-            "ctrl_status_rejected": self.ctrl_status_rejected,
-            "syncs_adopted": self.syncs_adopted, "syncs_refused": self.syncs_refused,
-            "syncs_rejected": self.syncs_rejected,
-            "watchdog_trips": self.watchdog_trips, "overruns": self.overruns,
-            "ticks_caught_up": self.ticks_caught_up,
-            "max_lateness": self.max_lateness, "resends": self.resends,
-            "tx_frames": self.tx_frames, "rx_frames": self.rx_frames, "tx_errors": self.tx_errors,
-            "tx_rate_hz": tx, "rx_rate_hz": rx, "command_age_ticks": self.command_age_ticks,
-            "max_command_age_ticks": self.max_command_age_ticks,
-            "spin_hits": self.lockstep_spin.hits, "spin_misses": self.lockstep_spin.misses,
-        }
-        out.update(self.latency_stats())
-        for status, n in sorted(self.commands_rejected.items()):
-            out[f"rejected_{status.name}"] = n
-        if self.faults is not None:
-            out.update(self.faults.stats())
-        return out
-
-    def latency_stats(self) -> dict[str, float]:
-        """Sample-to-command latency [s]: lockstep the configured one; real time the median
-        and 99th percentile, over the commands received, to their arrival and to their acting
-        (NaN before any)."""
-        if self.lockstep:
-            return {"latency_applied_s": self.latency_s}
-        out = {}
-        for name, values in (("arrival", self.arrival_latencies),
-                             ("applied", self.applied_latencies)):
-            v = sorted(values)
-            n = len(v)
-            out[f"latency_{name}_s"] = v[n // 2] if n else math.nan
-            out[f"latency_{name}_p99_s"] = v[min(n - 1, int(0.99 * n))] if n else math.nan
-        return out
-
-    def status_line(self) -> str:
-        """One line: time, position, p1/p2, command, frame rates, problem counters."""
-        y, p1, p2, _, _ = self.feedback
-        tx, rx = self.frame_rates()
-        return (
-            f"t {self.sim_time:9.3f} s  y {y * 1e3:+8.3f} mm  p1 {p1 * 1e-5:6.2f} "
-            f"p2 {p2 * 1e-5:6.2f} bar  u {self.command:+7.3f} V  tx {tx:5.0f} Hz  "
-            f"rx {rx:5.0f} Hz  rej {self.commands_rejected_total}  wd {self.watchdog_trips}  "
-            f"ovr {self.overruns}  resend {self.resends}"
-            + (f"  auth {self.commands_rejected.get(Status.AUTH_ERROR, 0)}"
-               f"/{self.syncs_rejected}" if self.secured else "")
-            + (f"  faults {','.join(self.faults.active()) or '-'}" if self.faults else "")
-        )
 
     def _last_fv(self) -> int:
         return self.gate.last_fv
@@ -520,35 +412,6 @@ class SimNode:
         self._send_tick(self._sample())
         self._pending = 1
 
-    def _catch_up(self, now: float, limit: int | None) -> None:
-        """Integrate the ticks missed since the last one (the plant keeps time with the
-        clock) with the command acting at each; unsent: the node was not there to send.
-
-        Missed ticks are counted on a fixed grid of tick instants (from the first tick, as
-        ``FixedRate`` counts them), not by rounding each gap: a tick that wakes late after a
-        skipped one would otherwise count twice. A tick before its grid instant re-anchors it.
-        """
-        grid = self._grid
-        k = self.k + self._pending  # on-arrival: the pending tick is this one's to integrate
-        if grid is None or now < grid[0] + (k - grid[1]) * self.dt:
-            self._grid = (now, k)
-            return
-        missed = grid[1] + int((now - grid[0]) / self.dt + 1e-6) - k
-        if limit is not None:
-            missed = min(missed, limit - 1 - k)
-        for j in range(missed, 0, -1):
-            if self.faults is not None:
-                self.faults.update(self.k)  # plant faults switch on their own tick
-            u = self._valve_command(now - j * self.dt)
-            if self._pending:  # the published sample's tick first, then the missed ones
-                self._advance_on_arrival(u)
-                self._pending = 1
-            else:
-                self._advance(u)
-            self.ticks_caught_up += 1
-        if missed > 0 and self._pending:
-            self._t_sample = now - self.dt  # the tick left to integrate ends now
-
     def _valve_command(self, now: float) -> float:
         """The command acting at ``now``: the held one, 0 V once the watchdog has run out."""
         if self._idle(now):
@@ -558,35 +421,6 @@ class SimNode:
             return 0.0
         self.watchdog_tripped = False
         return self.held
-
-    def lockstep_tick(self, stop: Callable[[], bool] | None = None) -> bool:
-        """One lockstep tick: publish, wait for the matching command (re-sending), step.
-
-        Returns False, without stepping, when ``stop()`` turns true while waiting.
-        """
-        fb = self._sample()
-        self._send_tick(fb)
-        if self.crashed:
-            return False
-        clock = self._clock
-        spin = self.lockstep_spin
-        deadline = clock() + self.resend_s
-        while True:
-            if (stop is not None and stop()) or self.crashed:
-                return False
-            remaining = deadline - clock()
-            if remaining <= 0.0:
-                self.resends += 1
-                self._send_tick(fb, resend=True)  # same values, new counters
-                deadline = clock() + self.resend_s
-                continue
-            msg = recv_foreign(self.bus, self._own, min(remaining, POLL_S), spin)
-            self._now = clock()
-            if msg is not None and self.handle_frame(msg):
-                self._last_command_at = self._now
-                break
-        self._advance(self.held)
-        return True
 
     # -- running --------------------------------------------------------------------------
     @property
