@@ -360,6 +360,10 @@ def config_from_table(table: dict[str, Any], source: str = "<table>") -> BenchCo
     return cfg
 
 
+RENAMED_KEYS = {"plant.supply_pressure": "plant.ps_nominal",
+                "plant.tank_pressure": "plant.pt_nominal"}  # old key: its name now
+
+
 def build_dataclass(cls: type, table: Any, where: str) -> Any:
     """Build a (possibly nested) frozen dataclass from a TOML table, checking every key."""
     if not isinstance(table, dict):
@@ -369,6 +373,9 @@ def build_dataclass(cls: type, table: Any, where: str) -> Any:
     kwargs: dict[str, Any] = {}
     for key, value in table.items():
         if key not in fields:
+            if f"{where}.{key}" in RENAMED_KEYS:
+                raise ConfigError(f"{where}.{key} is now {RENAMED_KEYS[f'{where}.{key}']}: "
+                                  "rename the key (same value and unit)")
             raise ConfigError(f"{where}.{key}: unknown key; expected one of {sorted(fields)}")
         kwargs[key] = _convert(hints[key], value, f"{where}.{key}")
     try:

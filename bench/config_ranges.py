@@ -35,8 +35,8 @@ RANGES: dict[str, tuple[float, float, str]] = {
     **{f"cylinder.{k}": v for k, v in _CYLINDER.items()},
     **{f"plant.{k}": v for k, v in _CYLINDER.items()},
     **{f"plant.{k}": v for k, v in _ESTIMATES.items()},
-    "plant.supply_pressure": (1.0e5, 1.0e8, "Pa"),
-    "plant.tank_pressure": (0.0, 1.0e7, "Pa"),
+    "plant.ps_nominal": (1.0e5, 1.0e8, "Pa"),
+    "plant.pt_nominal": (0.0, 1.0e7, "Pa"),
     "plant.valve.u_max": (0.1, 100.0, "V"),
     **{f"nominal.{k}": v for k, v in _ESTIMATES.items()},
     **{f"initial.{k}": v for k, v in _ESTIMATES.items()},
@@ -77,8 +77,8 @@ def check_ranges(cfg: Any, source: str) -> None:
         raise ConfigError(
             f"{source}: supervisor.position_limit = {cfg.supervisor.position_limit:g} m must be "
             f"inside the half stroke, < cylinder.stroke / 2 = {half:g} m")
-    if not cfg.plant.tank_pressure < cfg.plant.supply_pressure:
-        raise ConfigError(f"{source}: plant.tank_pressure must be below plant.supply_pressure")
+    if not cfg.plant.pt_nominal < cfg.plant.ps_nominal:
+        raise ConfigError(f"{source}: plant.pt_nominal must be below plant.ps_nominal")
     u_max = min(cfg.plant.valve.u_max, VALVE_COMMAND_RANGE[1])
     if abs(cfg.loop.safe_command) > u_max:
         raise ConfigError(f"{source}: loop.safe_command = {cfg.loop.safe_command:g} V is beyond "

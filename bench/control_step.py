@@ -48,7 +48,7 @@ def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Controller:
     theta0 = theta_from_physical(cfg.initial.eta, cfg.initial.beta, cfg.initial.b, m)
     return RacController(
         m, gains, bounds, theta0,
-        ps_nominal=cfg.plant.supply_pressure, pt_nominal=cfg.plant.tank_pressure,
+        ps_nominal=cfg.plant.ps_nominal, pt_nominal=cfg.plant.pt_nominal,
     )
 
 

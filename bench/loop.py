@@ -143,7 +143,7 @@ class ControllerNode:
         self.lockstep_spin = lockstep_spin(cfg.loop.lockstep_spin_s)
         self.sup = Supervisor(cfg.supervisor, cfg.loop.safe_command)
         # newest valid feedback; PRES_TANK_FB is slow: until it comes, the nominal tank pressure
-        self.fb = Feedback(pt=cfg.plant.tank_pressure)
+        self.fb = Feedback(pt=cfg.plant.pt_nominal)
         watched = {self.codec.frame(n).frame_id: n for n in WATCHED}  # another controller's?
         self.intake = Intake(bus, self.own_ids, self.codec.receiver(), self.sup, self.fb, trace,
                              watched=watched, secured=self.codec.secured)

@@ -186,8 +186,8 @@ def _result(cfg: BenchConfig, spec: RunSpec, plant: Any, step: ControlStep, gain
         plant.close()
         truth: dict[str, float | None] = dict.fromkeys(("eta", "beta", "b"))
     else:
-        pp = plant.params  # as the plant ran: after any --change
-        truth = {"eta": pp.eta, "beta": pp.beta, "b": pp.b}
+        params = plant.params  # as the plant ran: after any --change
+        truth = {"eta": params.eta, "beta": params.beta, "b": params.b}
     extra = {
         "plant": spec.plant,
         "controller": spec.controller,

@@ -213,7 +213,7 @@ def robust_cols() -> list[tuple[str, Over, int]]:
         ("seed 1", {}, 1),
         ("beta 1.0e9", {"plant": {"beta": 1.0e9}}, 0),
         ("valve 120 Hz", {"plant": {"valve": {"natural_frequency_hz": 120.0}}}, 0),
-        ("supply 60 bar", {"plant": {"supply_pressure": 60.0e5}}, 0),
+        ("supply 60 bar", {"plant": {"ps_nominal": 60.0e5}}, 0),
         ("block x0.5", {"plant": {"block": {"scale": 0.5}}}, 0),
         ("block x1.5", {"plant": {"block": {"scale": 1.5}}}, 0),
     ]

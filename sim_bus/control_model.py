@@ -27,7 +27,7 @@ GUARD_DP_MIN = 1.0e4  # Pa
 # What the control model reads; set_param refuses the rest (they would silently do nothing).
 CONTROL_MODEL_PARAMS = frozenset({
     "mass", "area", "dead_volume", "stroke", "eta", "alpha", "beta", "b", "gravity",
-    "supply_pressure", "tank_pressure", "cavitation_pressure", "valve.u_max",
+    "ps_nominal", "pt_nominal", "cavitation_pressure", "valve.u_max",
     "friction.coulomb", "friction.tanh_velocity", "end_stops.stiffness", "end_stops.damping",
     "sensors.position_resolution", "sensors.position_noise_std", "sensors.pressure_noise_std",
 })
@@ -48,7 +48,7 @@ def make_derivative(p: PlantParams) -> Derivative:
     eta, alpha = p.eta, p.alpha
     ga2 = 0.5 * eta * alpha * alpha
     s_min = alpha * math.sqrt(GUARD_DP_MIN)
-    ps, pt = p.supply_pressure, p.tank_pressure
+    ps, pt = p.ps_nominal, p.pt_nominal
     pcav = p.cavitation_pressure
     half = 0.5 * p.stroke
     ks, cs = p.end_stops.stiffness, p.end_stops.damping
@@ -133,7 +133,7 @@ class ControlModelPlant(PlantBase):
 
     def _initial_state(self, y0: float) -> State:
         p = self._params
-        ps, pt = p.supply_pressure, p.tank_pressure
+        ps, pt = p.ps_nominal, p.pt_nominal
         dp = p.mass * p.gravity / p.area  # holds a vertical load, if any
         pm = 0.5 * (ps + pt)
         return y0, 0.0, pm + 0.5 * dp, pm - 0.5 * dp, ps, pt
@@ -141,4 +141,4 @@ class ControlModelPlant(PlantBase):
     def _retuned_state(self, state: State) -> State:
         """ps and pt are constants of this model: a new setting applies at once."""
         y, v, z1, z2, _, _ = state
-        return y, v, z1, z2, self._params.supply_pressure, self._params.tank_pressure
+        return y, v, z1, z2, self._params.ps_nominal, self._params.pt_nominal

@@ -9,7 +9,7 @@ from sim_bus.params import PlantParams
 #: Which SIM_STATUS fault flag a changed parameter raises (exact names, or prefixes ending
 #: in "." or "_").
 FAULT_FLAGS: tuple[tuple[str, tuple[str, ...]], ...] = (
-    ("fault_supply", ("supply_pressure", "supply_line.")),
+    ("fault_supply", ("ps_nominal", "supply_line.")),
     ("fault_beta", ("beta",)),
     ("fault_friction", ("b", "friction.")),
     ("fault_block", ("block.",)),

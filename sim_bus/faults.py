@@ -41,7 +41,7 @@ SENSORS: dict[str, tuple[int, ...]] = {  # indices into the feedback (y, p1, p2,
 BUS_FAULTS = ("drop", "delay", "duplicate", "corrupt", "truncate", "unknown", "flood")
 SEND_FAULTS = ("drop", "corrupt", "truncate", "duplicate", "delay")  # order on the send path
 SENSOR_FAULTS = ("freeze", "spike")
-PARAM_FAULTS = {"beta": "beta", "supply": "supply_pressure"}
+PARAM_FAULTS = {"beta": "beta", "supply": "ps_nominal"}
 _TIMED = frozenset({"flood", "unknown", "rogue", "replay"})  # own frames, per publication
 _ON_ROGUE_BUS = frozenset({"rogue", "replay"})
 

@@ -73,7 +73,7 @@ def make_derivative(p: PlantParams) -> Derivative:
     inv_vt = 1.0 / vt
     g_load = p.gravity
     sl = p.supply_line
-    pset = p.supply_pressure
+    ps_nominal = p.ps_nominal
     qmax = sl.pump_flow_max
     kpump = qmax / sl.compensator_droop
     prel = sl.relief_pressure
@@ -82,7 +82,7 @@ def make_derivative(p: PlantParams) -> Derivative:
     inv_n = 1.0 / sl.accumulator_exponent
     vacc_n = sl.accumulator_volume / sl.accumulator_exponent
     c_line = sl.line_volume / beta
-    ptank = p.tank_pressure
+    pt_nominal = p.pt_nominal
     inv_rret = 1.0 / p.tank_line.resistance
     c_tank = p.tank_line.compliance
     inv_ct = 1.0 / c_tank
@@ -145,8 +145,8 @@ def make_derivative(p: PlantParams) -> Derivative:
         fst = end_stop_force(y, v, half, ks, cs) if (y > half or y < -half) else 0.0
         a = (area * (p1 - p2) - ff + fst) * inv_m - g_load
         # supply node: pressure-compensated pump, relief valve, accumulator + line volume
-        if ps < pset:
-            qp = kpump * (pset - ps)
+        if ps < ps_nominal:
+            qp = kpump * (ps_nominal - ps)
             if qp > qmax:
                 qp = qmax
         else:
@@ -158,7 +158,7 @@ def make_derivative(p: PlantParams) -> Derivative:
             cap += vacc_n * (p0 / ps) ** inv_n / ps  # gas V(p)/(n*p), polytropic
         dzs = (qp - qs) / cap
         # return node: lumped line compliance, laminar return resistance to the reservoir
-        dzt = (qt - (pt - ptank) * inv_rret) * inv_ct
+        dzt = (qt - (pt - pt_nominal) * inv_rret) * inv_ct
         if not mode:
             return a, dz1, dz2, dzs, dzt, 0.0
         # stiffness estimate for the guard: friction slope, friction reversal, end stop,
@@ -200,15 +200,15 @@ def make_derivative(p: PlantParams) -> Derivative:
 def supply_equilibrium(p: PlantParams) -> float:
     """Supply pressure at zero demand: pump flow = relief flow (the setting if relief is higher)."""
     sl = p.supply_line
-    pset, prel = p.supply_pressure, sl.relief_pressure
-    if prel >= pset:
-        return pset
+    ps_nominal, prel = p.ps_nominal, sl.relief_pressure
+    if prel >= ps_nominal:
+        return ps_nominal
     qmax = sl.pump_flow_max
     kpump, krel = qmax / sl.compensator_droop, qmax / sl.relief_override
-    lo, hi = prel, pset  # pump(ps) - relief(ps) is decreasing: bisect
+    lo, hi = prel, ps_nominal  # pump(ps) - relief(ps) is decreasing: bisect
     for _ in range(100):
         mid = 0.5 * (lo + hi)
-        if min(qmax, kpump * (pset - mid)) - krel * (mid - prel) > 0.0:
+        if min(qmax, kpump * (ps_nominal - mid)) - krel * (mid - prel) > 0.0:
             lo = mid
         else:
             hi = mid
@@ -227,7 +227,7 @@ class FullModelPlant(PlantBase):
     def _initial_state(self, y0: float) -> State:
         p = self._params
         ps = supply_equilibrium(p)
-        pt = p.tank_pressure
+        pt = p.pt_nominal
         dp = p.mass * p.gravity / p.area  # holds a vertical load, if any
         pm = 0.5 * (ps + pt)
         return y0, 0.0, pm + 0.5 * dp, pm - 0.5 * dp, ps, pt

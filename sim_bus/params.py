@@ -143,7 +143,7 @@ class BlockParams(_Params):
 
 @dataclass(frozen=True, slots=True)
 class SupplyLineParams(_Params):
-    """Power unit and supply line (full model; the setting is ``PlantParams.supply_pressure``).
+    """Power unit and supply line (full model; the setting is ``PlantParams.ps_nominal``).
 
     Pressure-compensated pump: flow = pump_flow_max * clip((setting - ps)/compensator_droop, 0, 1),
     i.e. zero flow at the setting (dead-head) and full flow ``compensator_droop`` below it.
@@ -176,7 +176,7 @@ class SupplyLineParams(_Params):
 
 @dataclass(frozen=True, slots=True)
 class TankLineParams(_Params):
-    """Return line from the valve's T port to the reservoir (at ``PlantParams.tank_pressure``).
+    """Return line from the valve's T port to the reservoir (at ``PlantParams.pt_nominal``).
 
     resistance: laminar return resistance [Pa*s/m^3] (hose + return filter + cooler), 2e8 gives
     1 bar at 30 L/min, a clean return filter's typical drop. compliance: lumped capacitance
@@ -236,8 +236,9 @@ class PlantParams(_Params):
     eta, alpha: flow coefficients of eqs. (3)-(4) (eta*alpha lumped, see rac-notes);
     beta: bulk modulus [Pa] (eq. (2)); b: viscous friction [N*s/m] (eq. (1));
     gravity: acceleration of gravity along +y [m/s^2] (the M*g of eq. (1)); 0 = horizontal;
-    supply_pressure: pp of eq. (4) (control model) / pump compensator setting (full model);
-    tank_pressure: pT (control model) / reservoir pressure (full model);
+    ps_nominal: supply pressure, the paper's pp of eq. (4) (control model) / pump compensator
+    setting (full model); pt_nominal: tank pressure, pT (control model) / reservoir pressure
+    (full model); measured, they are the DBC's ``ps`` and ``pt``;
     leakage: cross-piston leakage coefficient [m^3/(s*Pa)] (full model);
     cavitation_pressure: absolute pressure floor where the oil cavitates (0.1 bar: dissolved
     air comes out well below atmospheric; method in ``sim_bus.plant`` and docs/plant.md).
@@ -252,8 +253,8 @@ class PlantParams(_Params):
     beta: float = 1.7e9
     b: float = 400.0
     gravity: float = 0.0
-    supply_pressure: float = 70.0 * BAR
-    tank_pressure: float = 1.0 * BAR
+    ps_nominal: float = 70.0 * BAR
+    pt_nominal: float = 1.0 * BAR
     leakage: float = 2.0e-13
     cavitation_pressure: float = 0.1 * BAR
     valve: ValveParams = field(default_factory=ValveParams)
@@ -265,14 +266,14 @@ class PlantParams(_Params):
     sensors: SensorParams = field(default_factory=SensorParams)
     _POSITIVE: ClassVar[tuple[str, ...]] = (
         "mass", "area", "dead_volume", "stroke", "eta", "alpha", "beta",
-        "supply_pressure", "tank_pressure", "cavitation_pressure",
+        "ps_nominal", "pt_nominal", "cavitation_pressure",
     )
     _NONNEGATIVE: ClassVar[tuple[str, ...]] = ("b", "leakage")
 
     def __post_init__(self) -> None:
         _Params.__post_init__(self)
-        if self.supply_pressure <= self.tank_pressure:
-            raise ParamError("PlantParams: supply_pressure must exceed tank_pressure")
+        if self.ps_nominal <= self.pt_nominal:
+            raise ParamError("PlantParams: ps_nominal must exceed pt_nominal")
 
     def cylinder(self) -> CylinderModel:
         """The known-geometry part as the controller's :class:`CylinderModel` (same numbers)."""

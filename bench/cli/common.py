@@ -139,7 +139,7 @@ def reference_limits(cfg: BenchConfig) -> tuple[float, float]:
     Q = eta*alpha*u_max*sqrt((ps - pt)/2) (eqs. 3-4, p1 = p2 at the chamber midpoint) and
     v = Q/S (eq. 2, steady); a = S*(ps - pt)/M (eq. 1 at the whole supply difference, without
     b*v and h(t): the most it can give). Mg left out: the cylinder is horizontal."""
-    dp = cfg.plant.supply_pressure - cfg.plant.tank_pressure
+    dp = cfg.plant.ps_nominal - cfg.plant.pt_nominal
     u_max = min(cfg.plant.valve.u_max, VALVE_COMMAND_RANGE[1])
     area = cfg.cylinder.area
     v_max = cfg.nominal.eta * cfg.cylinder.alpha * u_max * math.sqrt(dp / 2.0) / area

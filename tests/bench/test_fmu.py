@@ -226,7 +226,7 @@ def test_the_export_carries_the_configs_plant_parameters(tmp_path) -> None:
     from sim_bus.plant import make_plant
 
     cfg_file = tmp_path / "cfg.toml"
-    cfg_file.write_text("[plant]\nbeta = 1.1e9\nb = 700.0\nsupply_pressure = 90.0e5\n")
+    cfg_file.write_text("[plant]\nbeta = 1.1e9\nb = 700.0\nps_nominal = 90.0e5\n")
     out = tmp_path / "cfg.fmu"
     assert main(["fmu", "export", str(out), "--plant", "control", "--config", str(cfg_file)]) == 0
     cfg = load_config(cfg_file)

@@ -8,7 +8,7 @@ from rac_core.baselines import PidController, PidGains, nominal_velocity_gain
 from rac_core.model import BAR, CylinderModel
 
 M = CylinderModel()
-P0 = (35.5e5, 35.5e5, 70e5, 1e5)  # p1, p2, pp, pT: centred, unloaded
+P0 = (35.5e5, 35.5e5, 70e5, 1e5)  # p1, p2, ps, pt: centred, unloaded
 DT = 1e-3
 
 

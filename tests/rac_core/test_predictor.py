@@ -58,9 +58,9 @@ def test_prediction_follows_the_control_model_over_a_tick(
         plant.step(2.0, DT)
     tr = plant.truth()
     pred = StatePredictor(CylinderModel(), DT, substeps)
-    pp = plant.params
+    params = plant.params
     x, p = pred.predict((tr.y, tr.v, tr.a), (tr.p1, tr.p2, tr.ps, tr.pt), [2.0],
-                        pp.eta, pp.beta, pp.b)
+                        params.eta, params.beta, params.b)
     plant.step(2.0, DT)
     after = plant.truth()
     # the same model: only the integration differs (RK4, 1 or 2 steps here, 4 in the plant)

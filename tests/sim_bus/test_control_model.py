@@ -12,7 +12,7 @@ from sim_bus.params import PlantParams
 from sim_bus.plant import make_plant
 
 P = PlantParams()
-PP, PT = P.supply_pressure, P.tank_pressure
+PP, PT = P.ps_nominal, P.pt_nominal
 
 
 def sign(x: float) -> float:
@@ -47,7 +47,7 @@ def test_flow_is_eq3_and_rates_are_eq1_eq2(u: float) -> None:
     h = P.friction.coulomb * math.tanh(v / P.friction.tanh_velocity)
     a = (P.area * (p1 - p2) - P.b * v - h) / P.mass  # eq. (1), horizontal
     assert d[0] == pytest.approx(a, rel=1e-12)
-    assert d[3] == d[4] == 0.0  # pp, pT constant
+    assert d[3] == d[4] == 0.0  # ps, pt constant
     assert (d[8], d[9]) == (PP, PT)
 
 

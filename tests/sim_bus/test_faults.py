@@ -313,12 +313,12 @@ def test_beta_drop_changes_the_plant_raises_and_clears_the_flag() -> None:
 def test_supply_loss_sets_a_low_supply_and_the_flag() -> None:
     node, side, _ = setup(["supply:pressure=5e5,at=0.0"])
     run(node, side, 101)
-    assert node.plant.params.supply_pressure == 5e5
+    assert node.plant.params.ps_nominal == 5e5
     assert all(r.signals["fault_supply"] == 1 for r in side.all("SIM_STATUS"))
     node2, side2, _ = setup(["supply:fraction=0.1"], kind="full")
-    p0 = make_plant("full").params.supply_pressure
+    p0 = make_plant("full").params.ps_nominal
     run(node2, side2, 1)
-    assert node2.plant.params.supply_pressure == pytest.approx(0.1 * p0)
+    assert node2.plant.params.ps_nominal == pytest.approx(0.1 * p0)
 
 
 def run_more(node: SimNode, side: Side, k0: int, k1: int, u: float = 2.0) -> None:
@@ -453,5 +453,5 @@ def test_the_injector_works_through_its_port_alone() -> None:
         faults.send(pos)
         faults.send(pres)
     assert port.sent == [pres] * 3  # every POS_FB dropped, the rest through transmit
-    assert port.params == {"supply_pressure": 0.5 * port.plant.params.supply_pressure}
+    assert port.params == {"ps_nominal": 0.5 * port.plant.params.ps_nominal}
     assert faults.stats()["fault_drop"] == 3

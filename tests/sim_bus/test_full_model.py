@@ -111,7 +111,7 @@ def test_supply_sags_under_demand_and_recovers() -> None:
 
 
 def test_relief_caps_a_setting_above_it() -> None:
-    params = PlantParams(supply_pressure=90 * BAR)
+    params = PlantParams(ps_nominal=90 * BAR)
     ps0 = supply_equilibrium(params)
     assert ps0 == pytest.approx(85 * BAR)  # relief passing the full pump flow
     p = make_plant("full", params)

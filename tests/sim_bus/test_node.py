@@ -558,7 +558,7 @@ def test_set_param_reaches_the_plant_and_raises_the_fault_flag(channel: str) -> 
 @pytest.mark.parametrize(
     ("name", "flag"),
     [("beta", "fault_beta"), ("b", "fault_friction"), ("friction.coulomb", "fault_friction"),
-     ("block.scale", "fault_block"), ("supply_pressure", "fault_supply"),
+     ("block.scale", "fault_block"), ("ps_nominal", "fault_supply"),
      ("supply_line.relief_pressure", "fault_supply"), ("valve.damping", "fault_valve"),
      ("sensors.position_noise_std", "fault_pos_sensor"),
      ("sensors.pressure_noise_std", "fault_pres_sensor"), ("mass", None), ("beta2", None)],

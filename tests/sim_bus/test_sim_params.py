@@ -21,7 +21,7 @@ def test_defaults_are_the_notes_table() -> None:
     p = PlantParams()
     assert (p.mass, p.area, p.dead_volume, p.stroke) == (17.0, 1.0e-3, 3.5e-5, 0.33)
     assert (p.eta, p.alpha, p.beta, p.b) == (2.545e-7, 0.085, 1.7e9, 400.0)
-    assert (p.supply_pressure, p.tank_pressure) == (70 * BAR, 1 * BAR)
+    assert (p.ps_nominal, p.pt_nominal) == (70 * BAR, 1 * BAR)
     assert (p.valve.natural_frequency_hz, p.valve.damping, p.valve.u_max) == (150.0, 0.7, 10.0)
     assert (p.block.laminar, p.block.turbulent) == (1e9, 6e13)
     f = p.friction
@@ -68,7 +68,7 @@ def test_from_dict_applies_nested_overrides() -> None:
         ({"beta": True}, "beta"),
         ({"beta": -1.0}, "beta"),
         ({"beta": float("nan")}, "beta"),
-        ({"supply_pressure": 0.5 * BAR}, "supply_pressure"),
+        ({"ps_nominal": 0.5 * BAR}, "ps_nominal"),
     ],
 )
 def test_from_dict_rejects_bad_input_naming_the_key(overrides: dict, needle: str) -> None:

@@ -127,17 +127,17 @@ def test_set_param_changes_behaviour(kind: str) -> None:
     if kind == "full":  # the block dominates at full opening
         assert speed(10.0, block__scale=0.25) > 1.5 * speed(10.0)
     else:
-        assert speed(supply_pressure=50 * BAR) < 0.9 * v0
+        assert speed(ps_nominal=50 * BAR) < 0.9 * v0
 
 
 def test_full_model_supply_setting_is_the_pump_setting() -> None:
     """Lowered, the pump stops until the accumulator drains to the new setting (seconds)."""
     p = make_plant("full")
-    p.set_param("supply_pressure", 50 * BAR)
+    p.set_param("ps_nominal", 50 * BAR)
     trs = run(p, lambda t: 3.0 * math.sin(10.0 * t), 4.0)
     assert trs[100].ps > 65 * BAR  # the accumulator holds it at first
     assert 48 * BAR < trs[-1].ps < 50 * BAR  # then the droop line below the new setting
-    p.set_param("supply_pressure", 70 * BAR)
+    p.set_param("ps_nominal", 70 * BAR)
     assert run(p, lambda t: 0.0, 1.0)[-1].ps == pytest.approx(70 * BAR, abs=0.05 * BAR)
 
 
@@ -156,7 +156,7 @@ def test_control_model_refuses_parameters_it_does_not_use() -> None:
     for name in ("block.scale", "supply_line.pump_flow_max", "valve.natural_frequency_hz"):
         with pytest.raises(ParamError, match="not used by the control model"):
             p.set_param(name, 1.0)
-    p.set_param("supply_pressure", 60 * BAR)  # a constant of this model: applies at once
+    p.set_param("ps_nominal", 60 * BAR)  # a constant of this model: applies at once
     assert p.truth().ps == 60 * BAR
 
 
