@@ -23,7 +23,7 @@ from bench.mf4log import LOG_FORMATS
 from bench.supervisor import SupervisorConfig
 from dbc import secoc
 from dbc.bus_time import STUFFING
-from rac_core.arc import ArcBounds, ArcGains
+from rac_core.arc import ArcBounds, ArcGains, Datasheet
 from rac_core.baselines import PidGains
 from rac_core.estimator import EstimatorParams
 from rac_core.model import CylinderModel
@@ -53,21 +53,6 @@ class Estimates:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
-
-
-@dataclass(frozen=True, slots=True)
-class Datasheet:
-    """What the data sheet says beyond [nominal]: the ARC's prior for the terms it models.
-
-    block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the block's pipe per side;
-    valve_hz, valve_damping: the valve's second order; coulomb [N]: dry friction.
-    """
-
-    block_laminar: float = 1.0e9
-    block_turbulent: float = 6.0e13
-    valve_hz: float = 150.0
-    valve_damping: float = 0.7
-    coulomb: float = 30.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -34,9 +34,9 @@ def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Controller:
     if kind == "pid":
         return PidController(cfg.pid_gains(gain_set), m)
     if kind == "arc":
-        nom, ds = cfg.nominal, cfg.datasheet
-        prior = ArcPrior(nom.eta, nom.beta, nom.b, ds.block_laminar, ds.block_turbulent,
-                         ds.valve_hz, ds.valve_damping, ds.coulomb)
+        nom = cfg.nominal
+        prior = ArcPrior(eta=nom.eta, beta=nom.beta, b=nom.b,
+                         **dataclasses.asdict(cfg.datasheet))
         return ArcController(m, cfg.arc[gain_set], prior, cfg.arc_bounds, cfg.loop.dt)
     if kind not in CONTROLLERS:
         raise ValueError(f"controller must be one of {CONTROLLERS}, not {kind!r}")

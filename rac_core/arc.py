@@ -126,21 +126,28 @@ class ArcGains:
 
 
 @dataclass(frozen=True, slots=True)
-class ArcPrior:
-    """The data sheet the ARC starts from (every suite case gets the same).
+class Datasheet:
+    """What the data sheet says beyond [nominal] (the config's [datasheet]).
 
-    eta, beta, b: as [nominal]. block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the
-    block's pipe per side. valve_hz, valve_damping: the valve's second order. coulomb [N].
+    block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the block's pipe per side.
+    valve_hz, valve_damping: the valve's second order. coulomb [N]: dry friction.
     """
 
-    eta: float = 2.545e-7
-    beta: float = 1.7e9
-    b: float = 400.0
     block_laminar: float = 1.0e9
     block_turbulent: float = 6.0e13
     valve_hz: float = 150.0
     valve_damping: float = 0.7
     coulomb: float = 30.0
+
+
+@dataclass(frozen=True, slots=True)
+class ArcPrior(Datasheet):
+    """What the ARC starts from (every suite case gets the same): the data sheet and
+    eta, beta, b as [nominal]. Build it with keywords (the data sheet's fields come first)."""
+
+    eta: float = 2.545e-7
+    beta: float = 1.7e9
+    b: float = 400.0
 
     def __post_init__(self) -> None:
         _require(self, ("eta", "beta", "valve_hz", "valve_damping"),
