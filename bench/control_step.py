@@ -16,7 +16,7 @@ from bench.errors import ConfigError
 from bench.tick_record import TickRecord
 from rac_core.arc import ArcController, ArcPrior
 from rac_core.baselines import PidController
-from rac_core.controller import TELEMETRY, Controller
+from rac_core.controller import MAX_STEP_TICKS, TELEMETRY, Controller
 from rac_core.estimator import StateEstimator
 from rac_core.model import theta_from_physical
 from rac_core.predictor import CommandTimeline, StatePredictor
@@ -84,10 +84,6 @@ class _Shifted:
 
 _B_H = TELEMETRY.index("b_h")
 _new_tuple = tuple.__new__
-
-#: Longest step the estimator and the law take [ticks]: the supervisor's default stale_ticks
-#: (no new sample for that long and the run is SAFE anyway).
-MAX_STEP_TICKS = 10
 
 
 class ControlStep:

@@ -44,6 +44,7 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+from rac_core.controller import MAX_STEP_TICKS, Controller
 from rac_core.model import CylinderModel
 
 
@@ -234,7 +235,7 @@ class FlowRegression:
         return x2 * dp, -x2 * (self.rl * aq + self.rt * aq * aq), q * q * self.inv_qn2
 
 
-class ArcController:
+class ArcController(Controller):
     """The ARC (module docstring), one call per sample; implements ``rac_core.controller``'s
     ``Controller``.
 
@@ -244,7 +245,6 @@ class ArcController:
     """
 
     PREDICTED: ClassVar[bool] = False  # rac_core.controller.Controller.PREDICTED
-    predicts_valve_lag: ClassVar[bool] = False  # no prediction at all
 
     def __init__(self, model: CylinderModel, gains: ArcGains, prior: ArcPrior,
                  bounds: ArcBounds, dt: float = 1.0e-3) -> None:
@@ -356,7 +356,7 @@ class ArcController:
             pld = (m * dve + self.prior.b * v + self.fc_h * sfd - g.k2 * (v - ve)) / s
             q -= c_h * g.k3 * ((p1 - p2) - pld)
         u = self._invert(q, y, p1, p2, ps, pt)
-        n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), 10)
+        n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), MAX_STEP_TICKS)
         u_law, self._u_law = self._u_law, u
         if n > 1 and g.skip_makeup:
             # n - 1 skipped ticks held the last command where the law, on its trend

@@ -10,6 +10,11 @@ from __future__ import annotations
 
 from typing import ClassVar, Protocol
 
+#: Longest step a law takes [ticks] (``dt`` up to this many ticks after skipped ones; the
+#: bench's ``ControlStep`` caps its steps there): the supervisor's default stale_ticks (no new
+#: sample for that long and the run is SAFE anyway).
+MAX_STEP_TICKS = 10
+
 #: What ``Controller.telemetry()`` returns, in order:
 #: sigma (eq. 11; the PID: e_y = y - y_d [m]), the RAC's theta1..3_hat (eq. 17) and the
 #: physical eta_h, beta_h, b_h derived from them (``model.physical_from_theta``);
@@ -36,8 +41,9 @@ class Controller(Protocol):
     @property
     def predicts_valve_lag(self) -> bool:
         """With PREDICTED: the prediction also runs over the valve's lag ([predictor]
-        valve_lag_ticks), for a law that does not lead the valve itself."""
-        ...
+        valve_lag_ticks), for a law that does not lead the valve itself. False for a law
+        that subclasses ``Controller`` and does not say (the ARC: PREDICTED false)."""
+        return False
 
     def reset(self, y0: float) -> None:
         """Back to the initial state for a run starting at position y0 [m]."""
