@@ -70,6 +70,7 @@ def test_correlation_time_of_white_and_of_smoothed_noise() -> None:
     assert 8.0 < correlation_time(smooth) < 12.0  # a 10-sample moving average: tau = 10
 
 
+@pytest.mark.slow  # 20-40 s; fast cousins fit eta and b: the CLI and the CAN-trace tests
 def test_fit_recovers_flow_gain_bulk_modulus_and_friction_within_10_percent() -> None:
     """Four parameters off by 10-33 % at once, fitted from 1 s of the excitation (the others
     at their true values: this checks the fit, the slow test the whole list)."""

@@ -25,7 +25,9 @@ BUS = ["--interface", "udp_multicast"]
 
 
 @pytest.mark.parametrize(("plant", "duration", "bound_um", "latency", "controller"),
-                         [("control", 10.0, 15.0, None, "rac"), ("full", 3.0, None, None, "rac"),
+                         [pytest.param("control", 10.0, 15.0, None, "rac",
+                                       marks=pytest.mark.slow),  # 10 s; the three below: 2-3 s
+                          ("full", 3.0, None, None, "rac"),
                           ("full", 2.0, None, "model", "rac"), ("full", 2.0, None, None, "arc")])
 def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration, bound_um,
                                                       latency, controller):

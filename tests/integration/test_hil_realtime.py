@@ -33,8 +33,10 @@ DURATION = 10.0
 
 @pytest.mark.parametrize(("controller", "plant", "gains", "late_limit", "bound_um"), [
     ("rac", "control", "control", 0.01, 50.0),
-    ("pid", "control", "control", 1.0, 50.0),
-    ("arc", "full", "bench", 0.01, 10.0),  # 5.9 um measured judged (CI, native, 0.2% late)
+    # 10 s of real time each: the RAC's run stays in `make test`, these in `make test-slow`
+    pytest.param("pid", "control", "control", 1.0, 50.0, marks=pytest.mark.slow),
+    pytest.param("arc", "full", "bench", 0.01, 10.0,  # 5.9 um measured judged (CI, native,
+                 marks=pytest.mark.slow),             # 0.2% late)
 ])
 def test_realtime_run_over_the_bus(tmp_path, controller, plant, gains, late_limit,
                                    bound_um) -> None:

@@ -129,6 +129,7 @@ def test_resim_with_the_recorded_controller_reproduces_its_commands_frame_for_fr
     assert "identical to the recorded ones" in capsys.readouterr().out
 
 
+@pytest.mark.slow  # two more resims (~4 s each, more under load); the frame-for-frame one stays
 @pytest.mark.parametrize("change", [["--controller", "pid"], ["--gains", "bench"]])
 def test_resim_with_another_controller_or_gains_shows_the_difference(recorded, change):
     tmp, _, trace = recorded

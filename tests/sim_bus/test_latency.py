@@ -65,7 +65,7 @@ def test_split_step_equals_a_finer_run_switched_at_that_instant(kind: str) -> No
             assert a.p1 == pytest.approx(b.p1, rel=1e-11)
 
 
-@pytest.mark.parametrize("kind", ["control", "full"])
+@pytest.mark.parametrize("kind", ["control", pytest.param("full", marks=pytest.mark.slow)])
 def test_split_step_converges_to_the_switch_instant(kind: str) -> None:
     # 0.3 ms is on no sub-step boundary of the default grid: against a run at 0.1 ms steps and
     # 200 sub-steps per ms, the split step is far closer than a switch at either tick boundary
