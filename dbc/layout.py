@@ -196,8 +196,8 @@ class Layout:
 
         ``encode``'s rules, plus: a non-finite value is refused, and ``saturate`` first clamps
         the signals in ``clamps`` to their (lo, hi). Anything irregular raises (KeyError,
-        TypeError, ValueError or OverflowError, without a message): the codec then takes its
-        slow path, which words the error.
+        TypeError, ValueError or OverflowError, without a message): the codec then asks
+        ``refusal`` why, for its ``EncodeError``.
         """
         fields = [self.field(name) for name in payload]
         lines = ["def pack(values, check, saturate):",
