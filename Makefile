@@ -41,7 +41,8 @@ test-browser: $(PANEL_STAMP)
 demo: $(STAMP)
 	$(BIN)/rac demo
 
-# Everything but the slow tests (the 60 s soak, the codec equivalence sweep): 4-5 minutes here (856 tests).
+# Everything but the slow tests (the 60 s soak, the codec equivalence sweep, the long HIL and
+# identification runs): 4 min 35 s here at load 6-9 on 2 cores, 154 s of CPU (855 tests).
 test: $(STAMP)
 	$(BIN)/ruff check .
 	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m "not slow and not browser"
