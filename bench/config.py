@@ -23,7 +23,7 @@ from bench.mf4log import LOG_FORMATS
 from bench.supervisor import SupervisorConfig
 from dbc import secoc
 from dbc.bus_time import STUFFING
-from rac_core.arc import ArcBounds, ArcGains
+from rac_core.arc import ArcBounds, ArcGains, Datasheet
 from rac_core.baselines import PidGains
 from rac_core.estimator import EstimatorParams
 from rac_core.model import CylinderModel
@@ -53,24 +53,6 @@ class Estimates:
             v = getattr(self, name)
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name} must be finite and > 0, got {v}")
-
-
-@dataclass(frozen=True, slots=True)
-class Datasheet:
-    """What the data sheet says beyond [nominal]: the ARC's prior for the terms it models.
-
-    block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the block's pipe per side;
-    valve_hz, valve_damping: the valve's second order; coulomb, static [N],
-    stribeck_velocity [m/s]: dry friction.
-    """
-
-    block_laminar: float = 1.0e9
-    block_turbulent: float = 6.0e13
-    valve_hz: float = 150.0
-    valve_damping: float = 0.7
-    coulomb: float = 30.0
-    static: float = 45.0
-    stribeck_velocity: float = 5.0e-3
 
 
 @dataclass(frozen=True, slots=True)
@@ -363,6 +345,10 @@ def config_from_table(table: dict[str, Any], source: str = "<table>") -> BenchCo
     return cfg
 
 
+RENAMED_KEYS = {"plant.supply_pressure": "plant.ps_nominal",
+                "plant.tank_pressure": "plant.pt_nominal"}  # old key: its name now
+
+
 def build_dataclass(cls: type, table: Any, where: str) -> Any:
     """Build a (possibly nested) frozen dataclass from a TOML table, checking every key."""
     if not isinstance(table, dict):
@@ -372,6 +358,9 @@ def build_dataclass(cls: type, table: Any, where: str) -> Any:
     kwargs: dict[str, Any] = {}
     for key, value in table.items():
         if key not in fields:
+            if f"{where}.{key}" in RENAMED_KEYS:
+                raise ConfigError(f"{where}.{key} is now {RENAMED_KEYS[f'{where}.{key}']}: "
+                                  "rename the key (same value and unit)")
             raise ConfigError(f"{where}.{key}: unknown key; expected one of {sorted(fields)}")
         kwargs[key] = _convert(hints[key], value, f"{where}.{key}")
     try:

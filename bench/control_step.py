@@ -16,7 +16,7 @@ from bench.errors import ConfigError
 from bench.tick_record import TickRecord
 from rac_core.arc import ArcController, ArcPrior
 from rac_core.baselines import PidController
-from rac_core.controller import TELEMETRY, Controller
+from rac_core.controller import MAX_STEP_TICKS, TELEMETRY, Controller
 from rac_core.estimator import StateEstimator
 from rac_core.model import theta_from_physical
 from rac_core.predictor import CommandTimeline, StatePredictor
@@ -34,10 +34,9 @@ def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Controller:
     if kind == "pid":
         return PidController(cfg.pid_gains(gain_set), m)
     if kind == "arc":
-        nom, ds = cfg.nominal, cfg.datasheet
-        prior = ArcPrior(nom.eta, nom.beta, nom.b, ds.block_laminar, ds.block_turbulent,
-                         ds.valve_hz, ds.valve_damping, ds.coulomb, ds.static,
-                         ds.stribeck_velocity)
+        nom = cfg.nominal
+        prior = ArcPrior(eta=nom.eta, beta=nom.beta, b=nom.b,
+                         **dataclasses.asdict(cfg.datasheet))
         return ArcController(m, cfg.arc[gain_set], prior, cfg.arc_bounds, cfg.loop.dt)
     if kind not in CONTROLLERS:
         raise ValueError(f"controller must be one of {CONTROLLERS}, not {kind!r}")
@@ -49,7 +48,7 @@ def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Controller:
     theta0 = theta_from_physical(cfg.initial.eta, cfg.initial.beta, cfg.initial.b, m)
     return RacController(
         m, gains, bounds, theta0,
-        ps_nominal=cfg.plant.supply_pressure, pt_nominal=cfg.plant.tank_pressure,
+        ps_nominal=cfg.plant.ps_nominal, pt_nominal=cfg.plant.pt_nominal,
     )
 
 
@@ -85,10 +84,6 @@ class _Shifted:
 
 _B_H = TELEMETRY.index("b_h")
 _new_tuple = tuple.__new__
-
-#: Longest step the estimator and the law take [ticks]: the supervisor's default stale_ticks
-#: (no new sample for that long and the run is SAFE anyway).
-MAX_STEP_TICKS = 10
 
 
 class ControlStep:

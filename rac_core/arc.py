@@ -46,6 +46,7 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+from rac_core.controller import MAX_STEP_TICKS, Controller
 from rac_core.model import CylinderModel
 
 
@@ -132,18 +133,15 @@ class ArcGains:
 
 
 @dataclass(frozen=True, slots=True)
-class ArcPrior:
-    """The data sheet the ARC starts from (every suite case gets the same).
+class Datasheet:
+    """What the data sheet says beyond [nominal] (the config's [datasheet]).
 
-    eta, beta, b: as [nominal]. block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the
-    block's pipe per side. valve_hz, valve_damping: the valve's second order. coulomb [N],
-    static [N], stribeck_velocity [m/s]: the dry friction (Fc + (Fs - Fc)*exp(-(v/vs)^2))*sf(v);
+    block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the block's pipe per side.
+    valve_hz, valve_damping: the valve's second order. coulomb [N], static [N],
+    stribeck_velocity [m/s]: the dry friction (Fc + (Fs - Fc)*exp(-(v/vs)^2))*sf(v);
     static = coulomb: Coulomb only.
     """
 
-    eta: float = 2.545e-7
-    beta: float = 1.7e9
-    b: float = 400.0
     block_laminar: float = 1.0e9
     block_turbulent: float = 6.0e13
     valve_hz: float = 150.0
@@ -151,6 +149,16 @@ class ArcPrior:
     coulomb: float = 30.0
     static: float = 45.0
     stribeck_velocity: float = 5.0e-3
+
+
+@dataclass(frozen=True, slots=True)
+class ArcPrior(Datasheet):
+    """What the ARC starts from (every suite case gets the same): the data sheet and
+    eta, beta, b as [nominal]. Build it with keywords (the data sheet's fields come first)."""
+
+    eta: float = 2.545e-7
+    beta: float = 1.7e9
+    b: float = 400.0
 
     def __post_init__(self) -> None:
         _require(self, ("eta", "beta", "valve_hz", "valve_damping", "stribeck_velocity"),
@@ -240,7 +248,7 @@ class FlowRegression:
         return x2 * dp, -x2 * (self.rl * aq + self.rt * aq * aq), q * q * self.inv_qn2
 
 
-class ArcController:
+class ArcController(Controller):
     """The ARC (module docstring), one call per sample; implements ``rac_core.controller``'s
     ``Controller``.
 
@@ -250,7 +258,6 @@ class ArcController:
     """
 
     PREDICTED: ClassVar[bool] = False  # rac_core.controller.Controller.PREDICTED
-    predicts_valve_lag: ClassVar[bool] = False  # no prediction at all
 
     def __init__(self, model: CylinderModel, gains: ArcGains, prior: ArcPrior,
                  bounds: ArcBounds, dt: float = 1.0e-3) -> None:
@@ -377,7 +384,7 @@ class ArcController:
             pld = (m * dve + self.prior.b * v + self.fc_h * sfd - g.k2 * (v - ve)) / s
             q -= c_h * g.k3 * ((p1 - p2) - pld)
         u = self._invert(q, y, p1, p2, ps, pt)
-        n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), 10)
+        n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), MAX_STEP_TICKS)
         u_law, self._u_law = self._u_law, u
         if n > 1 and g.skip_makeup:
             # n - 1 skipped ticks held the last command where the law, on its trend
