@@ -1,11 +1,12 @@
 """The controller's slower frames: CTRL_STATUS and the telemetry, each on its DBC cycle.
 
 Tick k sends CTRL_STATUS when k is a multiple of its period (and on every state change: the
-loop says so), CTRL_TELEM_TRACK, _THETA and _PHYS one, two and three ticks after theirs, so
-the frames of one cycle do not all go out on the same tick. THETA and PHYS go only while the
-controller has thetas (the RAC's telemetry; nan for the PID). CTRL_TRANSITION goes on the tick
-of each supervisor transition, one frame each, and repeats the last one on its cycle (eight
-ticks after CTRL_STATUS's).
+loop says so), CTRL_TELEM_TRACK, _THETA, _PHYS and _ARC one, two, three and four ticks after
+theirs, so the frames of one cycle do not all go out on the same tick. THETA goes only while
+the controller has thetas (the RAC's telemetry), PHYS while it has eta_hat (the RAC's, the
+ARC's), ARC while it has the ARC's estimates (nan for the PID: none of them).
+CTRL_TRANSITION goes on the tick of each supervisor transition, one frame each, and repeats
+the last one on its cycle (eight ticks after CTRL_STATUS's).
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ from bench.supervisor import Supervisor, Transition
 from dbc.codec import Codec
 from rac_core.controller import TELEMETRY
 
-_SIGMA, _TH1, _TH2, _TH3, _ETA_H, _BETA_H, _B_H = (
-    TELEMETRY.index(n) for n in ("sigma", "th1", "th2", "th3", "eta_h", "beta_h", "b_h"))
+_SIGMA, _TH1, _TH2, _TH3, _ETA_H, _BETA_H, _B_H, _BLOCK_H, _FC_H, _LAG_H = (
+    TELEMETRY.index(n) for n in ("sigma", "th1", "th2", "th3", "eta_h", "beta_h", "b_h",
+                                 "block_h", "fc_h", "lag_h"))
 
 
 def _finite(x: float) -> float:
@@ -34,7 +36,7 @@ class SlowFrames:
         self.periods = {
             name: max(1, round(codec.frame(name).cycle_time / dt))
             for name in ("CTRL_STATUS", "CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS",
-                         "CTRL_TRANSITION")
+                         "CTRL_TELEM_ARC", "CTRL_TRANSITION")
         }
 
     def status_due(self, k: int) -> bool:
@@ -73,12 +75,14 @@ class SlowFrames:
         if k % p["CTRL_TELEM_TRACK"] == 1 % p["CTRL_TELEM_TRACK"]:
             out.append(enc("CTRL_TELEM_TRACK", {"tracking_error": _finite(e_y),
                                                 "sigma": _finite(tel[_SIGMA])}, saturate=True))
-        if not tel[_TH2] > 0.0:  # no thetas (nan > 0 is False)
-            return out
-        if k % p["CTRL_TELEM_THETA"] == 2 % p["CTRL_TELEM_THETA"]:
+        # nan > 0 and nan == nan are False: a controller without them sends none
+        if tel[_TH2] > 0.0 and k % p["CTRL_TELEM_THETA"] == 2 % p["CTRL_TELEM_THETA"]:
             out.append(enc("CTRL_TELEM_THETA", {"theta1_hat": tel[_TH1], "theta2_hat": tel[_TH2],
                                                 "theta3_hat": tel[_TH3]}, saturate=True))
-        if k % p["CTRL_TELEM_PHYS"] == 3 % p["CTRL_TELEM_PHYS"]:
+        if tel[_ETA_H] > 0.0 and k % p["CTRL_TELEM_PHYS"] == 3 % p["CTRL_TELEM_PHYS"]:
             out.append(enc("CTRL_TELEM_PHYS", {"eta_hat": tel[_ETA_H], "beta_hat": tel[_BETA_H],
                                                "b_hat": tel[_B_H]}, saturate=True))
+        if tel[_BLOCK_H] == tel[_BLOCK_H] and k % p["CTRL_TELEM_ARC"] == 4 % p["CTRL_TELEM_ARC"]:
+            out.append(enc("CTRL_TELEM_ARC", {"block_hat": tel[_BLOCK_H], "fc_hat": tel[_FC_H],
+                                              "lag_hat": tel[_LAG_H]}, saturate=True))
         return out

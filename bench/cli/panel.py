@@ -51,6 +51,13 @@ def theta_bounds(cfg: BenchConfig) -> tuple[tuple[float, float], ...]:
     return tuple(zip(b.lower, b.upper, strict=True))
 
 
+def arc_bounds(cfg: BenchConfig) -> dict[str, tuple[float, float]]:
+    """The ARC's projection boxes (``ArcController.bounds()``), from the config."""
+    from bench.control_step import build_controller
+
+    return dict(build_controller(cfg, "arc", "bench").bounds())
+
+
 def prepare(args: argparse.Namespace) -> BenchConfig:
     """What is checked before anything is opened: the config, the port, the source."""
     cfg = load_config(args.config)
@@ -87,7 +94,8 @@ def run(args: argparse.Namespace) -> int:
     where = resolve(settings)
     hub = Hub("bus", live_params(cfg), capacity=args.capacity)
     source = BusSource(bus, hub, cfg.secoc.key_bytes, [s.name for s in cfg.live],
-                       theta_bounds(cfg), cfg.bus.bitrate, cfg.loop.dt).start()
+                       theta_bounds(cfg), cfg.bus.bitrate, cfg.loop.dt,
+                       arc_bounds(cfg)).start()
     print(f"panel: listening on {where.interface} {where.channel}", file=sys.stderr)
     try:
         serve(hub, args.port, ready)

@@ -75,6 +75,7 @@ class Hub:
         self.live = live  # False: a recorded run (no controls)
         self.params = list(params)  # [{"name", "min", "max", "ramp_s", "value"}]
         self.est_labels: list[str] = []
+        self.meta_version = 0  # +1 at each change of what meta() says (the server resends it)
         self.state = "UNKNOWN"
         self.fault = "NONE"
         self.message = ""
@@ -177,6 +178,13 @@ class Hub:
             self.command(op, req)
         else:
             self.outcome(op, f"unknown action {op!r}")
+
+    def set_est_labels(self, labels: Sequence[str]) -> None:
+        """The estimates' names, est1 on; a change is sent to every browser again."""
+        with self.lock:
+            if list(labels) != self.est_labels:
+                self.est_labels = list(labels)
+                self.meta_version += 1
 
     def meta(self) -> dict[str, Any]:
         return {"columns": COLUMNS, "source": self.source, "live": self.live,

@@ -61,9 +61,13 @@ def make_app(hub: Hub) -> web.Application:
 
 
 async def _push(ws: web.WebSocketResponse, hub: Hub, cursor: int) -> None:
+    version = hub.meta_version  # what the first message's meta said
     while not ws.closed:
         rows, cursor = hub.feed.since(cursor, STRIDE)
         body = {"rows": rows_json(rows), "status": hub.status()}
+        if hub.meta_version != version:  # e.g. the estimates' names, once the source knows them
+            version = hub.meta_version
+            body["meta"] = hub.meta()
         try:
             await ws.send_str(json.dumps(_clean(body)))
         except (ConnectionError, RuntimeError):

@@ -37,14 +37,16 @@ import numpy as np
 from bench.cli.ctl import REQUESTS, send_request
 from bench.config import BenchConfig, load_config
 from bench.errors import BenchError
+from bench.logfile import CONTROLLER_COLUMNS
 from bench.operator import send_param
-from bench.panel.feed import COLUMNS, INDEX
+from bench.panel.feed import COLUMNS, INDEX, N_EST
 from bench.panel.hub import TIMING, Hub, LogRows
 from bench.tick_timing import FRAMES
 from canbus.receive import BUS_ERRORS
 from dbc.busload import bus_load, frame_bits
 from dbc.codec import Codec
 from dbc.param_auth import ACK, ParamSigner, decode_ack
+from rac_core.controller import TELEMETRY
 
 _THETA = ("theta1_hat", "theta2_hat", "theta3_hat")
 #: CTRL_TIMING_* frame -> (the hub's timing column, its signals n, min, p50, p99, max)
@@ -86,8 +88,14 @@ class BusFrames:
 
     def __init__(self, hub: Hub, names: list[str],
                  theta_bounds: tuple[tuple[float, float], ...] = (), dt: float = 1e-3,
-                 transitions: bool = True) -> None:
+                 transitions: bool = True,
+                 arc_bounds: dict[str, tuple[float, float]] | None = None) -> None:
         self.hub, self.names = hub, names
+        # the ARC's estimates (``ArcController.bounds()``): est1 on, once CTRL_TELEM_ARC
+        # shows the ARC runs (the thetas' slots until then)
+        self.arc = False
+        self._arc_est = {name: (INDEX[f"est{n + 1}"], lo, hi) for n, (name, (lo, hi))
+                         in enumerate(list((arc_bounds or {}).items())[:N_EST])}
         self.dt = dt  # the controller's tick [s]: a transition's time from its tick
         self.transitions = transitions  # False: the source has them otherwise
         self.codec = Codec.load()
@@ -123,9 +131,20 @@ class BusFrames:
             row[ix["u"]] = s["command"] if s["enable"] else 0.0
         elif name == "CTRL_TELEM_TRACK":
             row[ix["e"]] = s["tracking_error"]
-        elif name == "CTRL_TELEM_THETA":
+        elif name == "CTRL_TELEM_THETA" and not self.arc:
             for n, (lo, hi) in enumerate(self.bounds):
                 row[ix[f"est{n + 1}"]] = (s[_THETA[n]] - lo) / (hi - lo)
+        elif name == "CTRL_TELEM_PHYS" and self.arc:
+            self._arc_estimate(row, "eta_h", s["eta_hat"])
+        elif name == "CTRL_TELEM_ARC" and self._arc_est:
+            if not self.arc:
+                self.arc = True
+                for n in range(N_EST):
+                    row[ix[f"est{n + 1}"]] = math.nan
+                self.hub.set_est_labels(
+                    [CONTROLLER_COLUMNS[TELEMETRY.index(k)] for k in self._arc_est])
+            for sig, est in (("block_hat", "block_h"), ("fc_hat", "fc_h"), ("lag_hat", "lag_h")):
+                self._arc_estimate(row, est, s[sig])
         elif name == "CTRL_STATUS":
             row[ix["state"]], row[ix["fault"]] = s["state"], s["fault_code"]
             t = row[ix["t"]]
@@ -150,14 +169,23 @@ class BusFrames:
         return None
 
 
+    def _arc_estimate(self, row: np.ndarray, name: str, value: float) -> None:
+        """One of the ARC's estimates into its slot, 0 at its lower bound, 1 at its upper."""
+        slot = self._arc_est.get(name)
+        if slot is not None:
+            col, lo, hi = slot
+            row[col] = (value - lo) / (hi - lo)
+
+
 class BusSource:
     """The panel as a MONITOR node: see the module docstring."""
 
     def __init__(self, bus: can.BusABC, hub: Hub, key: bytes | None, names: list[str],
                  theta_bounds: tuple[tuple[float, float], ...] = (),
-                 bitrate: int = 1_000_000, dt: float = 1e-3) -> None:
+                 bitrate: int = 1_000_000, dt: float = 1e-3,
+                 arc_bounds: dict[str, tuple[float, float]] | None = None) -> None:
         self.bus, self.hub, self.key, self.names = bus, hub, key, names
-        self.frames = BusFrames(hub, names, theta_bounds, dt)
+        self.frames = BusFrames(hub, names, theta_bounds, dt, arc_bounds=arc_bounds)
         self.codec = self.frames.codec
         hub.est_labels = list(_THETA[:len(theta_bounds)])
         self.bitrate = bitrate
@@ -329,7 +357,7 @@ def read_pipe(conn: Any, hub: Hub, columns: list[str]) -> threading.Thread:
                 hub.set_state(int(last[state_col]), int(last[fault_col]), float(last[0]))
             elif kind == "bounds":
                 rows = LogRows(columns, data)
-                hub.est_labels = rows.labels
+                hub.set_est_labels(rows.labels)
             elif kind == "transitions":
                 hub.add_transitions(data)
             elif kind == "decision":
@@ -453,10 +481,11 @@ def _load_trace(trace: Path, hub: Hub, cfg: BenchConfig, rows_wanted: bool,
     """A recorded CAN trace through :class:`BusFrames`: rows (if ``rows_wanted``), windows,
     transitions (if ``transitions``), decisions; the frames per second over the trace and
     the bus load they made."""
-    from bench.cli.panel import theta_bounds
+    from bench.cli.panel import arc_bounds, theta_bounds
 
     names = [s.name for s in cfg.live]
-    frames = BusFrames(hub, names, theta_bounds(cfg), cfg.loop.dt, transitions=transitions)
+    frames = BusFrames(hub, names, theta_bounds(cfg), cfg.loop.dt, transitions=transitions,
+                       arc_bounds=arc_bounds(cfg))
     if rows_wanted:
         hub.est_labels = list(_THETA)
     rows: list[np.ndarray] = []

@@ -363,6 +363,7 @@ def test_own_and_received_ids(codec: Codec) -> None:
             "CTRL_TELEM_TRACK",
             "CTRL_TELEM_THETA",
             "CTRL_TELEM_PHYS",
+            "CTRL_TELEM_ARC",
             "CTRL_TIMING_LATE",
             "CTRL_TIMING_COMPUTE",
             "CTRL_TIMING_FB_AGE",

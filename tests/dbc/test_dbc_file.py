@@ -19,7 +19,7 @@ PRIORITY_GROUPS = (  # highest priority first
     ("SECOC_SYNC", "VALVE_FV"),  # 100 ms, below an operator STOP, above status and telemetry
     ("PARAM_SYNC", "PARAM_SET"),  # on demand, below the valve's sync, above status
     ("CTRL_STATUS", "SIM_STATUS", "PARAM_ACK"),
-    ("CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS"),
+    ("CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS", "CTRL_TELEM_ARC"),
     # the loop's timing and transitions for a listener (the panel): the lowest priority
     ("CTRL_TIMING_LATE", "CTRL_TIMING_COMPUTE", "CTRL_TIMING_FB_AGE", "CTRL_TRANSITION"),
 )
