@@ -25,7 +25,8 @@ native: $(NATIVE_STAMP)
 
 # The whole suite again on the native build (RAC_NATIVE=1: fails if it is not in use).
 test-native: native
-	RAC_NATIVE=1 $(BIN)/python -m pytest -q -m "not browser"
+	RAC_NATIVE=1 $(BIN)/python -m pytest -q -n 2 -m "not browser and not realtime"
+	RAC_NATIVE=1 $(BIN)/python -m pytest -q -m "realtime and not browser"
 
 # The panel's browser tests (docs/panel.md): the panel-test extra, and Debian's Chromium
 # (`apt-get install -y chromium`; Playwright's own browser download is not used).
@@ -43,13 +44,17 @@ demo: $(STAMP)
 
 # Everything but the slow tests (the 60 s soak, the codec equivalence sweep, the long HIL and
 # identification runs): 4 min 35 s here at load 6-9 on 2 cores, 154 s of CPU (855 tests).
+# Two pytest workers for what runs in virtual time, then the wall-clock tests alone (a
+# realtime test beside another worker would only judge a machine it had half of).
 test: $(STAMP)
 	$(BIN)/ruff check .
-	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m "not slow and not browser"
+	RAC_NATIVE=0 $(BIN)/python -m pytest -q -n 2 -m "not slow and not browser and not realtime"
+	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m "realtime and not slow and not browser"
 
 # The slow tests alone (CI runs both).
 test-slow: $(STAMP)
-	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m "slow and not browser"
+	RAC_NATIVE=0 $(BIN)/python -m pytest -q -n 2 -m "slow and not browser and not realtime"
+	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m "slow and realtime and not browser"
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

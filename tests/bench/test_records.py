@@ -222,6 +222,7 @@ def test_rac_runs_lists_every_run_and_a_killed_one_is_recovered(tmp_path, capsys
     assert "recovered" in capsys.readouterr().out
 
 
+@pytest.mark.realtime  # the 0.3 s demo runs on the wall clock
 def test_the_free_space_check_refuses_on_a_small_tmpfs_and_arms_when_it_fits(tmp_path) -> None:
     """A real tmpfs in a user namespace: 2 MiB cannot hold a 10 s run (`rac run` refuses with
     exit 7 before the bus opens, nothing written); 16 MiB holds a 0.3 s `rac demo`, which

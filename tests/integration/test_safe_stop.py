@@ -21,7 +21,7 @@ from dbc.enums import FaultCode
 from tests.support.hil import REPO, rac
 from tests.support.netns import run_in_netns
 
-pytestmark = pytest.mark.integration
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]
 
 BUS = ["--interface", "udp_multicast"]
 #: what a machine that cannot hold 1 kHz ends in (the supervisor's timing detections)
