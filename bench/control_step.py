@@ -16,7 +16,7 @@ from bench.errors import ConfigError
 from bench.tick_record import TickRecord
 from rac_core.arc import ArcController, ArcPrior
 from rac_core.baselines import PidController
-from rac_core.controller import TELEMETRY, Controller
+from rac_core.controller import MAX_STEP_TICKS, TELEMETRY, Controller
 from rac_core.estimator import StateEstimator
 from rac_core.model import theta_from_physical
 from rac_core.predictor import CommandTimeline, StatePredictor
@@ -34,9 +34,9 @@ def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Controller:
     if kind == "pid":
         return PidController(cfg.pid_gains(gain_set), m)
     if kind == "arc":
-        nom, ds = cfg.nominal, cfg.datasheet
-        prior = ArcPrior(nom.eta, nom.beta, nom.b, ds.block_laminar, ds.block_turbulent,
-                         ds.valve_hz, ds.valve_damping, ds.coulomb)
+        nom = cfg.nominal
+        prior = ArcPrior(eta=nom.eta, beta=nom.beta, b=nom.b,
+                         **dataclasses.asdict(cfg.datasheet))
         return ArcController(m, cfg.arc[gain_set], prior, cfg.arc_bounds, cfg.loop.dt)
     if kind not in CONTROLLERS:
         raise ValueError(f"controller must be one of {CONTROLLERS}, not {kind!r}")
@@ -48,7 +48,7 @@ def build_controller(cfg: BenchConfig, kind: str, gain_set: str) -> Controller:
     theta0 = theta_from_physical(cfg.initial.eta, cfg.initial.beta, cfg.initial.b, m)
     return RacController(
         m, gains, bounds, theta0,
-        ps_nominal=cfg.plant.supply_pressure, pt_nominal=cfg.plant.tank_pressure,
+        ps_nominal=cfg.plant.ps_nominal, pt_nominal=cfg.plant.pt_nominal,
     )
 
 
@@ -84,10 +84,6 @@ class _Shifted:
 
 _B_H = TELEMETRY.index("b_h")
 _new_tuple = tuple.__new__
-
-#: Longest step the estimator and the law take [ticks]: the supervisor's default stale_ticks
-#: (no new sample for that long and the run is SAFE anyway).
-MAX_STEP_TICKS = 10
 
 
 class ControlStep:
@@ -145,6 +141,7 @@ class ControlStep:
         self._ahead: deque[tuple[float, tuple[float, float, float, float]]] = deque()
         self._t_call: float | None = None  # t of the previous call
         self._t_sample = -math.inf  # t of the call that brought the newest sample
+        self._last_sent: tuple[float, float, float] | None = None  # (arrival, u, due)
 
     def __call__(
         self,
@@ -179,6 +176,15 @@ class ControlStep:
         else:  # a repeated sample's estimate is predicted over its age: it is for t_sample + age
             t_sample += age
         commands = self.timeline.horizon(t_sample, t_now, self.lag_ticks)
+        # the last command reached the valve after the instant it was for (the one after its
+        # sample): the valve took the one before it there, and the new one (if on time)
+        # replaces it unapplied (the timeline's next-cycle rule; an on-arrival valve applied
+        # part of it). Instants on the sample clock, as the timeline's.
+        last = self._last_sent
+        if last is not None and step <= dt:
+            arrival, u_last, due = last
+            if arrival > due + 1e-9:
+                self.controller.missed_command = u_last - self.timeline.applied(due)
         # no adapting (eq. 17) on an old sample, after skipped ticks, nor on a late tick:
         # a command that never went out, or may never act (nor for a settling time after:
         # it shows in sigma for ~3/K, and adapting on that drives theta1_hat to its bound;
@@ -196,6 +202,7 @@ class ControlStep:
         # eqs. (11) int(e_y) and (17) theta_hat integrate over time: Euler over the real step
         u = self.controller.update(ref_at, x_pred, p_pred, step)
         self.timeline.sent(t_now, u)
+        self._last_sent = (t_now + self.timeline.latency_s, u, t_sample + dt)
         telemetry = self.controller.telemetry()
         b_h = telemetry[_B_H]
         if math.isfinite(b_h):  # the estimator's damping follows the controller's estimate

@@ -30,6 +30,7 @@ import can
 from bench.config import BenchConfig
 from bench.console import status_line
 from bench.control_step import ControlStep
+from bench.dither import Dither
 from bench.errors import BenchError, BusError
 from bench.feedback import Feedback
 from bench.intake import WATCHED, Intake
@@ -42,6 +43,7 @@ from bench.secoc_session import REFUSED_AFTER, SecocSession
 from bench.slow_frames import SlowFrames
 from bench.supervisor import Supervisor
 from bench.tick_record import TickRecord
+from bench.tick_timing import TickTiming
 from canbus.receive import BUS_ERRORS, recv_foreign
 from canbus.spin import lockstep_spin
 from dbc import secoc
@@ -83,6 +85,9 @@ class LoopOptions:
     sync_wait_margin_s: float = 300e-6  # a late sample is awaited until this before the next tick
     lock_in_s: float = 0.3  # READY: phase-lock this long before the first control tick
     latency_s: float = 0.0  # lockstep: the simulator's command latency (bench.timing.run_latency)
+    # identification (`rac run --dither`, bench.excite): sines (amplitude [V], frequency [Hz],
+    # phase [rad]) added to the controller's command from the run's start, within +-u_max
+    dither: tuple[tuple[float, float, float], ...] = ()
 
     def __post_init__(self) -> None:
         if self.mode not in MODES:
@@ -149,7 +154,7 @@ class ControllerNode:
         self.lockstep_spin = lockstep_spin(cfg.loop.lockstep_spin_s)
         self.sup = Supervisor(cfg.supervisor, cfg.loop.safe_command)
         # newest valid feedback; PRES_TANK_FB is slow: until it comes, the nominal tank pressure
-        self.fb = Feedback(pt=cfg.plant.tank_pressure)
+        self.fb = Feedback(pt=cfg.plant.pt_nominal)
         watched = {self.codec.frame(n).frame_id: n for n in WATCHED}  # another controller's?
         self.intake = Intake(bus, self.own_ids, self.codec.receiver(), self.sup, self.fb, trace,
                              watched=watched, secured=self.codec.secured)
@@ -161,6 +166,7 @@ class ControllerNode:
             self.intake.auth = FeedbackVerifier(key, self.codec)
         self.result.rx_bad = self.intake.rx_bad  # one dict: counted as frames come in
         self.slow = SlowFrames(self.codec, self.dt)
+        self.timing = TickTiming(self.codec, self.dt)  # CTRL_TIMING_*: the loop's timing
         # parameters changed while running ([live], PARAM_SET authenticated: docs/panel.md)
         self.live = LiveParams(cfg.live, default_values(
             cfg.live, gains_for(cfg, opts.controller, opts.gain_set)))
@@ -180,6 +186,9 @@ class ControllerNode:
         self._sync_every = max(1, round(self.codec.frame("SECOC_SYNC").cycle_time / self.dt))
         self._sync_left = 0  # commands until the next SECOC_SYNC (0: before the next one)
         self._next_wait_sync = 0.0  # waiting for feedback: when to sync again [s of waiting]
+        self._dither = Dither(opts.dither)
+        self._dither_t0 = 0.0  # the current control run's start (the dither's time origin)
+        self._u_max = cfg.plant.valve.u_max
 
     @property
     def state(self) -> ControllerState:
@@ -276,9 +285,16 @@ class ControllerNode:
         return changed
 
     def _send_slow(self, k: int, rec: TickRecord) -> None:
-        """CTRL_STATUS and telemetry on their decimations (CTRL_STATUS also on a change)."""
+        """CTRL_STATUS and telemetry on their decimations (CTRL_STATUS also on a change),
+        CTRL_TRANSITION for each transition, the timing frame due."""
+        first = self._n_trans
         if self.events() or self.slow.status_due(k):
             self._send_status()
+        for msg in self.slow.transitions(k, self.sup.transitions, first):
+            self._send(msg)
+        timing = self.timing.frame(k)
+        if timing is not None:
+            self._send(timing)
         if self.step is None:
             return
         # the controller's latest telemetry (its last step's, outside RUNNING too)
@@ -312,6 +328,7 @@ class ControllerNode:
             sup.estimate_bounds = tuple((n, TELEMETRY.index(n), lo, hi)
                                         for n, (lo, hi) in self.step.controller.bounds().items())
             self.live.attach(self.step, t)
+            self._dither_t0 = t
         if self.live.busy:
             self._live_tick(k, t)
         if control and self.step is not None:
@@ -327,6 +344,10 @@ class ControllerNode:
             else:
                 u = self.step(t, fb.y, p, repeat=repeat)
             rec = self.step.record
+            if self._dither:  # the command sent (and logged) is the controller's plus it
+                um = self._u_max
+                u = min(um, max(-um, u + self._dither(t - self._dither_t0)))
+                rec = rec._replace(u=u)
             tel = rec.telemetry
             u_ok = sup.command(k, t, u, rec.y - rec.y_d, tel)
             if u_ok != u:  # tripped on this tick's output: log what was sent
@@ -347,6 +368,7 @@ class ControllerNode:
         compute = self.clock() - t0
         self.writer.append((*rec[:-1], *rec.telemetry, late, compute, self.fb_age,
                             float(sup.state), float(sup.fault)))
+        self.timing.sample(late, compute, self.fb_age)
         self.result.ticks += 1
 
     # -- start and end -----------------------------------------------------------------------
@@ -473,9 +495,12 @@ class ControllerNode:
             sup.trip(self.k, t, FaultCode.INTERNAL, "final safe command not sent")
         else:
             sup.stopped(self.k, t)
+        first = self._n_trans
         self.events()
         try:
             self._send_status()
+            for msg in self.slow.transitions(None, self.sup.transitions, first):
+                self._send(msg)
         except Exception as exc:
             if self.event is not None:
                 self.event(f"final status not sent: {exc!r}")

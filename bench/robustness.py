@@ -55,14 +55,19 @@ CASES: tuple[Case, ...] = (
     Case("nominal", "the full plant as the data sheet says"),
     Case("beta -30 %", "bulk modulus 1.19 GPa", _plant(beta=1.19e9)),
     Case("beta +30 %", "bulk modulus 2.21 GPa", _plant(beta=2.21e9)),
-    Case("supply 50 bar", "pump setting 50 bar (measured)", _plant(supply_pressure=50e5)),
-    Case("supply 100 bar", "pump setting 100 bar (measured)", _plant(supply_pressure=100e5)),
+    Case("supply 50 bar", "pump setting 50 bar (measured)", _plant(ps_nominal=50e5)),
+    Case("supply 100 bar", "pump setting 100 bar (measured)", _plant(ps_nominal=100e5)),
     Case("friction -30 %", "Coulomb 21 N, static 31.5 N",
          _plant(friction={"coulomb": 21.0, "static": 31.5})),
     Case("friction +30 %", "Coulomb 39 N, static 58.5 N",
          _plant(friction={"coulomb": 39.0, "static": 58.5})),
     Case("friction x2", "Coulomb 60 N, static 90 N",
          _plant(friction={"coulomb": 60.0, "static": 90.0})),
+    Case("static -30 %", "static 31.5 N, Coulomb 30 N (the data sheet's Fs/Fc 1.5)",
+         _plant(friction={"static": 31.5})),
+    Case("static +30 %", "static 58.5 N, Coulomb 30 N", _plant(friction={"static": 58.5})),
+    Case("Stribeck 2x", "Stribeck velocity 10 mm/s (data sheet 5)",
+         _plant(friction={"stribeck_velocity": 10.0e-3})),
     Case("viscous -30 %", "b = 280 N*s/m", _plant(b=280.0)),
     Case("viscous +30 %", "b = 520 N*s/m", _plant(b=520.0)),
     Case("valve 100 Hz", "spool natural frequency 100 Hz",
@@ -73,12 +78,12 @@ CASES: tuple[Case, ...] = (
     Case("mass +30 %", "moving mass 22.1 kg", _plant(mass=22.1)),
     Case("block 0.5x", "block resistance half the data sheet", _plant(block={"scale": 0.5})),
     Case("block 2x", "block resistance twice the data sheet", _plant(block={"scale": 2.0})),
-    Case("tank 3 bar", "reservoir at 3 bar (measured)", _plant(tank_pressure=3e5)),
+    Case("tank 3 bar", "reservoir at 3 bar (measured)", _plant(pt_nominal=3e5)),
     Case("tank line 3x", "return line resistance 6e8 Pa*s/m^3",
          _plant(tank_line={"resistance": 6e8})),
     Case("air at 5 s", "beta 1.7 -> 0.85 GPa at t = 5 s", changes=((5.0, "beta", 0.85e9),)),
     Case("supply drop at 5 s", "pump setting 70 -> 50 bar at t = 5 s",
-         changes=((5.0, "supply_pressure", 50e5),)),
+         changes=((5.0, "ps_nominal", 50e5),)),
     Case("control model", "the paper's eq. (1)-(4) plant: ideal valve, no block",
          plant="control"),
     Case("multisine", "multisine 0.5-16 Hz (|y| 50 mm, |v| 0.1 m/s, |a| 3 m/s^2)",
@@ -148,7 +153,7 @@ def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
                    valve_policy="on-arrival",  # each command acts `latency` after its sample
                    seed=seed, state=state)
     try:
-        res = run_offline(cfg, spec)
+        res = run_offline(cfg, spec, lean=True)  # y_true, y_d and u are all it reads
     except (PlantDiverged, ArithmeticError, ValueError) as exc:  # diverged: the case is lost
         return {"rms_um": math.inf, "max_um": math.inf, "max_u": math.nan, "error": str(exc)}
     log = res.log.to_log()
@@ -177,6 +182,18 @@ def run_one(case: Case, controller: str, latency: float, duration: float = 10.0,
 #: The PID gains the tuner searches (multiplied), in the order it visits them.
 TUNED = ("kp", "ki", "ka", "kff_a", "block")
 SWEEPS = ((0.5, 2.0), (0.7, 1.4))  # multipliers per sweep: coarse, then fine
+#: Per controller, the knobs the tuner multiplies, in the order it visits them, and the
+#: fields of its gain set each one scales (one factor for several: they move together).
+#: PID: loop gain, integral, acceleration feedback, the valve-lag feed-forward and the block
+#: resistances the feed-forward subtracts. ARC: the velocity-error filter H(s)'s k1 and ki
+#: and the pressure loop's k3. RAC: the error dynamics' pole k (eq. (11)), the proportional
+#: robust gain k1 and the adaptation gains Gamma (eq. (17)) scaled together.
+KNOBS: dict[str, dict[str, tuple[str, ...]]] = {
+    "pid": {"kp": ("kp",), "ki": ("ki",), "ka": ("ka",), "kff_a": ("kff_a",),
+            "block": ("block_laminar", "block_turbulent")},
+    "arc": {"k1": ("k1",), "ki": ("ki",), "k3": ("k3",)},
+    "rac": {"k": ("k",), "k1": ("k1",), "gamma": ("gamma1", "gamma2", "gamma3")},
+}
 
 
 def tune_pid(case: Case, latency: float, duration: float = 4.0) -> tuple[Table, float]:
@@ -195,37 +212,49 @@ def tune_pid_cases(cases: Sequence[Case], latency: float, duration: float = 4.0,
     """``tune_pid`` over several plant cases at once (`rac tune`): the cost of a gain set is
     the ``quantile`` (1: the worst case) of the cases' second-half RMS. base: the PID gains
     to start from (an override table like the result; None: the shipped set)."""
-    gains = gain_set(cases[0], "pid", latency)
+    over, cost, _ = tune_cases("pid", cases, latency, duration, quantile, base)
+    return over, cost
+
+
+def tune_cases(controller: str, cases: Sequence[Case], latency: float, duration: float = 4.0,
+               quantile: float = 1.0, base: Table | None = None,
+               ) -> tuple[Table, float, list[tuple[str, float, float]]]:
+    """The coordinate search of ``tune_pid`` for any controller of KNOBS: each knob's factor
+    multiplied by a sweep's steps (SWEEPS), the best kept; a knob whose fields are all 0 in
+    the starting set is left alone. The cost of a gain set is the ``quantile`` of the cases'
+    second-half RMS over ``duration``; the shipped set (or ``base``) is the start, so the
+    result never costs more than it on these runs. Returns the override table (every knob's
+    fields), its cost [um] and the search's history (knob, factor, cost), the start first."""
+    knobs = KNOBS[controller]
+    gains = gain_set(cases[0], controller, latency)
     # a mid-run change is tuned for too: the tuning run goes 3 s past the last one
     duration = max([duration, *(t + 3.0 for c in cases for t, _, _ in c.changes)])
-    shipped = config_for(merge_tables(cases[0].over, base or {})).pid[gains]
-    start = {k: getattr(shipped, k) for k in ("kp", "ki", "ka", "kff_a")}
-    rl, rt = shipped.block_laminar, shipped.block_turbulent
-    factors = dict.fromkeys(TUNED, 1.0)
+    shipped = getattr(config_for(merge_tables(cases[0].over, base or {})), controller)[gains]
+    start = {f: float(getattr(shipped, f)) for fields in knobs.values() for f in fields}
+    factors = dict.fromkeys(knobs, 1.0)
 
-    def table(f: dict[str, float]) -> Table:
-        g = {k: start[k] * f[k] for k in start}
-        g["block_laminar"], g["block_turbulent"] = rl * f["block"], rt * f["block"]
-        return {"pid": {gains: g}}
+    def table(fs: dict[str, float]) -> Table:
+        return {controller: {gains: {f: start[f] * fs[k] for k, fields in knobs.items()
+                                     for f in fields}}}
 
-    def cost(f: dict[str, float]) -> float:
-        rms = [run_one(c, "pid", latency, duration, table(f))["rms_um"] for c in cases]
+    def cost(fs: dict[str, float]) -> float:
+        rms = [run_one(c, controller, latency, duration, table(fs))["rms_um"] for c in cases]
         return float(np.quantile(rms, quantile)) if len(rms) > 1 else rms[0]
 
     best = cost(factors)
+    history = [("start", 1.0, best)]
     for steps in SWEEPS:
-        for name in TUNED:
-            if name == "block" and rl == 0.0 and rt == 0.0:
-                continue
-            if start.get(name, 1.0) == 0.0:
+        for name, fields in knobs.items():
+            if all(start[f] == 0.0 for f in fields):
                 continue
             first = factors[name]
             for step in steps:
                 trial = dict(factors, **{name: first * step})
                 c = cost(trial)
+                history.append((name, first * step, c))
                 if c < best:
                     best, factors = c, trial
-    return table(factors), best
+    return table(factors), best, history
 
 
 def pick_tuned(case: Case, latency: float, duration: float) -> dict[str, Any]:

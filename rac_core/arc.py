@@ -5,15 +5,17 @@ has no block in its flow model (eq. 3): on the full plant it is 23x worse than a
 is built on the same design model (eqs. 1-4) with what the bench adds (docs/controller.md,
 "The ARC"):
 
-    M dv/dt  = S*PL - b*v - Fc*sf(v) + d               eq. (1), PL = p1 - p2, sf = tanh(v/v_sf)
+    M dv/dt  = S*PL - b*v - Fc*fs(v) + d               eq. (1), PL = p1 - p2
+    fs(v) = (1 + r*exp(-(v/vs)^2))*tanh(v/v_sf)       Coulomb with the static peak r = Fs/Fc - 1
     C dPL/dt = QL - S*v,   C = V1*V2/((V1 + V2)*beta)   eq. (2) with the load flow QL
 
 - Step 1: e = y - y_d, eps = k1*e + ki*int(e), desired velocity ve = v_d - eps.
 - Step 2: demanded load flow Q = S*ve + Q_comp (+ the optional pressure loop k3). With the
   storage function M*z2^2/2 + C*z3^2/2 the plant's own -S*z2 term cancels step 1's cross term,
   so the measured velocity is not cancelled: the loop is a velocity source.
-- Q_comp = C*(M*j_d + b*a_d + Fc*sf'(v_d)*a_d)/S from the reference only (friction
-  pre-compression: the chambers are loaded before the velocity reverses).
+- Q_comp = C*(M*j_d + b*a_d + Fc*fs'(v_d)*a_d)/S from the reference only (friction
+  pre-compression: the chambers are loaded before the velocity reverses, the static peak
+  included; eq. (1) of the paper has viscous friction only, the bench has dry friction).
 - Feed-forward led by the nominal valve (1 + 2*zeta/wv*s + s^2/wv^2) and aimed ``lead_s`` past
   the sample (the middle of the zero-order hold plus any transport latency).
 - Flow inversion, eq. (3)-(4) with the block in series: each orifice sees its side's drop minus
@@ -44,6 +46,7 @@ import math
 from dataclasses import dataclass
 from typing import ClassVar
 
+from rac_core.controller import MAX_STEP_TICKS, Controller
 from rac_core.model import CylinderModel
 
 
@@ -77,6 +80,8 @@ class ArcGains:
     orifice_floor: the least share of a side's drop the inversion leaves the orifice (the block
         estimate may be too high; 0 < floor < 1).
     sf_velocity [m/s]: width of the friction sign function sf(v) = tanh(v/sf_velocity).
+    stribeck: the prior's static friction peak in the friction model (Fc_hat scales the whole
+        curve, the data sheet's Fs/Fc kept); False: Coulomb only.
     gamma_fc [N^2/(m/s)^2/s]: Coulomb adaptation gain (0: fixed at the prior).
     gamma_lag [s^2/m^2]: valve-lag adaptation gain (0: fixed at the prior
         2*zeta/wv).
@@ -88,7 +93,8 @@ class ArcGains:
         integrating static friction's last micrometres gives stick-slip hunting.
     u_max [V]: command saturation. adapt: False fixes every estimate at its prior.
     skip_makeup: after skipped ticks (no command went out, the valve held the last one) the
-        next command makes up the volume the held one missed, from the command's trend.
+        next command makes up the volume the held one missed, from the command's trend; and
+        after a late one (``missed_command``), what it missed.
     """
 
     k1: float = 100.0
@@ -102,6 +108,7 @@ class ArcGains:
     precompression: bool = True
     orifice_floor: float = 0.1
     sf_velocity: float = 1.0e-3
+    stribeck: bool = True
     gamma_fc: float = 1.0e11
     gamma_lag: float = 1.0
     rls_time_s: float = 2.0
@@ -126,25 +133,39 @@ class ArcGains:
 
 
 @dataclass(frozen=True, slots=True)
-class ArcPrior:
-    """The data sheet the ARC starts from (every suite case gets the same).
+class Datasheet:
+    """What the data sheet says beyond [nominal] (the config's [datasheet]).
 
-    eta, beta, b: as [nominal]. block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the
-    block's pipe per side. valve_hz, valve_damping: the valve's second order. coulomb [N].
+    block_laminar [Pa*s/m^3], block_turbulent [Pa*s^2/m^6]: the block's pipe per side.
+    valve_hz, valve_damping: the valve's second order. coulomb [N], static [N],
+    stribeck_velocity [m/s]: the dry friction (Fc + (Fs - Fc)*exp(-(v/vs)^2))*sf(v);
+    static = coulomb: Coulomb only.
     """
 
-    eta: float = 2.545e-7
-    beta: float = 1.7e9
-    b: float = 400.0
     block_laminar: float = 1.0e9
     block_turbulent: float = 6.0e13
     valve_hz: float = 150.0
     valve_damping: float = 0.7
     coulomb: float = 30.0
+    static: float = 45.0
+    stribeck_velocity: float = 5.0e-3
+
+
+@dataclass(frozen=True, slots=True)
+class ArcPrior(Datasheet):
+    """What the ARC starts from (every suite case gets the same): the data sheet and
+    eta, beta, b as [nominal]. Build it with keywords (the data sheet's fields come first)."""
+
+    eta: float = 2.545e-7
+    beta: float = 1.7e9
+    b: float = 400.0
 
     def __post_init__(self) -> None:
-        _require(self, ("eta", "beta", "valve_hz", "valve_damping"),
+        _require(self, ("eta", "beta", "valve_hz", "valve_damping", "stribeck_velocity"),
                  ("b", "block_laminar", "block_turbulent", "coulomb"))
+        if self.static < self.coulomb:
+            raise ValueError(f"static friction must be >= coulomb, got {self.static}"
+                             f" < {self.coulomb}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -227,7 +248,7 @@ class FlowRegression:
         return x2 * dp, -x2 * (self.rl * aq + self.rt * aq * aq), q * q * self.inv_qn2
 
 
-class ArcController:
+class ArcController(Controller):
     """The ARC (module docstring), one call per sample; implements ``rac_core.controller``'s
     ``Controller``.
 
@@ -237,7 +258,6 @@ class ArcController:
     """
 
     PREDICTED: ClassVar[bool] = False  # rac_core.controller.Controller.PREDICTED
-    predicts_valve_lag: ClassVar[bool] = False  # no prediction at all
 
     def __init__(self, model: CylinderModel, gains: ArcGains, prior: ArcPrior,
                  bounds: ArcBounds, dt: float = 1.0e-3) -> None:
@@ -269,6 +289,11 @@ class ArcController:
         self._rl = prior.block_laminar if gains.block_inversion else 0.0
         self._rt = prior.block_turbulent if gains.block_inversion else 0.0
         self._i_max = bounds.disturbance / (s * gains.ki)  # |int(e)| bound from |d| <= box
+        # the static peak as a share of Coulomb, r = (Fs - Fc)/Fc: friction = Fc*(1 + r*g)*sf
+        # with g = exp(-(v/vs)^2), so the one adapted Fc_hat scales the data sheet's curve
+        st = gains.stribeck and prior.coulomb > 0.0
+        self._r_st = (prior.static - prior.coulomb) / prior.coulomb if st else 0.0
+        self._inv_vst = 1.0 / prior.stribeck_velocity
         self.reset()
 
     def reset(self, y0: float = 0.0) -> None:
@@ -282,6 +307,7 @@ class ArcController:
         self.lag_h = self._lag0  # the valve's group delay 2*zeta/wv [s], led on the ff
         self._sat = 0
         self.hold_adaptation = False
+        self.missed_command = 0.0  # rac_core.controller.Controller.missed_command
         self._xv = self._xvd = 0.0  # nominal spool model [V, V/s]
         self._u_past = [0.0] * (self._n_lat + 1)  # the commands sent, newest last
         self._u_law = 0.0  # the law's last command, before a skip's make-up
@@ -336,8 +362,14 @@ class ArcController:
         phi_fc = 0.0
         if g.precompression:
             vs = g.sf_velocity
-            th = math.tanh((vd + (h + t1) * ad) / vs)  # the reversal, aimed like the rest
+            va = vd + (h + t1) * ad  # the reversal, aimed like the rest
+            th = math.tanh(va / vs)
             dsf = (1.0 - th * th) / vs * ad  # d/dt sf(v_d)
+            r = self._r_st
+            if r > 0.0:  # d/dt of (1 + r*g)*sf: the static peak the chambers must swing too
+                w = va * self._inv_vst
+                gs = math.exp(-w * w)
+                dsf = (1.0 + r * gs) * dsf - 2.0 * r * w * self._inv_vst * gs * th * ad
             phi_fc = c_h * dsf / s  # [m^3/s per N]
             q_comp = c_h * (m * jd + self.prior.b * ad) / s + self.fc_h * phi_fc
         q = s * (w_ff - eps) + q_comp
@@ -346,15 +378,23 @@ class ArcController:
             ve = vd - eps
             dve = ad - g.k1 * ev - g.ki * e
             sfd = math.tanh(vd / g.sf_velocity)
+            if self._r_st > 0.0:
+                w = vd * self._inv_vst
+                sfd *= 1.0 + self._r_st * math.exp(-w * w)
             pld = (m * dve + self.prior.b * v + self.fc_h * sfd - g.k2 * (v - ve)) / s
             q -= c_h * g.k3 * ((p1 - p2) - pld)
         u = self._invert(q, y, p1, p2, ps, pt)
-        n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), 10)
+        n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), MAX_STEP_TICKS)
         u_law, self._u_law = self._u_law, u
         if n > 1 and g.skip_makeup:
             # n - 1 skipped ticks held the last command where the law, on its trend
             # r = (u - u_law)/n, wanted r, 2r ...: their sum, r*n*(n-1)/2, goes out now
             u += (u - u_law) * (n - 1) / 2
+        if g.skip_makeup:
+            # the last command came late and never acted: the one before held instead, for
+            # a tick; what the valve missed goes out now, as after a skip
+            u += self.missed_command
+        self.missed_command = 0.0
         umax = g.u_max
         if u > umax:
             u, self._sat = umax, 1

@@ -112,8 +112,8 @@ def test_offline_output_on_a_full_disk_leaves_the_old_result_whole(tmp_path, mon
     before = {p.name: p.read_bytes() for p in out.iterdir()}
     real = bench.cli.simulate.report
 
-    def full(run_dir, plots=True):
-        real(run_dir, plots)
+    def full(run_dir, plots=True, **kw):
+        real(run_dir, plots, **kw)
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(bench.cli.simulate, "report", full)
@@ -222,6 +222,7 @@ def test_rac_runs_lists_every_run_and_a_killed_one_is_recovered(tmp_path, capsys
     assert "recovered" in capsys.readouterr().out
 
 
+@pytest.mark.realtime  # the 0.3 s demo runs on the wall clock
 def test_the_free_space_check_refuses_on_a_small_tmpfs_and_arms_when_it_fits(tmp_path) -> None:
     """A real tmpfs in a user namespace: 2 MiB cannot hold a 10 s run (`rac run` refuses with
     exit 7 before the bus opens, nothing written); 16 MiB holds a 0.3 s `rac demo`, which

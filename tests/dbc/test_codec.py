@@ -343,6 +343,7 @@ def test_saturate_clamps_counts_but_never_enumerations(codec: Codec) -> None:
         ('BA_ "E2EDataID" BO_ 16 4112;\n', "", "VALVE_CMD: no E2EDataID"),
         ('BA_ "E2EDataID" BO_ 16 4112;', 'BA_ "E2EDataID" BO_ 16 4128;', "not unique"),
         ('BA_ "GenMsgCycleTime" BO_ 16 1;\n', "", "VALVE_CMD: no GenMsgCycleTime"),
+        (" SG_ position : 16|24@1- ", " SG_ position : 23|24@0- ", "POS_FB: only little-endian"),
     ],
 )
 def test_database_rules(old: str, new: str, match: str) -> None:
@@ -363,6 +364,11 @@ def test_own_and_received_ids(codec: Codec) -> None:
             "CTRL_TELEM_TRACK",
             "CTRL_TELEM_THETA",
             "CTRL_TELEM_PHYS",
+            "CTRL_TELEM_ARC",
+            "CTRL_TIMING_LATE",
+            "CTRL_TIMING_COMPUTE",
+            "CTRL_TIMING_FB_AGE",
+            "CTRL_TRANSITION",
         )
     }
     assert codec.ids_sent_by("SIMULATOR") == {
