@@ -106,13 +106,16 @@ class Replay:
 
 
 def _node(channel: str, clock: VirtualClock, tmp_path, peer, duration: float = 0.3,
-          start_timeout_s: float = 5.0) -> tuple[ControllerNode, can.BusABC]:
+          start_timeout_s: float = 5.0, fv: int | None = None
+          ) -> tuple[ControllerNode, can.BusABC]:
+    """The controller; ``fv``: its session's first freshness value (default: the clock)."""
     cfg = load_config()
     opts = LoopOptions(duration_s=duration, controller="pid", gain_set="control",
                        sync_to_feedback=False, spin_s=0.0, start_timeout_s=start_timeout_s)
     node = ControllerNode(can.Bus(interface="virtual", channel=channel, ignore_config=True),
                           cfg, opts, tmp_path, clock=clock, sleep=clock.sleep, wall=clock,
-                          peer=peer, event=lambda line: None)
+                          peer=peer, event=lambda line: None,
+                          codec=Codec.load(secoc_key=KEY, fv=fv))
     monitor = can.Bus(interface="virtual", channel=channel, ignore_config=True)
     return node, monitor
 
@@ -132,8 +135,11 @@ def _commands(monitor: can.BusABC) -> list:
     return out
 
 
-def _recording(tmp_path, offset: float = 5e-3) -> list[can.Message]:
-    """The sensors' frames of a 0.3 s run under its own controller session."""
+def _recording(tmp_path, offset: float = 5e-3) -> tuple[list[can.Message], int]:
+    """The sensors' frames of a 0.3 s run under its own controller session, and the first
+    freshness value above that session (where a valve that took its commands makes the next
+    session start: VALVE_FV; a virtual-time run's session runs ahead of the wall clock that
+    would seed it otherwise, docs/safety.md)."""
     channel = f"test-fbauth-{uuid.uuid4().hex[:8]}"
     clock = VirtualClock()
     sensors = Sensors(channel, clock, offset=offset)
@@ -151,7 +157,7 @@ def _recording(tmp_path, offset: float = 5e-3) -> list[can.Message]:
         for b in (node.bus, monitor, recorder, sensors.bus):
             b.shutdown()
     assert len(frames) > 300
-    return frames
+    return frames, node.codec.freshness + 16
 
 
 def test_signed_feedback_runs_as_before(tmp_path) -> None:
@@ -175,11 +181,12 @@ def test_signed_feedback_runs_as_before(tmp_path) -> None:
 
 def test_a_replay_of_recorded_feedback_into_a_listening_controller_drives_nothing(
         tmp_path) -> None:
-    frames = _recording(tmp_path)
+    frames, fv = _recording(tmp_path)
     channel = f"test-fbauth-{uuid.uuid4().hex[:8]}"
     clock = VirtualClock()
     replay = Replay(channel, clock, frames)
-    node, monitor = _node(channel, clock, tmp_path / "listening", replay, start_timeout_s=0.5)
+    node, monitor = _node(channel, clock, tmp_path / "listening", replay, start_timeout_s=0.5,
+                          fv=fv)
     try:
         with pytest.raises(BenchError, match="did not verify with this controller's SecOC"):
             node.run()
@@ -197,12 +204,12 @@ def test_a_replay_of_recorded_feedback_into_a_listening_controller_drives_nothin
 
 
 def test_a_replay_after_the_sensors_stop_is_lost_feedback_within_the_bound(tmp_path) -> None:
-    frames = _recording(tmp_path)  # positions 5 mm off: what the replay would bring in
+    frames, fv = _recording(tmp_path)  # positions 5 mm off: what the replay would bring in
     channel = f"test-fbauth-{uuid.uuid4().hex[:8]}"
     clock = VirtualClock()
     sensors = Sensors(channel, clock, stop_after=100)
     replay = Replay(channel, clock, frames, after=sensors)
-    node, monitor = _node(channel, clock, tmp_path / "run", replay)
+    node, monitor = _node(channel, clock, tmp_path / "run", replay, fv=fv)
     sensors.node = node
     try:
         node.run()
