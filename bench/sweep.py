@@ -33,7 +33,7 @@ from collections.abc import Callable, Iterable
 from pathlib import Path
 from typing import Any
 
-import bench.cli.can_first  # noqa: F401  (python-can without asammdf: a Dask worker's start-up)
+import bench.can_first  # noqa: F401  (python-can without asammdf: a Dask worker's start-up)
 from bench.config import merge_tables
 from bench.errors import ConfigError
 from bench.robustness import Case, Table, run_one

@@ -7,7 +7,7 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-import bench.cli.can_first  # noqa: F401  (first: python-can without asammdf's import)
+import bench.can_first  # noqa: F401  (first: python-can without asammdf's import)
 from bench.errors import BenchError
 
 #: the subcommands, each a module bench.cli.NAME with add_subparser(sub)

@@ -82,7 +82,7 @@ def test_the_1khz_path_and_the_config_load_no_extra() -> None:
 
 
 def test_rac_starts_without_importing_asammdf() -> None:
-    """`rac`'s entry holds python-can's optional asammdf import back (bench/cli/can_first.py):
+    """`rac`'s entry holds python-can's optional asammdf import back (bench/can_first.py):
     it costs ~1 s a process; bench.mf4log imports it when an MF4 is written or read."""
     code = ("import sys, bench.cli.main; "
             "print(sorted(m for m in sys.modules if m.startswith('asammdf')))")

@@ -1,4 +1,5 @@
-"""Imported first by `rac` (bench.cli.main): python-can without its optional asammdf import.
+"""python-can without its optional asammdf import: imported first by `rac` (bench.cli.main)
+and by the sweep's workers.
 
 ``import can`` imports asammdf whenever it is installed (can.io.mf4, for python-can's MF4
 logger, which the bench does not use): with the [mf4] extra that is ~1 s more on every `rac`
