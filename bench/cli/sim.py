@@ -199,6 +199,8 @@ def run(args: argparse.Namespace) -> int:
             if rogue_bus is not None:
                 rogue_bus.shutdown()
             bus.shutdown()
+            if plant.KIND == "fmu":  # freed now, not at interpreter exit: pythonfmu's slave
+                plant.close()  # freed during finalisation corrupted the heap (native, CI)
     s = node.stats()
     print(f"rac sim: {reason}; {node.status_line()}", file=sys.stderr)
     print(f"rac sim: ticks {s['ticks']}, commands ok {s['commands_ok']}, rejected "
