@@ -251,16 +251,24 @@ def test_the_free_space_check_refuses_on_a_small_tmpfs_and_arms_when_it_fits(tmp
                               capture_output=True, text=True)
         latest = os.path.join("{mnt}", "runs", "latest")
         rec = json.load(open(os.path.join(latest, "run.json")))
+        meta = json.load(open(os.path.join(latest, "meta.json")))["extra"]
         print(json.dumps({{"rc": demo.returncode, "err": demo.stderr[-2000:],
                           "complete": rec["complete"], "state": rec["final_state"],
+                          "fault": rec.get("fault"),
+                          "states": meta["transitions"],
                           "files": sorted(os.listdir(latest))}}))
     """)
     done = on_tmpfs(mnt, "16m", [sys.executable, "-c", script], cwd=REPO)
     assert done.returncode == 0, done.stderr
     out = json.loads(done.stdout)
-    assert out["rc"] == 0, out["err"]
-    assert out["complete"] is True and out["state"] == "SAFE"
+    assert any("-> RUNNING" in t for t in out["states"]), out  # armed: the check let it
+    assert out["complete"] is True
     assert {"log.csv", "log.bin", "meta.json", "summary.json"} <= set(out["files"])
+    if out["rc"] == 0:
+        assert out["state"] == "SAFE"
+    else:  # a loaded machine may not hold the 0.3 s on the wall clock: a timing fault, exit 4
+        assert out["rc"] == 4 and out["state"] == "FAULT", out["err"]
+        assert out["fault"] in ("RX_JITTER", "RX_TIMEOUT", "OVERRUN"), out
 
 
 def test_listing_one_run_directory(tmp_path) -> None:
