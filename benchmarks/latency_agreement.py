@@ -26,12 +26,14 @@ from pathlib import Path
 
 from common import machine
 
+from bench.cli.run import EXIT_FAULT, EXIT_SAFE
+
 RAC = [sys.executable, "-m", "bench.cli.main"]
 
 
-def rac(*args: str) -> None:
+def rac(*args: str, ok: tuple[int, ...] = (0,)) -> None:
     done = subprocess.run([*RAC, *args], capture_output=True, text=True)
-    if done.returncode != 0:
+    if done.returncode not in ok:
         raise SystemExit(f"rac {' '.join(args)} failed ({done.returncode}):\n{done.stderr}")
 
 
@@ -58,7 +60,8 @@ def main() -> None:
         for i in range(args.runs):
             demo = Path(tmp) / f"demo{i}"
             rac("demo", "--plant", args.plant, "--controller", args.controller,
-                "--duration", str(args.duration), "--out", str(demo), *cfg)
+                "--duration", str(args.duration), "--out", str(demo), *cfg,
+                ok=(0, EXIT_FAULT, EXIT_SAFE))  # the supervisor stopped it: shown, not counted
             d = summary(demo)
             latency = d["latency_arrival_s"]  # at the valve; it acts by the same policy
             off = Path(tmp) / f"sim{i}"

@@ -215,10 +215,15 @@ def run(args: argparse.Namespace) -> int:
             signal.signal(sig, handler)
         with contextlib.suppress(Exception):
             bus.shutdown()
+        trace_extra = None
         if trace is not None:
             trace.close()
-        meta_ok = write_meta(log_dir, cfg, opts, node, extra={"trace": str(Path(
-            args.trace).resolve())} if args.trace else None)
+            trace_extra = {"trace": str(Path(args.trace).resolve()),
+                           "trace_frames": trace.written, "trace_lost": trace.lost,
+                           "trace_error": trace.error}
+            if (problem := trace.problem()) is not None:
+                print(f"rac run: {problem}", file=sys.stderr)
+        meta_ok = write_meta(log_dir, cfg, opts, node, extra=trace_extra)
         if error is not None:  # nothing moved: the record says why, there is no report
             live.finish(exit_code=code, error=error, ticks=node.result.ticks)
     print(file=sys.stderr)
