@@ -8,8 +8,10 @@ simulator measured from each sample to its command's arrival; then `rac simulate
 full --latency <that> --valve-policy <the demo's> --bus-frames` with the demo's gain set (the
 command then acts at arrival or at the next sample instant, and every sample and command
 passes through its frame's resolution, as in the demo); prints both second-half RMS
-errors and their
-ratio. Target (issue 15): within 20 %. The demo is real time on a shared machine, hence
+errors and their ratio. The demo's error is the one a bench can measure, of the controller's
+position estimate (``y - y_d``: its log has no truth), so the ratio compares the offline run's
+same error; the offline run's true error (``y_true - y_d``, what `rac simulate` reports) is
+printed beside it. Target (issue 15): within 20 %. The demo is real time on a shared machine, hence
 several runs; a demo that the supervisor stopped (e.g. OVERRUN under load) is shown and not
 counted. ``--controller`` is passed through to both commands.
 """
@@ -24,9 +26,11 @@ import sys
 import tempfile
 from pathlib import Path
 
+import numpy as np
 from common import machine
 
 from bench.cli.run import EXIT_FAULT, EXIT_SAFE
+from bench.logfile import read_csv
 
 RAC = [sys.executable, "-m", "bench.cli.main"]
 
@@ -39,6 +43,15 @@ def rac(*args: str, ok: tuple[int, ...] = (0,)) -> None:
 
 def summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text(encoding="utf-8"))
+
+
+def second_half_rms_um(out: Path, source: str) -> float:
+    """Second-half RMS of ``source - y_d`` in out/log.csv [um] (the summary's halves)."""
+    log = read_csv(out / "log.csv")
+    t = np.asarray(log["t"])
+    half = t >= 0.5 * (t[0] + t[-1])
+    e = np.asarray(log[source])[half] - np.asarray(log["y_d"])[half]
+    return float(1e6 * np.sqrt(np.mean(e * e)))
 
 
 def main() -> None:
@@ -54,7 +67,7 @@ def main() -> None:
     print(machine())
     print(f"{args.controller} on the {args.plant} plant, {args.duration:g} s, gains {gains}")
     print("run  demo RMS2 [um]  overruns  policy      at valve [us] (p99)  offline RMS2 [um]"
-          "  offline/demo")
+          "  offline/demo  offline true RMS2 [um]")
     ratios = []
     with tempfile.TemporaryDirectory(prefix="rac-latency-") as tmp:
         for i in range(args.runs):
@@ -70,14 +83,15 @@ def main() -> None:
                 d["valve_policy"], "--duration", str(args.duration), "--no-plots", "--bus-frames",
                 "--out", str(off), *cfg)
             s = summary(off)
-            ratio = s["rms_error_second_half_um"] / d["rms_error_second_half_um"]
+            off_um = second_half_rms_um(off, d["position_source"])  # the demo's error
+            ratio = off_um / d["rms_error_second_half_um"]
             faulted = d.get("fault", "NONE") != "NONE"
             if not faulted:
                 ratios.append(ratio)
             print(f"{i:3d}  {d['rms_error_second_half_um']:14.2f}  {d['overruns']:8d}  "
                   f"{d['valve_policy']:10s}  {latency * 1e6:7.0f} "
                   f"({d['latency_arrival_p99_s'] * 1e6:5.0f})       "
-                  f"{s['rms_error_second_half_um']:17.2f}  {ratio:12.3f}"
+                  f"{off_um:17.2f}  {ratio:12.3f}  {s['rms_error_second_half_um']:10.2f}"
                   + (f"  demo ended in {d['final_state']} ({d['fault']}): not counted"
                      if faulted else ""), flush=True)
     if not ratios:

@@ -263,7 +263,9 @@ def finish_live(live: LiveRun, node: ControllerNode, code: int, meta_ok: bool,
             print(f"rac: report not written: {exc.strerror or exc} (`rac report {log_dir}` "
                   "later)", file=sys.stderr)
             return EXIT_LOG_WRITE if code not in (EXIT_SIGINT, EXIT_SIGTERM) else code
-        print(f"RMS error {summary['rms_error_um']:.2f} um, second half "
+        of = ("" if summary.get("position_source") == "y_true"
+              else " of the position estimate (a real-time log holds no truth)")
+        print(f"RMS error{of} {summary['rms_error_um']:.2f} um, second half "
               f"{summary['rms_error_second_half_um']:.2f} um, max |u| "
               f"{summary['max_abs_u']:.2f} V")
     if not live.finish(exit_code=code, ticks=node.result.ticks,
