@@ -93,8 +93,8 @@ class ArcGains:
         integrating static friction's last micrometres gives stick-slip hunting.
     u_max [V]: command saturation. adapt: False fixes every estimate at its prior.
     skip_makeup: after skipped ticks (no command went out, the valve held the last one) the
-        next command makes up the volume the held one missed, from the command's trend; and
-        after a late one (``missed_command``), what it missed.
+        next command makes up the volume the held one missed, from the feed-forward's trend;
+        and after a late one (``missed_command``), what it missed.
     """
 
     k1: float = 100.0
@@ -310,7 +310,7 @@ class ArcController(Controller):
         self.missed_command = 0.0  # rac_core.controller.Controller.missed_command
         self._xv = self._xvd = 0.0  # nominal spool model [V, V/s]
         self._u_past = [0.0] * (self._n_lat + 1)  # the commands sent, newest last
-        self._u_law = 0.0  # the law's last command, before a skip's make-up
+        self._q_ff = 0.0  # the last feed-forward flow, for a skip's make-up [m^3/s]
         # low-passed (value, rate) of y, p1, p2 and the spool model; None until the first sample
         self._fy = self._fyd = self._f1 = self._f1d = self._f2 = self._f2d = 0.0
         self._fx = self._fxd = self._fs = self._fsd = self._ft = self._ftd = 0.0
@@ -383,13 +383,17 @@ class ArcController(Controller):
                 sfd *= 1.0 + self._r_st * math.exp(-w * w)
             pld = (m * dve + self.prior.b * v + self.fc_h * sfd - g.k2 * (v - ve)) / s
             q -= c_h * g.k3 * ((p1 - p2) - pld)
-        u = self._invert(q, y, p1, p2, ps, pt)
         n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), MAX_STEP_TICKS)
-        u_law, self._u_law = self._u_law, u
+        q_ff = s * w_ff + q_comp  # the feed-forward flow: the reference's alone
+        q_ff_last, self._q_ff = self._q_ff, q_ff
         if n > 1 and g.skip_makeup:
-            # n - 1 skipped ticks held the last command where the law, on its trend
-            # r = (u - u_law)/n, wanted r, 2r ...: their sum, r*n*(n-1)/2, goes out now
-            u += (u - u_law) * (n - 1) / 2
+            # n - 1 skipped ticks held the last command where the feed-forward, on its trend
+            # r = (q_ff - q_ff_last)/n, wanted r, 2r ... more: their sum, r*n*(n-1)/2, goes
+            # out now. The feed-forward's trend, not the command's: after a skip the command
+            # also answers the error the held ticks left, which the sample already shows
+            # (made up (n-1)/2 times over, 10 skipped ticks kicked the valve: 131 um, 82 now)
+            q += (q_ff - q_ff_last) * (n - 1) / 2
+        u = self._invert(q, y, p1, p2, ps, pt)
         if g.skip_makeup:
             # the last command came late and never acted: the one before held instead, for
             # a tick; what the valve missed goes out now, as after a skip

@@ -141,24 +141,36 @@ def test_bad_bounds_are_refused(kw: dict) -> None:
         ArcBounds(**kw)
 
 
-@pytest.mark.parametrize("skipped", [1, 2])
-def test_after_skipped_ticks_the_command_makes_up_the_volume_the_held_one_missed(
-        skipped: int) -> None:
-    """n - 1 skipped ticks held u_last where the law, on its trend r = (u - u_last)/n, wanted
-    u_last + r, + 2r ...: the next command adds their sum, r*n*(n-1)/2 = (u - u_last)(n-1)/2."""
+def _after_a_skip(accel: float, skipped: int, makeup: bool, error: float = 0.0) -> float:
+    """The command after ``skipped`` ticks without one, on y_d = accel*t^2/2 (v_d = 0.01 m/s
+    at the start), the state ``error`` off the reference at that tick."""
     p = (40 * BAR, 30 * BAR, 70 * BAR, 1 * BAR)
-    runs = []
-    for makeup in (False, True):
-        ctrl = ArcController(MODEL, bare_gains(skip_makeup=makeup), PRIOR, ArcBounds(), DT)
-        ctrl.reset(0.0)
-        u_last = 0.0
-        for k in range(20):  # a ramp reference: the command has a trend
-            t = k * DT
-            u_last = ctrl.update((0.01 * t, 0.01, 0.0, 0.0), (0.01 * t, 0.01, 0.0), p, DT)
-        n = skipped + 1
-        t = (19 + n) * DT
-        runs.append(ctrl.update((0.01 * t, 0.01, 0.0, 0.0), (0.01 * t - 1e-6, 0.01, 0.0), p,
-                                n * DT))
-    plain, made_up = runs
-    assert plain != u_last  # the law's command moved over the skip
-    assert made_up == pytest.approx(plain + (plain - u_last) * skipped / 2, rel=1e-12)
+    ctrl = ArcController(MODEL, bare_gains(skip_makeup=makeup), PRIOR, ArcBounds(), DT)
+    ctrl.reset(0.0)
+
+    def ref(t: float) -> tuple[float, float, float, float]:
+        return (0.01 * t + 0.5 * accel * t * t, 0.01 + accel * t, accel, 0.0)
+
+    for k in range(20):
+        r = ref(k * DT)
+        ctrl.update(r, r[:3], p, DT)
+    n = skipped + 1
+    r = ref((19 + n) * DT)
+    return ctrl.update(r, (r[0] + error, r[1], r[2]), p, n * DT)
+
+
+@pytest.mark.parametrize("skipped", [1, 2])
+def test_after_skipped_ticks_the_command_makes_up_the_feed_forward_the_held_one_missed(
+        skipped: int) -> None:
+    """n - 1 skipped ticks held the last command where the feed-forward, on its trend
+    r = (q_ff - q_ff_last)/n, wanted r, 2r ... more: the next command adds their sum,
+    r*n*(n-1)/2, as flow. On a ramp the feed-forward does not move: nothing to make up,
+    whatever error the skip left (the feedback answers that once, from the sample)."""
+    for error in (0.0, 20e-6):
+        plain = _after_a_skip(0.0, skipped, makeup=False, error=error)
+        assert _after_a_skip(0.0, skipped, makeup=True, error=error) == plain
+    extra = [_after_a_skip(2.0, k, makeup=True) - _after_a_skip(2.0, k, makeup=False)
+             for k in (1, skipped)]
+    assert extra[0] > 0.0  # accelerating: the held command was short of the feed-forward
+    # r*n*(n-1)/2: r after one skipped tick, 3r after two (r the trend per tick)
+    assert extra[1] / extra[0] == pytest.approx(skipped * (skipped + 1) / 2, rel=0.02)
