@@ -7,13 +7,13 @@ valve as ``[timing] valve_policy`` says), reading from its summary the median la
 simulator measured from each sample to its command's arrival; then `rac simulate --plant
 full --latency <that> --valve-policy <the demo's> --bus-frames` with the demo's gain set (the
 command then acts at arrival or at the next sample instant, and every sample and command
-passes through its frame's resolution, as in the demo); prints both second-half RMS
-errors and their ratio. The demo's error is the one a bench can measure, of the controller's
-position estimate (``y - y_d``: its log has no truth), so the ratio compares the offline run's
-same error; the offline run's true error (``y_true - y_d``, what `rac simulate` reports) is
-printed beside it. Target (issue 15): within 20 %. The demo is real time on a shared machine, hence
-several runs; a demo that the supervisor stopped (e.g. OVERRUN under load) is shown and not
-counted. ``--controller`` is passed through to both commands.
+passes through its frame's resolution, as in the demo). Two second-half RMS errors each,
+and their offline/demo ratios: the true one (``y_true - y_d``: the demo pairs its log with
+its simulator's position, the figure `rac simulate` reports) and the one of the controller's
+position estimate (``y - y_d``, what a bench can measure). Target (issue 15): within 20 %.
+The demo is real time on a shared machine, hence several runs; a demo that the supervisor
+stopped (e.g. OVERRUN under load) is shown and not counted. ``--controller`` is passed
+through to both commands.
 """
 
 from __future__ import annotations
@@ -66,9 +66,11 @@ def main() -> None:
     gains = "control" if args.plant == "control" else "bench"  # as `rac demo` picks them
     print(machine())
     print(f"{args.controller} on the {args.plant} plant, {args.duration:g} s, gains {gains}")
-    print("run  demo RMS2 [um]  overruns  policy      at valve [us] (p99)  offline RMS2 [um]"
-          "  offline/demo  offline true RMS2 [um]")
-    ratios = []
+    print("second-half RMS [um]: true error (demo, offline, offline/demo) | of the estimate "
+          "(demo, offline, offline/demo)")
+    print("run  overruns  policy      at valve [us] (p99)   true: demo  offline  ratio"
+          "  | estimate: demo  offline  ratio")
+    ratios: dict[str, list[float]] = {"true": [], "estimate": []}
     with tempfile.TemporaryDirectory(prefix="rac-latency-") as tmp:
         for i in range(args.runs):
             demo = Path(tmp) / f"demo{i}"
@@ -82,25 +84,27 @@ def main() -> None:
                 "--gains", gains, "--latency", repr(latency), "--valve-policy",
                 d["valve_policy"], "--duration", str(args.duration), "--no-plots", "--bus-frames",
                 "--out", str(off), *cfg)
-            s = summary(off)
-            off_um = second_half_rms_um(off, d["position_source"])  # the demo's error
-            ratio = off_um / d["rms_error_second_half_um"]
+            pairs = {"true": (d["true_rms_error_second_half_um"],
+                              summary(off)["rms_error_second_half_um"]),
+                     "estimate": (d["rms_error_second_half_um"], second_half_rms_um(off, "y"))}
             faulted = d.get("fault", "NONE") != "NONE"
-            if not faulted:
-                ratios.append(ratio)
-            print(f"{i:3d}  {d['rms_error_second_half_um']:14.2f}  {d['overruns']:8d}  "
-                  f"{d['valve_policy']:10s}  {latency * 1e6:7.0f} "
-                  f"({d['latency_arrival_p99_s'] * 1e6:5.0f})       "
-                  f"{off_um:17.2f}  {ratio:12.3f}  {s['rms_error_second_half_um']:10.2f}"
+            cells = []
+            for key, (dm, of) in pairs.items():
+                if not faulted:
+                    ratios[key].append(of / dm)
+                cells.append(f"{dm:10.2f} {of:8.2f} {of / dm:6.3f}")
+            print(f"{i:3d}  {d['overruns']:8d}  {d['valve_policy']:10s}  {latency * 1e6:7.0f} "
+                  f"({d['latency_arrival_p99_s'] * 1e6:5.0f})   {cells[0]}  | {cells[1]}"
                   + (f"  demo ended in {d['final_state']} ({d['fault']}): not counted"
                      if faulted else ""), flush=True)
-    if not ratios:
-        print("no demo run ended without a fault")
-        return
-    within = sum(abs(r - 1.0) <= 0.2 for r in ratios)
-    print(f"offline/demo ratio over the {len(ratios)} of {args.runs} demo runs without a "
-          f"fault: median {statistics.median(ratios):.3f}, range {min(ratios):.3f}.."
-          f"{max(ratios):.3f}; {within}/{len(ratios)} within 20 %")
+    for key, rs in ratios.items():
+        if not rs:
+            print(f"{key}: no demo run ended without a fault")
+            continue
+        within = sum(abs(r - 1.0) <= 0.2 for r in rs)
+        print(f"{key} error, offline/demo over the {len(rs)} of {args.runs} demo runs without "
+              f"a fault: median {statistics.median(rs):.3f}, range {min(rs):.3f}.."
+              f"{max(rs):.3f}; {within}/{len(rs)} within 20 %")
 
 
 if __name__ == "__main__":

@@ -17,6 +17,9 @@ import argparse
 import contextlib
 import os
 import sys
+from pathlib import Path
+
+import numpy as np
 
 import rac_native
 from bench.cli.common import (
@@ -33,6 +36,7 @@ from bench.control_step import CONTROLLERS
 from bench.errors import BenchError
 from bench.loop import BUS_LOG_COLUMNS, ControllerNode, LoopOptions
 from bench.records import LiveRun, check_ticks
+from bench.report import read_run_log, true_error_um
 from bench.rt import NoGc, describe, setup_realtime
 from canbus.factory import open_bus
 from dbc.codec import Codec
@@ -115,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     print(f"demo: {args.controller} on the {args.plant} model, {args.duration:g} s in real time"
           f" on the virtual bus {channel!r}; {rac_native.describe()}", file=sys.stderr)
+    sim.truth_trace = []  # the simulator's true position per sample: the true error
     try:
         with NoGc():
             result = node.run()
@@ -128,14 +133,40 @@ def run(args: argparse.Namespace) -> int:
     from bench.cli.run import exit_code, finish_live, write_meta  # as `rac run` does
 
     lat = sim.latency_stats()
+    true = _true_error(out, sim)
     meta_ok = write_meta(out, cfg, opts, node, truth=cfg.plant,
-                         extra={"plant": args.plant, "valve_policy": sim.valve_policy, **lat})
+                         extra={"plant": args.plant, "valve_policy": sim.valve_policy, **lat,
+                                **true})
     print(f"{result.ticks} ticks, {result.overruns} overruns, {result.stale_ticks} stale; "
           f"{node.sup.state.name} ({node.sup.fault.name}); valve {sim.valve_policy}: commands "
           f"at the valve {lat['latency_arrival_s'] * 1e6:.0f} us after their sample, acting "
           f"{lat['latency_applied_s'] * 1e6:.0f} us (medians; p99 "
           f"{lat['latency_applied_p99_s'] * 1e6:.0f}) -> {out}/")
-    return finish_live(live, node, exit_code(node), meta_ok, report_wanted=True)
+    code = finish_live(live, node, exit_code(node), meta_ok, report_wanted=True)
+    if true:
+        print(f"true error (the simulator's position, as `rac simulate` reports it): RMS "
+              f"{true['true_rms_error_um']:.2f} um, second half "
+              f"{true['true_rms_error_second_half_um']:.2f} um")
+    return code
+
+
+def _true_error(out: Path, sim: SimNode) -> dict[str, float]:
+    """The true tracking error of the run in ``out``: its log's y_d against the position
+    the simulator had at each logged tick; {} when there is no log to pair it with.
+
+    The loop runs the simulator's tick (one sample each) just before each of its own, and
+    logs a row for every tick it runs, so the log's rows are the last samples'
+    (``SimNode.truth_trace``; the ones before are from waiting for the first feedback)."""
+    trace = sim.truth_trace or []
+    try:
+        log, _ = read_run_log(out)
+    except (OSError, ValueError):
+        return {}
+    if len(log) == 0 or len(trace) < len(log):
+        return {}
+    y_true = np.array([y for _, y in trace[len(trace) - len(log):]])
+    return true_error_um(np.asarray(log["t"], dtype=float), np.asarray(log["y_d"], dtype=float),
+                         y_true)
 
 
 def _status(line: str, sim: SimNode) -> None:
