@@ -39,6 +39,7 @@ from __future__ import annotations
 import math
 import threading
 import time
+from array import array
 from collections import deque
 from collections.abc import Callable
 from typing import Literal
@@ -173,9 +174,9 @@ class SimNode(NodeStats, StallCatchUp, LockstepProtocol):
         self.secured = self.gate.secured
 
         self.k = 0  # ticks stepped; the sample being published is k
-        # (k, true position [m]) of each sample measured, when a caller in the same process
-        # wants the true tracking error (`rac demo`); None: not kept
-        self.truth_trace: list[tuple[int, float]] | None = None
+        # the true position [m] at each sample measured, when a caller in the same process
+        # wants the true tracking error (`rac demo`: 8 bytes a tick); None: not kept
+        self.truth_trace: array[float] | None = None
         self.command = 0.0  # valve command applied over the last step [V]
         self.held = 0.0  # valve voltage of the newest valid command (mode/enable applied) [V]
         self.feedback: tuple[float, float, float, float, float] = (0.0,) * 5  # last published
@@ -337,7 +338,7 @@ class SimNode(NodeStats, StallCatchUp, LockstepProtocol):
         with self._lock:
             m = self.plant.measure()
             if self.truth_trace is not None:
-                self.truth_trace.append((self.k, self.plant.truth().y))
+                self.truth_trace.append(self.plant.truth().y)
         if not math.isfinite(m[0] + m[1] + m[2] + m[3] + m[4]):  # the physics blew up
             y, p1, p2, ps, pt = m
             check_finite(self.k, self.sim_time, y=y, p1=p1, p2=p2, ps=ps, pt=pt)

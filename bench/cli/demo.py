@@ -17,6 +17,7 @@ import argparse
 import contextlib
 import os
 import sys
+from array import array
 from pathlib import Path
 
 import numpy as np
@@ -119,7 +120,7 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     print(f"demo: {args.controller} on the {args.plant} model, {args.duration:g} s in real time"
           f" on the virtual bus {channel!r}; {rac_native.describe()}", file=sys.stderr)
-    sim.truth_trace = []  # the simulator's true position per sample: the true error
+    sim.truth_trace = array("d")  # the simulator's true position per sample
     try:
         with NoGc():
             result = node.run()
@@ -157,14 +158,14 @@ def _true_error(out: Path, sim: SimNode) -> dict[str, float]:
     The loop runs the simulator's tick (one sample each) just before each of its own, and
     logs a row for every tick it runs, so the log's rows are the last samples'
     (``SimNode.truth_trace``; the ones before are from waiting for the first feedback)."""
-    trace = sim.truth_trace or []
+    trace = sim.truth_trace if sim.truth_trace is not None else array("d")
     try:
         log, _ = read_run_log(out)
     except (OSError, ValueError):
         return {}
     if len(log) == 0 or len(trace) < len(log):
         return {}
-    y_true = np.array([y for _, y in trace[len(trace) - len(log):]])
+    y_true = np.asarray(trace[len(trace) - len(log):], dtype=float)
     return true_error_um(np.asarray(log["t"], dtype=float), np.asarray(log["y_d"], dtype=float),
                          y_true)
 

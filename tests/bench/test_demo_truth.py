@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from array import array
 from types import SimpleNamespace
 
 import numpy as np
@@ -28,8 +29,8 @@ def test_the_logs_rows_are_the_last_samples_of_the_trace(tmp_path) -> None:
     a pairing one tick off would show the reference's 1 mm a tick."""
     y_d = np.arange(N) * 1e-3
     err = 2e-6 * np.sin(np.arange(N) / 7.0)
-    before = [(k, -1.0) for k in range(5)]
-    sim = SimpleNamespace(truth_trace=[*before, *((5 + k, y_d[k] + err[k]) for k in range(N))])
+    before = [-1.0] * 5
+    sim = SimpleNamespace(truth_trace=array("d", [*before, *(y_d + err)]))
     got = _true_error(_run_dir(tmp_path, y_d), sim)
     assert got == pytest.approx(true_error_um(np.arange(N) * DT, y_d, y_d + err), rel=1e-9)
     assert 1.0 < got["true_rms_error_um"] < 2.0
@@ -37,6 +38,6 @@ def test_the_logs_rows_are_the_last_samples_of_the_trace(tmp_path) -> None:
 
 def test_no_true_error_without_a_trace_for_every_row(tmp_path) -> None:
     run = _run_dir(tmp_path, np.zeros(N))
-    assert _true_error(run, SimpleNamespace(truth_trace=[(k, 0.0) for k in range(N - 1)])) == {}
+    assert _true_error(run, SimpleNamespace(truth_trace=array("d", [0.0] * (N - 1)))) == {}
     assert _true_error(run, SimpleNamespace(truth_trace=None)) == {}
-    assert _true_error(tmp_path / "none", SimpleNamespace(truth_trace=[(0, 0.0)])) == {}
+    assert _true_error(tmp_path / "none", SimpleNamespace(truth_trace=array("d", [0.0]))) == {}

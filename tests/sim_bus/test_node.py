@@ -14,6 +14,7 @@ import os
 import threading
 import time
 import uuid
+from array import array
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -484,22 +485,23 @@ def test_a_stall_near_the_end_does_not_run_past_the_limit(channel: str) -> None:
 
 def test_the_truth_trace_holds_the_true_position_of_each_sample_measured(channel: str) -> None:
     """`rac demo` pairs its log with it: one entry per real-time tick (a stall's caught-up
-    ticks measure nothing), the tick index and the plant's true position at the sample."""
+    ticks measure nothing), the plant's true position at the sample it publishes."""
     node = make_node(channel, kind="full", seed=3)
     ctrl = Ctrl(channel)
     ctrl.send(2.0)
     node.realtime_tick(0.0)
     assert node.truth_trace is None  # kept only when asked for
-    node.truth_trace = []
-    truths = []
-    for k in (1, 2, 6, 7):  # 3 ticks missed before 6
-        truths.append(node.plant.truth().y if k != 6 else None)
+    node.truth_trace = array("d")
+    frames: list[Decoded] = ctrl.frames()
+    for k in (1, 2, 6, 7):  # 3 ticks missed before 6: caught up, then the sample
         node.realtime_tick(k * DT)
-        if k == 6:
-            truths[-1] = node.truth_trace[-1][1]
-    assert [k for k, _ in node.truth_trace] == [1, 2, 6, 7]
-    assert [y for _, y in node.truth_trace] == truths
-    assert truths[-1] > truths[0] > 0.0  # 2 V: the piston moves
+        frames += ctrl.frames()
+    measured = [p.signals["position"] for p in named(frames, "POS_FB")][1:]
+    assert len(node.truth_trace) == len(measured) == 4
+    resolution = node.plant.params.sensors.position_resolution  # no position noise here
+    for true, seen in zip(node.truth_trace, measured, strict=True):
+        assert abs(true - seen) <= resolution / 2 + POS_TOL
+    assert node.truth_trace[-1] - node.truth_trace[0] > 100 * resolution  # 2 V: it moves
 
 
 def test_after_a_stall_the_plant_integrates_the_missed_ticks_with_the_held_command(
