@@ -45,3 +45,23 @@ def test_pressure_noise_std() -> None:
 def test_noise_free_sensor_passes_through() -> None:
     s = SensorModel(SensorParams(position_resolution=0.0, pressure_noise_std=0.0))
     assert s.measure(math.pi * 1e-3, 1.0, 2.0, 3.0, 4.0) == (math.pi * 1e-3, 1.0, 2.0, 3.0, 4.0)
+
+
+@pytest.mark.parametrize("y_std", [0.0, 2e-7])
+def test_noise_is_random_gauss_bit_for_bit(y_std: float) -> None:
+    """The written-out Box-Muller pairs are random.Random.gauss's stream, float for float,
+    with the position noise on too (an odd number of samples per call: a kept sample),
+    and again after a reset."""
+    import random
+
+    sp = SensorParams(position_resolution=0.0, position_noise_std=y_std)
+    s = SensorModel(sp, seed=3)
+    for _ in range(2):
+        g = random.Random(3).gauss
+        for k in range(200):
+            y, p1, p2, ps, pt = 1e-3 * k, 30 * BAR, 40 * BAR, 70 * BAR, 1 * BAR
+            ym = y + g(0.0, y_std) if y_std > 0.0 else y
+            want = (ym, p1 + g(0.0, sp.pressure_noise_std), p2 + g(0.0, sp.pressure_noise_std),
+                    ps + g(0.0, sp.pressure_noise_std), pt + g(0.0, sp.pressure_noise_std))
+            assert s.measure(y, p1, p2, ps, pt) == want
+        s.reset()
