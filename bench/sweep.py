@@ -232,8 +232,17 @@ def _dask(fn: Callable, todo: list[dict[str, Any]], workers: int,
         client = Client(scheduler)
         cluster = None
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)
+        import multiprocessing
+
+        import dask
+
+        # forked workers inherit this process's imports, as the local pool's do: the
+        # LocalCluster starts in 0.2-0.7 s instead of the 3-6 s of spawned ones here
+        method = ("fork" if "fork" in multiprocessing.get_all_start_methods()
+                  else dask.config.get("distributed.worker.multiprocessing-method"))
+        with dask.config.set({"distributed.worker.multiprocessing-method": method}):
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)
         client = Client(cluster)
     try:
         n = workers if cluster is not None else max(1, len(client.scheduler_info()["workers"]))
