@@ -14,8 +14,16 @@ Deviations, each only active outside the paper's domain:
 from __future__ import annotations
 
 import math
+from math import sqrt, tanh
 
-from sim_bus.integrator import CROSSING_GAIN, Derivative, PlantBase, State, end_stop_force
+from sim_bus.integrator import (
+    CROSSING_GAIN,
+    Derivative,
+    PlantBase,
+    Rates,
+    State,
+    end_stop_force,
+)
 from sim_bus.params import PlantParams
 
 # The ideal orifice's dQ/dp is infinite at dp = 0 (eq. (4)), which happens where (5) fails (a
@@ -33,36 +41,47 @@ CONTROL_MODEL_PARAMS = frozenset({
 })
 
 
-def make_derivative(p: PlantParams) -> Derivative:
-    """Right-hand side of eqs. (1)-(4) with constants hoisted; same signature as the full model.
+class ControlModelDerivative(Derivative):
+    """The right-hand side of eqs. (1)-(4), every constant hoisted into ``_k`` at
+    construction: ``rates(y, v, z1, z2, zs, zt, u, mode)`` -> (a, dz1, dz2, 0, 0, lam)
+    (``sim_bus.integrator.Derivative``, the full model's signature).
 
-    The valve input x is the saturated command u; zs, zt (ps, pt) are constants (zero rates).
+    The valve input is the saturated command u; zs, zt (ps, pt) are constants (zero rates).
     lam: stiffness estimate [1/s]: chamber rate beta/V*dQ/dp (dQ/dp = eta*|u|*alpha^2/(2*|psi|),
     unbounded at the sqrt of eq. (4), so evaluated at |dp| >= GUARD_DP_MIN), friction.
     """
-    inv_m = 1.0 / p.mass
-    area = p.area
-    v0 = p.cylinder().v0  # V0 = VD + S*l/2, eq. (2)
-    beta = p.beta
-    v_min = 0.1 * p.dead_volume  # volume floor, reached only by unphysical stop penetration
-    eta, alpha = p.eta, p.alpha
-    ga2 = 0.5 * eta * alpha * alpha
-    s_min = alpha * math.sqrt(GUARD_DP_MIN)
-    ps, pt = p.ps_nominal, p.pt_nominal
-    pcav = p.cavitation_pressure
-    half = 0.5 * p.stroke
-    ks, cs = p.end_stops.stiffness, p.end_stops.damping
-    lam_stop = math.sqrt(ks * inv_m) + cs * inv_m
-    b = p.b
-    fc = p.friction.coulomb
-    vt = p.friction.tanh_velocity
-    inv_vt = 1.0 / vt
-    g_load = p.gravity
-    tanh = math.tanh
-    sqrt = math.sqrt
 
-    def f(y: float, v: float, z1: float, z2: float, zs: float, zt: float, u: float,
-          mode: int = 0) -> tuple[float, ...]:
+    def __init__(self, p: PlantParams) -> None:
+        super().__init__()
+        inv_m = 1.0 / p.mass
+        area = p.area
+        v0 = p.cylinder().v0  # V0 = VD + S*l/2, eq. (2)
+        beta = p.beta
+        v_min = 0.1 * p.dead_volume  # volume floor, reached only by unphysical stop penetration
+        eta, alpha = p.eta, p.alpha
+        ga2 = 0.5 * eta * alpha * alpha
+        s_min = alpha * math.sqrt(GUARD_DP_MIN)
+        ps, pt = p.ps_nominal, p.pt_nominal
+        pcav = p.cavitation_pressure
+        half = 0.5 * p.stroke
+        ks, cs = p.end_stops.stiffness, p.end_stops.damping
+        lam_stop = math.sqrt(ks * inv_m) + cs * inv_m
+        b = p.b
+        fc = p.friction.coulomb
+        vt = p.friction.tanh_velocity
+        inv_vt = 1.0 / vt
+        g_load = p.gravity
+        self._k = (
+            inv_m, area, v0, beta, v_min, eta, alpha, ga2, s_min, ps, pt, pcav, half, ks, cs,
+            lam_stop, b, fc, vt, inv_vt, g_load,
+        )
+
+    def rates(self, y: float, v: float, z1: float, z2: float, zs: float, zt: float, u: float,
+              mode: int) -> Rates:
+        (
+            inv_m, area, v0, beta, v_min, eta, alpha, ga2, s_min, ps, pt, pcav, half, ks, cs,
+            lam_stop, b, fc, vt, inv_vt, g_load,
+        ) = self._k
         p1 = z1 if z1 > pcav else pcav
         p2 = z2 if z2 > pcav else pcav
         # psi1, psi2 of eq. (4) (rac_core.model) inlined: the two calls were a third of f
@@ -115,9 +134,13 @@ def make_derivative(p: PlantParams) -> Derivative:
             void += vol1 / beta * (pcav - z1)
         if z2 < pcav:
             void += vol2 / beta * (pcav - z2)
-        return (a, dz1, dz2, 0.0, 0.0, lam, p1, p2, ps, pt, q1, q2, qs, qt, 0.0, ff, fst, void)
+        self.detail = (p1, p2, ps, pt, q1, q2, qs, qt, 0.0, ff, fst, void)
+        return a, dz1, dz2, 0.0, 0.0, lam
 
-    return f
+
+def make_derivative(p: PlantParams) -> ControlModelDerivative:
+    """The control model's right-hand side for ``p`` (``ControlModelDerivative``)."""
+    return ControlModelDerivative(p)
 
 
 class ControlModelPlant(PlantBase):

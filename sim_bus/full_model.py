@@ -27,8 +27,16 @@ leakage, and the state a real bench reaches after start-up with the valve centre
 from __future__ import annotations
 
 import math
+from math import exp, sqrt, tanh
 
-from sim_bus.integrator import CROSSING_GAIN, Derivative, PlantBase, State, end_stop_force
+from sim_bus.integrator import (
+    CROSSING_GAIN,
+    Derivative,
+    PlantBase,
+    Rates,
+    State,
+    end_stop_force,
+)
 from sim_bus.params import PlantParams
 
 
@@ -47,49 +55,60 @@ def series_orifice_flow(g: float, dp: float, rl: float, rt: float) -> float:
     return 2.0 * g * dp / (rlg + math.sqrt(rlg * rlg + 4.0 * abs(dp) * (1.0 + rt * g * g)))
 
 
-def make_derivative(p: PlantParams) -> Derivative:
-    """The right-hand side of the full model with every constant hoisted into the closure.
+class FullModelDerivative(Derivative):
+    """The right-hand side of the full model, every constant hoisted into ``_k`` at
+    construction: ``rates(y, v, z1, z2, zs, zt, x, mode)`` -> (a, dz1, dz2, dzs, dzt, lam)
+    (``sim_bus.integrator.Derivative``)."""
 
-    f(y, v, z1, z2, zs, zt, x[, mode]) -> (a, dz1, dz2, dzs, dzt, lam) (+ detail, see plant).
-    """
-    inv_m = 1.0 / p.mass
-    area = p.area
-    v0 = p.cylinder().v0  # V0 = VD + S*l/2, eq. (2)
-    beta = p.beta
-    v_min = 0.1 * p.dead_volume  # volume floor, reached only by unphysical stop penetration
-    ga = p.eta * p.alpha
-    rl = p.block.scale * p.block.laminar
-    rt = p.block.scale * p.block.turbulent
-    leak = p.leakage
-    pcav = p.cavitation_pressure
-    half = 0.5 * p.stroke
-    ks, cs = p.end_stops.stiffness, p.end_stops.damping
-    lam_stop = math.sqrt(ks * inv_m) + cs * inv_m
-    b = p.b
-    fc = p.friction.coulomb
-    dfs = p.friction.static - p.friction.coulomb
-    inv_vs = 1.0 / p.friction.stribeck_velocity
-    vt = p.friction.tanh_velocity
-    inv_vt = 1.0 / vt
-    g_load = p.gravity
-    sl = p.supply_line
-    ps_nominal = p.ps_nominal
-    qmax = sl.pump_flow_max
-    kpump = qmax / sl.compensator_droop
-    prel = sl.relief_pressure
-    krel = qmax / sl.relief_override
-    p0 = sl.accumulator_precharge
-    inv_n = 1.0 / sl.accumulator_exponent
-    vacc_n = sl.accumulator_volume / sl.accumulator_exponent
-    c_line = sl.line_volume / beta
-    pt_nominal = p.pt_nominal
-    inv_rret = 1.0 / p.tank_line.resistance
-    c_tank = p.tank_line.compliance
-    inv_ct = 1.0 / c_tank
-    sqrt, tanh, exp = math.sqrt, math.tanh, math.exp
+    def __init__(self, p: PlantParams) -> None:
+        super().__init__()
+        inv_m = 1.0 / p.mass
+        area = p.area
+        v0 = p.cylinder().v0  # V0 = VD + S*l/2, eq. (2)
+        beta = p.beta
+        v_min = 0.1 * p.dead_volume  # volume floor, reached only by unphysical stop penetration
+        ga = p.eta * p.alpha
+        rl = p.block.scale * p.block.laminar
+        rt = p.block.scale * p.block.turbulent
+        leak = p.leakage
+        pcav = p.cavitation_pressure
+        half = 0.5 * p.stroke
+        ks, cs = p.end_stops.stiffness, p.end_stops.damping
+        lam_stop = math.sqrt(ks * inv_m) + cs * inv_m
+        b = p.b
+        fc = p.friction.coulomb
+        dfs = p.friction.static - p.friction.coulomb
+        inv_vs = 1.0 / p.friction.stribeck_velocity
+        vt = p.friction.tanh_velocity
+        inv_vt = 1.0 / vt
+        g_load = p.gravity
+        sl = p.supply_line
+        ps_nominal = p.ps_nominal
+        qmax = sl.pump_flow_max
+        kpump = qmax / sl.compensator_droop
+        prel = sl.relief_pressure
+        krel = qmax / sl.relief_override
+        p0 = sl.accumulator_precharge
+        inv_n = 1.0 / sl.accumulator_exponent
+        vacc_n = sl.accumulator_volume / sl.accumulator_exponent
+        c_line = sl.line_volume / beta
+        pt_nominal = p.pt_nominal
+        inv_rret = 1.0 / p.tank_line.resistance
+        c_tank = p.tank_line.compliance
+        inv_ct = 1.0 / c_tank
+        self._k = (
+            inv_m, area, v0, beta, v_min, ga, rl, rt, leak, pcav, half, ks, cs, lam_stop, b, fc,
+            dfs, inv_vs, vt, inv_vt, g_load, ps_nominal, qmax, kpump, prel, krel, p0, inv_n,
+            vacc_n, c_line, pt_nominal, inv_rret, c_tank, inv_ct,
+        )
 
-    def f(y: float, v: float, z1: float, z2: float, zs: float, zt: float, x: float,
-          mode: int = 0) -> tuple[float, ...]:
+    def rates(self, y: float, v: float, z1: float, z2: float, zs: float, zt: float, x: float,
+              mode: int) -> Rates:
+        (
+            inv_m, area, v0, beta, v_min, ga, rl, rt, leak, pcav, half, ks, cs, lam_stop, b, fc,
+            dfs, inv_vs, vt, inv_vt, g_load, ps_nominal, qmax, kpump, prel, krel, p0, inv_n,
+            vacc_n, c_line, pt_nominal, inv_rret, c_tank, inv_ct,
+        ) = self._k
         # physical pressures: the cavitation floor (plant module docstring)
         p1 = z1 if z1 > pcav else pcav
         p2 = z2 if z2 > pcav else pcav
@@ -192,9 +211,13 @@ def make_derivative(p: PlantParams) -> Derivative:
             void += cap * (pcav - zs)
         if zt < pcav:
             void += c_tank * (pcav - zt)
-        return (a, dz1, dz2, dzs, dzt, lam, p1, p2, ps, pt, q1, q2, qs, qt, ql, ff, fst, void)
+        self.detail = (p1, p2, ps, pt, q1, q2, qs, qt, ql, ff, fst, void)
+        return a, dz1, dz2, dzs, dzt, lam
 
-    return f
+
+def make_derivative(p: PlantParams) -> FullModelDerivative:
+    """The full model's right-hand side for ``p`` (``FullModelDerivative``)."""
+    return FullModelDerivative(p)
 
 
 def supply_equilibrium(p: PlantParams) -> float:

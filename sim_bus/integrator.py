@@ -23,7 +23,6 @@ Everything on the per-step path is plain Python floats (numpy scalars cost about
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import ClassVar
 
@@ -37,12 +36,52 @@ MAX_SPLIT = 64  # smallest guarded step is h/MAX_SPLIT (bounds the cost of a sti
 # guarded step changes v by at most (|v| + v_tanh)*STIFF_LIMIT/CROSSING_GAIN (half of it).
 CROSSING_GAIN = 2.0 * STIFF_LIMIT
 
-# f(y, v, z1, z2, zs, zt, x, mode=0) -> (a, dz1, dz2, dzs, dzt, lam). mode 0: lam = 0 (RK4
-# stages 2-4); mode 1: lam = stiffness estimate [1/s] for the guard (the fastest decay rate of
-# the state, or the friction-reversal rate); mode 2: appends (p1, p2, ps, pt, q1, q2,
-# q_supply, q_tank, q_leak, f_friction, f_stop, void_volume) for ``truth``.
-Derivative = Callable[..., tuple[float, ...]]
 State = tuple[float, float, float, float, float, float]  # (y, v, z1, z2, zs, zt)
+Rates = tuple[float, float, float, float, float, float]  # (a, dz1, dz2, dzs, dzt, lam)
+
+
+class Derivative:
+    """A model's right-hand side: ``rates(y, v, z1, z2, zs, zt, x, mode)`` -> (a, dz1, dz2,
+    dzs, dzt, lam).
+
+    mode 0: lam = 0 (RK4 stages 2-4); mode 1: lam = stiffness estimate [1/s] for the guard
+    (the fastest decay rate of the state, or the friction-reversal rate); mode 2: as 1, and
+    ``detail`` then holds (p1, p2, ps, pt, q1, q2, q_supply, q_tank, q_leak, f_friction,
+    f_stop, void_volume) for ``truth``. A class with typed float arguments and a fixed-size
+    result rather than a closure: the native build calls it without boxing a float (the
+    closure's boxed call was most of each of the 16 evaluations a simulated ms).
+    Calling it gives ``rates`` as a tuple, in mode 2 followed by ``detail`` (18 values).
+    """
+
+    detail: tuple[float, ...]
+
+    def __init__(self) -> None:
+        self.detail = ()
+
+    def rates(self, y: float, v: float, z1: float, z2: float, zs: float, zt: float, x: float,
+              mode: int) -> Rates:
+        raise NotImplementedError
+
+    def __call__(self, y: float, v: float, z1: float, z2: float, zs: float, zt: float,
+                 x: float, mode: int = 0) -> tuple[float, ...]:
+        r = self.rates(y, v, z1, z2, zs, zt, x, mode)
+        return r + self.detail if mode == 2 else r
+
+
+class CountingDerivative(Derivative):
+    """``inner`` that counts its evaluations in ``calls`` (the guard's cost, in tests)."""
+
+    def __init__(self, inner: Derivative) -> None:
+        super().__init__()
+        self.inner = inner
+        self.calls = 0
+
+    def rates(self, y: float, v: float, z1: float, z2: float, zs: float, zt: float, x: float,
+              mode: int) -> Rates:
+        self.calls += 1
+        r = self.inner.rates(y, v, z1, z2, zs, zt, x, mode)
+        self.detail = self.inner.detail
+        return r
 
 
 @dataclass(frozen=True, slots=True)
@@ -112,7 +151,7 @@ def end_stop_force(y: float, v: float, half_stroke: float, stiffness: float,
 
 def rk4_step(
     f: Derivative, h: float, y: float, v: float, z1: float, z2: float, zs: float, zt: float,
-    x0: float, xm: float, x1: float, k1: tuple[float, ...],
+    x0: float, xm: float, x1: float, k1: Rates,
 ) -> State:
     """One classical RK4 step of (y, v, z1, z2, zs, zt); x0, xm, x1: valve input at t, t+h/2, t+h.
 
@@ -121,14 +160,14 @@ def rk4_step(
     a1, c1, d1, s1, t1, _ = k1
     hh = 0.5 * h
     v2 = v + hh * a1
-    a2, c2, d2, s2, t2, _ = f(y + hh * v, v2, z1 + hh * c1, z2 + hh * d1, zs + hh * s1,
-                              zt + hh * t1, xm)
+    a2, c2, d2, s2, t2, _ = f.rates(y + hh * v, v2, z1 + hh * c1, z2 + hh * d1,
+                                    zs + hh * s1, zt + hh * t1, xm, 0)
     v3 = v + hh * a2
-    a3, c3, d3, s3, t3, _ = f(y + hh * v2, v3, z1 + hh * c2, z2 + hh * d2, zs + hh * s2,
-                              zt + hh * t2, xm)
+    a3, c3, d3, s3, t3, _ = f.rates(y + hh * v2, v3, z1 + hh * c2, z2 + hh * d2,
+                                    zs + hh * s2, zt + hh * t2, xm, 0)
     v4 = v + h * a3
-    a4, c4, d4, s4, t4, _ = f(y + h * v3, v4, z1 + h * c3, z2 + h * d3, zs + h * s3,
-                              zt + h * t3, x1)
+    a4, c4, d4, s4, t4, _ = f.rates(y + h * v3, v4, z1 + h * c3, z2 + h * d3, zs + h * s3,
+                                    zt + h * t3, x1, 0)
     h6 = h / 6.0
     return (
         y + h6 * (v + 2.0 * (v2 + v3) + v4),
@@ -152,6 +191,7 @@ class PlantBase:
     DEFAULT_SUBSTEPS: ClassVar[int] = 4
     SETTABLE: ClassVar[frozenset[str] | None] = None
     _state: State
+    _f: Derivative
     KIND: ClassVar[str] = ""
 
     t: float
@@ -272,7 +312,7 @@ class PlantBase:
             xm = umax if xm > umax else (-umax if xm < -umax else xm)
             x1 = u + e1
             x1 = umax if x1 > umax else (-umax if x1 < -umax else x1)
-            k1 = f(y, v, z1, z2, zs, zt, x0, 1)
+            k1 = f.rates(y, v, z1, z2, zs, zt, x0, 1)
             if k1[5] * h > STIFF_LIMIT:
                 y, v, z1, z2, zs, zt = self._split_step(k1, h, (y, v, z1, z2, zs, zt), u, e, ed)
             else:
@@ -284,7 +324,7 @@ class PlantBase:
         self._u = u
         self.t += dt
 
-    def _split_step(self, k1: tuple[float, ...], h: float, state: tuple[float, ...], u: float,
+    def _split_step(self, k1: Rates, h: float, state: tuple[float, ...], u: float,
                     e: float, ed: float) -> State:
         """The guard: sub-step h as adaptive RK4 micro-steps of STIFF_LIMIT/lambda (>= h/MAX_SPLIT).
 
@@ -316,7 +356,7 @@ class PlantBase:
                 return y, v, z1, z2, zs, zt
             rem -= hm
             x0 = x1
-            kk = f(y, v, z1, z2, zs, zt, x0, 1)
+            kk = f.rates(y, v, z1, z2, zs, zt, x0, 1)
 
     def state(self) -> State:
         """The integrator's state (y, v, z1, z2, zs, zt) (z: volume-equivalent pressures)."""
@@ -347,6 +387,8 @@ class PlantBase:
         """True state now; a (force balance, eq. (1)) and flows are evaluated at this state."""
         y, v, z1, z2, zs, zt = self._state
         x = self.spool()
-        d = self._f(y, v, z1, z2, zs, zt, x, 2)
-        return PlantTruth(self.t, y, v, d[0], d[6], d[7], d[8], d[9], x, d[10], d[11], d[12],
-                          d[13], d[14], d[15], d[16], d[17])
+        f = self._f
+        a = f.rates(y, v, z1, z2, zs, zt, x, 2)[0]
+        d = f.detail
+        return PlantTruth(self.t, y, v, a, d[0], d[1], d[2], d[3], x, d[4], d[5], d[6], d[7],
+                          d[8], d[9], d[10], d[11])

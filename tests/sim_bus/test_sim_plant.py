@@ -10,6 +10,7 @@ from rac_core.model import BAR
 from sim_bus import plant as plant_mod
 from sim_bus.control_model import ControlModelPlant
 from sim_bus.full_model import FullModelPlant
+from sim_bus.integrator import CountingDerivative
 from sim_bus.params import ParamError, PlantParams
 from sim_bus.plant import Plant, PlantTruth, end_stop_force, make_plant, spool_transition
 
@@ -253,15 +254,9 @@ def test_end_stop_force_pushes_and_never_pulls() -> None:
 def test_guard_limits_the_split() -> None:
     """At an end stop with the valve open the guard splits sub-steps, within MAX_SPLIT."""
     p = make_plant("full")
-    calls = 0
-    f = p._f
-
-    def counting(*args: float) -> tuple[float, ...]:
-        nonlocal calls
-        calls += 1
-        return f(*args)
-
     run(p, lambda t: 10.0, 1.2)
+    counting = CountingDerivative(p._f)
     p._f = counting
     p.step(10.0, DT)
+    calls = counting.calls
     assert 4 * p.substeps < calls <= 4 * p.substeps * plant_mod.MAX_SPLIT
