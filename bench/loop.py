@@ -40,7 +40,7 @@ from bench.logfile import CONTROLLER_COLUMNS, TICK_COLUMNS
 from bench.logwriter import LogWriter
 from bench.realtime import run_realtime
 from bench.secoc_session import REFUSED_AFTER, SecocSession
-from bench.slow_frames import SlowFrames
+from bench.slow_frames import SlowFrames, busy_ticks
 from bench.supervisor import Supervisor
 from bench.tick_record import TickRecord
 from bench.tick_timing import TickTiming
@@ -167,6 +167,8 @@ class ControllerNode:
         self.result.rx_bad = self.intake.rx_bad  # one dict: counted as frames come in
         self.slow = SlowFrames(self.codec, self.dt)
         self.timing = TickTiming(self.codec, self.dt)  # CTRL_TIMING_*: the loop's timing
+        # the ticks of the slow frames' common cycle on which one of them is due
+        self._slow_busy = busy_ticks((*self.slow.phases(), *self.timing.phases()))
         # parameters changed while running ([live], PARAM_SET authenticated: docs/panel.md)
         self.live = LiveParams(cfg.live, default_values(
             cfg.live, gains_for(cfg, opts.controller, opts.gain_set)))
@@ -187,6 +189,7 @@ class ControllerNode:
         self._sync_left = 0  # commands until the next SECOC_SYNC (0: before the next one)
         self._next_wait_sync = 0.0  # waiting for feedback: when to sync again [s of waiting]
         self._dither = Dither(opts.dither)
+        self._dithering = bool(self._dither)  # tested per tick: no __bool__ call
         self._dither_t0 = 0.0  # the current control run's start (the dither's time origin)
         self._u_max = cfg.plant.valve.u_max
 
@@ -288,7 +291,11 @@ class ControllerNode:
         """CTRL_STATUS and telemetry on their decimations (CTRL_STATUS also on a change),
         CTRL_TRANSITION for each transition, the timing frame due."""
         first = self._n_trans
-        if self.events() or self.slow.status_due(k):
+        changed = self.events()  # a transition: its CTRL_TRANSITION and CTRL_STATUS
+        busy = self._slow_busy
+        if not (changed or busy[k % len(busy)] or self.timing.pending):
+            return  # most ticks: no slow frame is due
+        if changed or self.slow.status_due(k):
             self._send_status()
         for msg in self.slow.transitions(k, self.sup.transitions, first):
             self._send(msg)
@@ -344,7 +351,7 @@ class ControllerNode:
             else:
                 u = self.step(t, fb.y, p, repeat=repeat)
             rec = self.step.record
-            if self._dither:  # the command sent (and logged) is the controller's plus it
+            if self._dithering:  # the command sent (and logged) is the controller's plus it
                 um = self._u_max
                 u = min(um, max(-um, u + self._dither(t - self._dither_t0)))
                 rec = rec._replace(u=u)

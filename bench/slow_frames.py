@@ -6,12 +6,15 @@ theirs, so the frames of one cycle do not all go out on the same tick. THETA goe
 the controller has thetas (the RAC's telemetry), PHYS while it has eta_hat (the RAC's, the
 ARC's), ARC while it has the ARC's estimates (nan for the PID: none of them).
 CTRL_TRANSITION goes on the tick of each supervisor transition, one frame each, and repeats
-the last one on its cycle (eight ticks after CTRL_STATUS's).
+the last one on its cycle (eight ticks after CTRL_STATUS's). :func:`busy_ticks` marks the
+ticks of a cycle on which any of them (or another periodic frame) is due, so the loop's other
+ticks skip them with one lookup.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 
 import can
 
@@ -22,6 +25,20 @@ from rac_core.controller import TELEMETRY
 _SIGMA, _TH1, _TH2, _TH3, _ETA_H, _BETA_H, _B_H, _BLOCK_H, _FC_H, _LAG_H = (
     TELEMETRY.index(n) for n in ("sigma", "th1", "th2", "th3", "eta_h", "beta_h", "b_h",
                                  "block_h", "fc_h", "lag_h"))
+
+
+def busy_ticks(phases: Iterable[tuple[int, int]], max_cycle: int = 100_000) -> bytes:
+    """One byte per tick of the common cycle of ``phases`` ((period, phase) in ticks): 1 where
+    a frame is due (``k % period == phase``), 0 where none is; index it with ``k % len``.
+    A cycle longer than ``max_cycle`` ticks gives b"\\x01" (every tick checked)."""
+    phases = tuple(phases)
+    cycle = math.lcm(*(p for p, _ in phases)) if phases else 1
+    if cycle > max_cycle:
+        return b"\x01"
+    busy = bytearray(cycle)
+    for period, phase in phases:
+        busy[phase % period::period] = b"\x01" * (cycle // period)
+    return bytes(busy)
 
 
 def _finite(x: float) -> float:
@@ -38,6 +55,15 @@ class SlowFrames:
             for name in ("CTRL_STATUS", "CTRL_TELEM_TRACK", "CTRL_TELEM_THETA", "CTRL_TELEM_PHYS",
                          "CTRL_TELEM_ARC", "CTRL_TRANSITION")
         }
+
+    def phases(self) -> tuple[tuple[int, int], ...]:
+        """(period, phase) of each frame's cycle, in ticks (CTRL_TRANSITION: its repeat)."""
+        p = self.periods
+        return ((p["CTRL_STATUS"], 0), (p["CTRL_TELEM_TRACK"], 1 % p["CTRL_TELEM_TRACK"]),
+                (p["CTRL_TELEM_THETA"], 2 % p["CTRL_TELEM_THETA"]),
+                (p["CTRL_TELEM_PHYS"], 3 % p["CTRL_TELEM_PHYS"]),
+                (p["CTRL_TELEM_ARC"], 4 % p["CTRL_TELEM_ARC"]),
+                (p["CTRL_TRANSITION"], 8 % p["CTRL_TRANSITION"]))
 
     def status_due(self, k: int) -> bool:
         return k % self.periods["CTRL_STATUS"] == 0

@@ -36,7 +36,7 @@ def window_stats(values: list[float]) -> tuple[int, float, float, float, float]:
 class TickTiming:
     """The three timing windows of the loop and their frames (see the module docstring)."""
 
-    __slots__ = ("_age", "_comp", "_late", "_n", "_pending", "_period", "_signals", "codec")
+    __slots__ = ("_age", "_comp", "_late", "_n", "_period", "_signals", "codec", "pending")
 
     def __init__(self, codec: Codec, dt: float) -> None:
         self.codec = codec
@@ -48,7 +48,7 @@ class TickTiming:
         self._signals = tuple(tuple(f"{prefix}_{s}" for s in ("n", "min", "p50", "p99", "max"))
                               for _, prefix in FRAMES)
         # the closed window's values not sent yet: (frame, its signals, the values), last first
-        self._pending: list[tuple[str, tuple[str, ...], list[float]]] = []
+        self.pending: list[tuple[str, tuple[str, ...], list[float]]] = []
 
     def sample(self, late_s: float, compute_s: float, fb_age_s: float) -> None:
         """One tick's values (the per-tick call: plain floats into the open window)."""
@@ -59,14 +59,19 @@ class TickTiming:
             self._age[i] = fb_age_s
             self._n = i + 1
 
+    def phases(self) -> tuple[tuple[int, int], ...]:
+        """(period, phase) in ticks of the ticks that send a frame (the window's close, the
+        two after); a frame not sent on its tick stays ``pending``."""
+        return tuple((self._period, (OFFSET + i) % self._period) for i in range(len(FRAMES)))
+
     def frame(self, k: int) -> can.Message | None:
         """The timing frame due at tick ``k``, if any: the window closes at the first of the
         three ticks; each computes and encodes one frame."""
         if k % self._period == OFFSET % self._period:
             self.close()
-        if not self._pending:
+        if not self.pending:
             return None
-        name, signals, values = self._pending.pop()
+        name, signals, values = self.pending.pop()
         return self.codec.encode(name, dict(zip(signals, window_stats(values), strict=True)),
                                  saturate=True)
 
@@ -75,6 +80,6 @@ class TickTiming:
         n = self._n
         self._n = 0
         sig = self._signals
-        self._pending = [(FRAMES[2][0], sig[2], self._age[:n]),
+        self.pending = [(FRAMES[2][0], sig[2], self._age[:n]),
                          (FRAMES[1][0], sig[1], self._comp[:n]),
                          (FRAMES[0][0], sig[0], self._late[:n])]
