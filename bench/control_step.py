@@ -141,7 +141,7 @@ class ControlStep:
         self._ahead: deque[tuple[float, tuple[float, float, float, float]]] = deque()
         self._t_call: float | None = None  # t of the previous call
         self._t_sample = -math.inf  # t of the call that brought the newest sample
-        self._last_sent: tuple[float, float, float] | None = None  # (arrival, u, due)
+        self._due = math.inf  # the valve instant the last command was for (none yet: inf)
 
     def __call__(
         self,
@@ -180,11 +180,10 @@ class ControlStep:
         # sample): the valve took the one before it there, and the new one (if on time)
         # replaces it unapplied (the timeline's next-cycle rule; an on-arrival valve applied
         # part of it). Instants on the sample clock, as the timeline's.
-        last = self._last_sent
-        if last is not None and step <= dt:
-            arrival, u_last, due = last
-            if arrival > due + 1e-9:
-                self.controller.missed_command = u_last - self.timeline.applied(due)
+        if step <= dt:
+            late_last = self.timeline.last(self._due)
+            if late_last is not None:
+                self.controller.missed_command = late_last[0] - late_last[1]
         # no adapting (eq. 17) on an old sample, after skipped ticks, nor on a late tick:
         # a command that never went out, or may never act (nor for a settling time after:
         # it shows in sigma for ~3/K, and adapting on that drives theta1_hat to its bound;
@@ -202,7 +201,7 @@ class ControlStep:
         # eqs. (11) int(e_y) and (17) theta_hat integrate over time: Euler over the real step
         u = self.controller.update(ref_at, x_pred, p_pred, step)
         self.timeline.sent(t_now, u)
-        self._last_sent = (t_now + self.timeline.latency_s, u, t_sample + dt)
+        self._due = t_sample + dt
         telemetry = self.controller.telemetry()
         b_h = telemetry[_B_H]
         if math.isfinite(b_h):  # the estimator's damping follows the controller's estimate

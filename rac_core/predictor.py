@@ -48,6 +48,16 @@ class CommandTimeline:
                 return u
         return 0.0
 
+    def last(self, due: float) -> tuple[float, float] | None:
+        """The last command sent and the one acting at ``due`` (the valve instant it was
+        for) when it arrived after ``due`` (late); None when on time or none was sent."""
+        if not self._sent:
+            return None
+        arrival, u = self._sent[-1]
+        if arrival > due + 1e-9:
+            return u, self.applied(due)
+        return None
+
     def ticks_until_acting(self, t_sample: float, t_now: float) -> int:
         """Valve instants after t_sample before a command sent at t_now acts (0: at once)."""
         return max(0, math.ceil((t_now + self.latency_s - t_sample) / self.dt - 1e-9))
