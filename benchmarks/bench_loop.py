@@ -28,9 +28,13 @@ import threading
 import time
 from collections import deque
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import can
 from common import fmt, machine, percentiles
+
+if TYPE_CHECKING:
+    from bench.config import BenchConfig
 
 REPO = Path(__file__).resolve().parents[1]
 NETNS = ("ip link set lo up && ip link set lo multicast on && "
@@ -52,23 +56,49 @@ class _MemoryBus(can.BusABC):
         return (self.rx.popleft() if self.rx else None), False
 
 
+class _Sensors:
+    """The feedback frames of each tick, signed as the simulator signs them when ``auth``
+    (``[secoc] feedback``: the controller's SECOC_SYNC it heard is the session it signs for)."""
+
+    def __init__(self, cfg: BenchConfig, auth: bool) -> None:
+        from dbc.codec import Codec
+        from dbc.feedback_auth import FeedbackSigner
+
+        key = cfg.secoc.key_bytes
+        self.codec = Codec.load(secoc_key=key)
+        self.signer = FeedbackSigner(key, self.codec) if auth and key is not None else None
+        self._syncs = self.codec.receiver()
+
+    def heard(self, sent: can.Message) -> None:
+        """A frame the controller sent: its SECOC_SYNC starts the session signed for."""
+        r = self._syncs.decode(sent)
+        if self.signer is not None and r.name == "SECOC_SYNC" and r.ok:
+            self.signer.challenge(int(r.signals["sync_fv_high"]))
+
+    def frames(self, k: int) -> list[can.Message]:
+        """Tick k's PRES_FB and POS_FB (and SENSOR_FV when due), in the simulator's order."""
+        from dbc.enums import SensorStatus
+
+        codec, signer = self.codec, self.signer
+        y = 0.01 * math.sin(10e-3 * k)
+        pres = codec.encode_pressures(36e5, 34e5, 70e5)
+        if signer is None:
+            return [pres, codec.encode_position(y)]
+        frames = [signer.announce()] if signer.announce_due else []
+        return [*frames, pres, signer.sign(lambda v: codec.encode("POS_FB", v),
+                                           {"pos_status": SensorStatus.OK, "position": y}, pres)]
+
+
 def bench_tick(n: int = 5000, backend: str = "virtual", auth: bool = True) -> list[float]:
     """drain + decode + validate + estimate + control + encode + send, per tick [us].
 
     ``auth``: the feedback signed as the simulator signs it and verified by the loop
     (``[secoc] feedback``, docs/safety.md); False: taken unauthenticated.
     """
-    import dataclasses
-
-    from bench.config import load_config
     from bench.loop import ControllerNode, LoopOptions
     from canbus.factory import open_bus
-    from dbc.codec import Codec
-    from dbc.enums import SensorStatus
-    from dbc.feedback_auth import FeedbackSigner
 
-    cfg = load_config()
-    cfg = dataclasses.replace(cfg, secoc=dataclasses.replace(cfg.secoc, feedback=auth))
+    cfg = tick_config(auth)
     if backend == "virtual":
         bus_cfg = {"interface": "virtual", "channel": "bench-tick"}
         sensor, ctl = open_bus(bus_cfg), open_bus(bus_cfg)
@@ -76,43 +106,39 @@ def bench_tick(n: int = 5000, backend: str = "virtual", auth: bool = True) -> li
     else:  # the frames are handed over in memory: only our code is timed
         sensor = ctl = _MemoryBus()
         feed, take = sensor.rx.append, lambda: sensor.tx.popleft() if sensor.tx else None
-    key = cfg.secoc.key_bytes
-    codec = Codec.load(secoc_key=key)
-    signer = FeedbackSigner(key, codec) if auth and key is not None else None
-    syncs = codec.receiver()
+    sensors = _Sensors(cfg, auth)
     with tempfile.TemporaryDirectory() as d:
         node = ControllerNode(ctl, cfg, LoopOptions(duration_s=n / 1000 + 1), d)
-        if signer is not None:  # the session the sensor signs for, as at the start of a run
+        if sensors.signer is not None:  # the session the sensor signs for, as at a run's start
             node._sync()
         us = []
         clock = time.perf_counter_ns
         for k in range(n):
             while (sent := take()) is not None:  # what the controller sent: its session
-                r = syncs.decode(sent)
-                if signer is not None and r.name == "SECOC_SYNC" and r.ok:
-                    signer.challenge(int(r.signals["sync_fv_high"]))
-            y = 0.01 * math.sin(10e-3 * k)
-            pres = codec.encode_pressures(36e5, 34e5, 70e5)
-            if signer is None:
-                frames = [pres, codec.encode_position(y)]
-            else:
-                frames = [signer.announce()] if signer.announce_due else []
-                frames += [pres, signer.sign(lambda v: codec.encode("POS_FB", v),
-                                             {"pos_status": SensorStatus.OK, "position": y},
-                                             pres)]
-            for msg in frames:
+                sensors.heard(sent)
+            for msg in sensors.frames(k):
                 msg.timestamp = time.time()
                 feed(msg)
             t0 = clock()
             node._drain()
             node._tick(k, 0.0)
             us.append((clock() - t0) / 1e3)
-        if signer is not None and node.intake.auth_errors:
+        if sensors.signer is not None and node.intake.auth_errors:
             raise RuntimeError(f"{node.intake.auth_errors} feedback frames did not verify")
         node.writer.close(csv=False)
     sensor.shutdown()
     ctl.shutdown()
     return us
+
+
+def tick_config(auth: bool) -> BenchConfig:
+    """The default config, its feedback authenticated or not (``[secoc] feedback``)."""
+    import dataclasses
+
+    from bench.config import load_config
+
+    cfg = load_config()
+    return dataclasses.replace(cfg, secoc=dataclasses.replace(cfg.secoc, feedback=auth))
 
 
 def report_tick(n: int = 5000) -> None:

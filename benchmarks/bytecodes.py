@@ -1,13 +1,13 @@
 """Bytecodes a tick executes, per function: the cost figure that does not drift (not a test).
 
-    .venv/bin/python benchmarks/bytecodes.py [--top 25]
+    .venv/bin/python benchmarks/bytecodes.py [--top 25] [--feedback on|off]
 
 Wall-clock medians on this shared machine move by more than most changes from minute to
-minute; the number of bytecodes the interpreter runs for one tick does not (each costs about
-100-150 machine instructions here, a little under 0.03 us). Counted with ``sys.settrace``
-opcode events over 60 ticks after 3000 ticks of warm-up (past the reference's start-up
-blend), with the frames handed over in memory and a virtual ``time.time`` (so the
-predictor's horizon is the real-time one: 3 commands with the `bench` gains):
+minute; the number of bytecodes the interpreter runs for one tick does not. Counted with
+``sys.settrace`` opcode events over 200 ticks (two cycles of the 100 ms frames) after 3000 of
+warm-up (past the reference's start-up blend), with the frames handed over in memory (signed
+as the simulator signs them, as ``bench_loop.py tick`` does; ``--feedback off``: not) and a
+virtual clock for the loop's ``clock`` and ``wall`` (the predictor's horizon the real-time one):
 
 - the controller's tick in real time (``ControllerNode``: drain, decode, validate, estimate,
   predict, control, encode, send, status and telemetry, log row);
@@ -24,16 +24,17 @@ import argparse
 import math
 import sys
 import tempfile
-import time
 from collections import Counter
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_loop import _MemoryBus
+from bench_loop import _MemoryBus, _Sensors, tick_config
 
-WARM, COUNTED = 3000, 60
+from dbc.enums import ControllerState
+
+WARM, COUNTED = 3000, 200  # two whole cycles of the 100 ms frames
 
 
 class _Tally:
@@ -66,43 +67,47 @@ class _Tally:
             print(f"  {ops / n:8.1f}  ({self.calls[key] / n:4.1f} calls)  {key}")
 
 
-def controller(top: int) -> None:
-    from bench.config import load_config
+def controller(top: int, auth: bool) -> None:
     from bench.loop import ControllerNode, LoopOptions
-    from dbc.codec import Codec
 
     clock = [1.7e9]
-    wall = time.time
-    time.time = lambda: clock[0]  # the loop's t_now and the frames' stamps: virtual
-    try:
-        cfg = load_config()
-        bus = _MemoryBus()
-        codec = Codec.load()
-        tally = _Tally()
-        with tempfile.TemporaryDirectory() as d:
-            node = ControllerNode(bus, cfg, LoopOptions(duration_s=10.0), d)
 
-            def tick(k: int) -> None:
-                node._drain()
-                node._tick(k, 0.0)
+    def now() -> float:  # the loop's clock, its t_now and the frames' stamps: virtual
+        return clock[0]
 
-            for k in range(WARM + COUNTED):
-                y = 0.01 * math.sin(10e-3 * k)
-                for msg in (codec.encode_position(y), codec.encode_pressures(36e5, 34e5, 70e5)):
-                    msg.timestamp = clock[0]
-                    bus.rx.append(msg)
-                clock[0] += 2e-4  # the tick 0.2 ms after the sample
-                if k < WARM:
-                    tick(k)
-                else:
-                    tally.run(lambda k=k: tick(k))
-                bus.tx.clear()
-                clock[0] += 8e-4
-            node.writer.close(csv=False)
-        bus.shutdown()
-    finally:
-        time.time = wall
-    tally.report("controller tick (real time, bench gains)", COUNTED, top)
+    cfg = tick_config(auth)
+    bus = _MemoryBus()
+    sensors = _Sensors(cfg, auth)
+    tally = _Tally()
+    with tempfile.TemporaryDirectory() as d:
+        node = ControllerNode(bus, cfg, LoopOptions(duration_s=10.0), d, clock=now, wall=now)
+        if sensors.signer is not None:  # the session the sensor signs for, as at a run's start
+            node._sync()
+
+        def tick(k: int) -> None:
+            node._drain()
+            node._tick(k, 0.0)
+
+        for k in range(WARM + COUNTED):
+            for sent in bus.tx:  # what the controller sent: its session
+                sensors.heard(sent)
+            bus.tx.clear()
+            for msg in sensors.frames(k):
+                msg.timestamp = clock[0]
+                bus.rx.append(msg)
+            clock[0] += 2e-4  # the tick 0.2 ms after the sample
+            if k < WARM:
+                tick(k)
+            else:
+                tally.run(lambda k=k: tick(k))
+            clock[0] += 8e-4
+        if node.state is not ControllerState.RUNNING or node.intake.auth_errors:
+            raise RuntimeError(f"the loop did not control: {node.state.name}, "
+                               f"{node.intake.auth_errors} feedback frames did not verify")
+        node.writer.close(csv=False)
+    bus.shutdown()
+    what = "authenticated" if auth else "unauthenticated"
+    tally.report(f"controller tick (real time, bench gains, feedback {what})", COUNTED, top)
 
 
 def simulator(top: int) -> None:
@@ -134,12 +139,14 @@ def simulator(top: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--top", type=int, default=25, help="functions listed per tick")
+    ap.add_argument("--feedback", choices=("on", "off"), default="on",
+                    help="the feedback authenticated ([secoc] feedback) or not")
     args = ap.parse_args()
     import rac_native
 
     # compiled modules run no bytecodes: on the native build this counts what is left
     print(f"build: {rac_native.describe()}")
-    controller(args.top)
+    controller(args.top, args.feedback == "on")
     print()
     simulator(args.top)
 
