@@ -195,6 +195,13 @@ class ArcBounds:
         if not -1e-3 <= lo < hi:  # below 0: less lead than the ZOH's half tick
             raise ValueError(f"valve_lag bounds need -1 ms <= low < high, got {lo, hi}")
 
+    def boxes(self, eta_prior: float) -> dict[str, tuple[float, float]]:
+        """The projection box of each adapted estimate, by TELEMETRY name (eta's around
+        the prior's ``eta_prior``)."""
+        return {"eta_h": (self.eta[0] * eta_prior, self.eta[1] * eta_prior),
+                "block_h": self.block, "fc_h": self.coulomb,
+                "d_h": (-self.disturbance, self.disturbance), "lag_h": self.valve_lag}
+
 
 def zoh_second_order(wn: float, zeta: float, dt: float) -> tuple[float, ...]:
     """Zero-order-hold discretisation of x'' = wn^2*(u - x) - 2*zeta*wn*x' with u held over dt.
@@ -597,7 +604,4 @@ class ArcController(Controller):
 
     def bounds(self) -> dict[str, tuple[float, float]]:
         """The projection box of each adapted estimate, by TELEMETRY name."""
-        b, pr = self.box, self.prior
-        return {"eta_h": (b.eta[0] * pr.eta, b.eta[1] * pr.eta), "block_h": b.block,
-                "fc_h": b.coulomb, "d_h": (-b.disturbance, b.disturbance),
-                "lag_h": b.valve_lag}
+        return self.box.boxes(self.prior.eta)

@@ -52,10 +52,9 @@ def theta_bounds(cfg: BenchConfig) -> tuple[tuple[float, float], ...]:
 
 
 def arc_bounds(cfg: BenchConfig) -> dict[str, tuple[float, float]]:
-    """The ARC's projection boxes (``ArcController.bounds()``), from the config."""
-    from bench.control_step import build_controller
-
-    return dict(build_controller(cfg, "arc", "bench").bounds())
+    """The ARC's projection boxes (``ArcController.bounds()``), from the config: its
+    ``[arc_bounds]`` around the prior's eta (``[nominal]``, as ``build_controller`` sets it)."""
+    return cfg.arc_bounds.boxes(cfg.nominal.eta)
 
 
 def prepare(args: argparse.Namespace) -> BenchConfig:

@@ -104,8 +104,9 @@ def histogram(x: np.ndarray, edges: np.ndarray) -> list[int]:
     return np.histogram(x, bins=edges)[0].astype(int).tolist()
 
 
-def normalise(value: float, lo: float, hi: float) -> float:
-    """An estimate's place in its projection box: 0 at ``lo``, 1 at ``hi``."""
+def normalise(value: Any, lo: float, hi: float) -> Any:
+    """An estimate's (a float's, or an array's each) place in its projection box: 0 at
+    ``lo``, 1 at ``hi``; nan for a box of no width."""
     return (value - lo) / (hi - lo) if hi > lo else math.nan
 
 

@@ -17,7 +17,16 @@ from typing import Any
 import numpy as np
 
 from bench.logfile import CONTROLLER_COLUMNS
-from bench.panel.feed import COLUMNS, INDEX, N_EST, Feed, histogram, percentiles, window_summary
+from bench.panel.feed import (
+    COLUMNS,
+    INDEX,
+    N_EST,
+    Feed,
+    histogram,
+    normalise,
+    percentiles,
+    window_summary,
+)
 from dbc.enums import ControllerState, FaultCode
 from rac_core.controller import TELEMETRY
 
@@ -60,7 +69,7 @@ class LogRows:
         if self._y >= 0 and self._yd >= 0:
             out[:, INDEX["e"]] = rows[:, self._y] - rows[:, self._yd]
         for i, j, lo, hi in self.est:
-            out[:, i] = (rows[:, j] - lo) / (hi - lo)
+            out[:, i] = normalise(rows[:, j], lo, hi)
         return out
 
 

@@ -39,7 +39,7 @@ from bench.config import BenchConfig, load_config
 from bench.errors import BenchError
 from bench.logfile import CONTROLLER_COLUMNS
 from bench.operator import send_param
-from bench.panel.feed import COLUMNS, INDEX, N_EST
+from bench.panel.feed import COLUMNS, INDEX, N_EST, normalise
 from bench.panel.hub import TIMING, Hub, LogRows
 from bench.tick_timing import FRAMES
 from canbus.receive import BUS_ERRORS
@@ -133,7 +133,7 @@ class BusFrames:
             row[ix["e"]] = s["tracking_error"]
         elif name == "CTRL_TELEM_THETA" and not self.arc:
             for n, (lo, hi) in enumerate(self.bounds):
-                row[ix[f"est{n + 1}"]] = (s[_THETA[n]] - lo) / (hi - lo)
+                row[ix[f"est{n + 1}"]] = normalise(s[_THETA[n]], lo, hi)
         elif name == "CTRL_TELEM_PHYS" and self.arc:
             self._arc_estimate(row, "eta_h", s["eta_hat"])
         elif name == "CTRL_TELEM_ARC" and self._arc_est:
@@ -174,7 +174,7 @@ class BusFrames:
         slot = self._arc_est.get(name)
         if slot is not None:
             col, lo, hi = slot
-            row[col] = (value - lo) / (hi - lo)
+            row[col] = normalise(value, lo, hi)
 
 
 class BusSource:
