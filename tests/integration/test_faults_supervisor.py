@@ -159,7 +159,8 @@ def _standstill(cfg: BenchConfig) -> BenchConfig:
 
 
 @pytest.mark.parametrize(("plant", "gain_set", "controller"), [
-    ("control", "control", "rac"), ("full", "bench", "rac"), ("full", "bench", "pid")])
+    ("control", "control", "rac"), ("full", "bench", "rac"),
+    pytest.param("full", "bench", "pid", marks=pytest.mark.slow)])  # the RAC's two: fast
 def test_a_healthy_bench_at_standstill_never_trips_the_freeze_check(
         tmp_path, monkeypatch, plant, gain_set, controller) -> None:
     """Holding still with sensor noise: the 1 um position sensor reads bit-identical samples
@@ -183,7 +184,8 @@ def test_a_healthy_bench_at_standstill_never_trips_the_freeze_check(
     assert np.max(np.abs(log["u"])) < 0.5 * c.freeze_u_min
 
 
-@pytest.mark.parametrize("spec", ["rogue:u=-9.5,ahead=1", "rogue:u=9.5,ahead=2",
+@pytest.mark.parametrize("spec", ["rogue:u=-9.5,ahead=1",  # ahead=2: the same check, slow
+                                  pytest.param("rogue:u=9.5,ahead=2", marks=pytest.mark.slow),
                                   "replay:lag=15"])
 def test_with_secoc_a_rogue_just_ahead_does_not_move_the_valve(tmp_path, monkeypatch,
                                                                 spec) -> None:

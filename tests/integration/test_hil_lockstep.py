@@ -27,7 +27,8 @@ BUS = ["--interface", "udp_multicast"]
 @pytest.mark.parametrize(("plant", "duration", "bound_um", "latency", "controller"),
                          [pytest.param("control", 10.0, 15.0, None, "rac",
                                        marks=pytest.mark.slow),  # 10 s; the three below: 2-3 s
-                          ("full", 3.0, None, None, "rac"),
+                          pytest.param("full", 3.0, None, None, "rac", marks=pytest.mark.slow),
+                          # fast: the RAC at the model's latency, the ARC without
                           ("full", 2.0, None, "model", "rac"), ("full", 2.0, None, None, "arc")])
 def test_lockstep_over_the_bus_equals_the_offline_run(tmp_path, plant, duration, bound_um,
                                                       latency, controller):
