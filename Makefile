@@ -43,7 +43,7 @@ demo: $(STAMP)
 	$(BIN)/rac demo
 
 # Everything but the slow tests (the 60 s soak, the codec equivalence sweep, the long HIL and
-# identification runs): 4 min 35 s here at load 6-9 on 2 cores, 154 s of CPU (855 tests).
+# identification runs): 353 s here at load 4-10 on 2 cores (885 + 10 tests passed).
 # Two pytest workers for what runs in virtual time, then the wall-clock tests alone (a
 # realtime test beside another worker would only judge a machine it had half of).
 test: $(STAMP)

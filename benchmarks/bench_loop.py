@@ -288,7 +288,7 @@ def bench_lockstep(seconds: float, pin: bool = True, spin_s: float | None = None
                else "not pinned")
         print(f"lockstep: {how}; lockstep_spin_s {1e3 * spin:g} ms")
         wall = _pair("lockstep", seconds, Path(d) / "lock", pin=pin, config=config)
-        meta = json.loads((Path(d) / "lock" / "meta.json").read_text())["extra"]
+        meta = json.loads((Path(d) / "lock" / "run" / "meta.json").read_text())["extra"]
         loop_s = meta["wall_time_s"]
         print(f"lockstep over udp_multicast: {seconds:g} s simulated, loop {loop_s:.2f}"
               f" s wall ({seconds / loop_s:.1f}x real time, {1e3 * loop_s / seconds:.0f} us"
