@@ -43,7 +43,7 @@ demo: $(STAMP)
 	$(BIN)/rac demo
 
 # Everything but the slow tests (the 60 s soak, the codec equivalence sweep, the long HIL and
-# identification runs): 353 s here at load 4-10 on 2 cores (885 + 10 tests passed).
+# identification runs): 182 s here at load 0.5-2 on 2 cores (893 + 9 tests passed), 353 s at 4-10.
 # Two pytest workers for what runs in virtual time, then the wall-clock tests alone (a
 # realtime test beside another worker would only judge a machine it had half of).
 test: $(STAMP)
