@@ -22,6 +22,7 @@ from sim_bus.integrator import (
     PlantBase,
     Rates,
     State,
+    cylinder_constants,
     end_stop_force,
 )
 from sim_bus.params import PlantParams
@@ -53,24 +54,12 @@ class ControlModelDerivative(Derivative):
 
     def __init__(self, p: PlantParams) -> None:
         super().__init__()
-        inv_m = 1.0 / p.mass
-        area = p.area
-        v0 = p.cylinder().v0  # V0 = VD + S*l/2, eq. (2)
-        beta = p.beta
-        v_min = 0.1 * p.dead_volume  # volume floor, reached only by unphysical stop penetration
+        (inv_m, area, v0, beta, v_min, pcav, half, ks, cs, lam_stop, b, fc, vt, inv_vt,
+         g_load) = cylinder_constants(p)
         eta, alpha = p.eta, p.alpha
         ga2 = 0.5 * eta * alpha * alpha
         s_min = alpha * math.sqrt(GUARD_DP_MIN)
         ps, pt = p.ps_nominal, p.pt_nominal
-        pcav = p.cavitation_pressure
-        half = 0.5 * p.stroke
-        ks, cs = p.end_stops.stiffness, p.end_stops.damping
-        lam_stop = math.sqrt(ks * inv_m) + cs * inv_m
-        b = p.b
-        fc = p.friction.coulomb
-        vt = p.friction.tanh_velocity
-        inv_vt = 1.0 / vt
-        g_load = p.gravity
         self._k = (
             inv_m, area, v0, beta, v_min, eta, alpha, ga2, s_min, ps, pt, pcav, half, ks, cs,
             lam_stop, b, fc, vt, inv_vt, g_load,

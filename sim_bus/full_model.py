@@ -35,6 +35,7 @@ from sim_bus.integrator import (
     PlantBase,
     Rates,
     State,
+    cylinder_constants,
     end_stop_force,
 )
 from sim_bus.params import PlantParams
@@ -62,26 +63,14 @@ class FullModelDerivative(Derivative):
 
     def __init__(self, p: PlantParams) -> None:
         super().__init__()
-        inv_m = 1.0 / p.mass
-        area = p.area
-        v0 = p.cylinder().v0  # V0 = VD + S*l/2, eq. (2)
-        beta = p.beta
-        v_min = 0.1 * p.dead_volume  # volume floor, reached only by unphysical stop penetration
+        (inv_m, area, v0, beta, v_min, pcav, half, ks, cs, lam_stop, b, fc, vt, inv_vt,
+         g_load) = cylinder_constants(p)
         ga = p.eta * p.alpha
         rl = p.block.scale * p.block.laminar
         rt = p.block.scale * p.block.turbulent
         leak = p.leakage
-        pcav = p.cavitation_pressure
-        half = 0.5 * p.stroke
-        ks, cs = p.end_stops.stiffness, p.end_stops.damping
-        lam_stop = math.sqrt(ks * inv_m) + cs * inv_m
-        b = p.b
-        fc = p.friction.coulomb
         dfs = p.friction.static - p.friction.coulomb
         inv_vs = 1.0 / p.friction.stribeck_velocity
-        vt = p.friction.tanh_velocity
-        inv_vt = 1.0 / vt
-        g_load = p.gravity
         sl = p.supply_line
         ps_nominal = p.ps_nominal
         qmax = sl.pump_flow_max

@@ -133,6 +133,24 @@ def spool_transition(omega: float, zeta: float, tau: float) -> tuple[float, floa
     return ex * (c + s * sn), ex * sn, -omega * omega * ex * sn, ex * (c - s * sn)
 
 
+def cylinder_constants(p: PlantParams) -> tuple[float, ...]:
+    """The constants both models' right-hand sides hoist from the cylinder, its end stops and
+    friction: (inv_m, area, v0, beta, v_min, pcav, half, ks, cs, lam_stop, b, fc, vt, inv_vt,
+    g_load)."""
+    inv_m = 1.0 / p.mass
+    ks, cs = p.end_stops.stiffness, p.end_stops.damping
+    vt = p.friction.tanh_velocity
+    return (
+        inv_m, p.area,
+        p.cylinder().v0,  # V0 = VD + S*l/2, eq. (2)
+        p.beta,
+        0.1 * p.dead_volume,  # volume floor, reached only by unphysical stop penetration
+        p.cavitation_pressure, 0.5 * p.stroke, ks, cs,
+        math.sqrt(ks * inv_m) + cs * inv_m,  # the stops' stiffness estimate [1/s]
+        p.b, p.friction.coulomb, vt, 1.0 / vt, p.gravity,
+    )
+
+
 def end_stop_force(y: float, v: float, half_stroke: float, stiffness: float,
                    damping: float) -> float:
     """Force of the end stops at +-half_stroke on the piston [N] (spring-damper, never pulls).
