@@ -50,15 +50,14 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(np.square(x)))) if x.size else math.nan
 
 
-def true_error_um(t: np.ndarray, y_d: np.ndarray, y_true: np.ndarray) -> dict[str, float]:
-    """RMS of y_true - y_d [um], whole run and second half (``summary``'s halves); rows
-    whose y_true is NaN (no truth for that tick) are left out."""
+def position_error_um(t: np.ndarray, y_d: np.ndarray, y: np.ndarray) -> tuple[float, float]:
+    """RMS of y - y_d [um], whole run and second half (``summary``'s halves); rows whose y
+    is NaN (no value for that tick) are left out."""
     t = np.asarray(t, dtype=float)
-    e = np.asarray(y_true, dtype=float) - np.asarray(y_d, dtype=float)
+    e = np.asarray(y, dtype=float) - np.asarray(y_d, dtype=float)
     ok = np.isfinite(e)
     half = t >= 0.5 * (t[0] + t[-1])
-    return {"true_rms_error_um": _rms(e[ok]) * 1e6,
-            "true_rms_error_second_half_um": _rms(e[ok & half]) * 1e6}
+    return _rms(e[ok]) * 1e6, _rms(e[ok & half]) * 1e6
 
 
 def _max_abs(x: np.ndarray) -> float:

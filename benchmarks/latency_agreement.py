@@ -26,11 +26,11 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
 from common import machine
 
 from bench.cli.run import EXIT_FAULT, EXIT_SAFE
 from bench.logfile import read_csv
+from bench.report import position_error_um
 
 RAC = [sys.executable, "-m", "bench.cli.main"]
 
@@ -45,13 +45,10 @@ def summary(out: Path) -> dict:
     return json.loads((out / "summary.json").read_text(encoding="utf-8"))
 
 
-def second_half_rms_um(out: Path, source: str) -> float:
-    """Second-half RMS of ``source - y_d`` in out/log.csv [um] (the summary's halves)."""
+def estimate_um(out: Path) -> float:
+    """Second-half RMS of the position estimate's error y - y_d in out/log.csv [um]."""
     log = read_csv(out / "log.csv")
-    t = np.asarray(log["t"])
-    half = t >= 0.5 * (t[0] + t[-1])
-    e = np.asarray(log[source])[half] - np.asarray(log["y_d"])[half]
-    return float(1e6 * np.sqrt(np.mean(e * e)))
+    return position_error_um(log["t"], log["y_d"], log["y"])[1]
 
 
 def main() -> None:
@@ -86,7 +83,7 @@ def main() -> None:
                 "--out", str(off), *cfg)
             pairs = {"true": (d["true_rms_error_second_half_um"],
                               summary(off)["rms_error_second_half_um"]),
-                     "estimate": (d["rms_error_second_half_um"], second_half_rms_um(off, "y"))}
+                     "estimate": (d["rms_error_second_half_um"], estimate_um(off))}
             faulted = d.get("fault", "NONE") != "NONE"
             cells = []
             for key, (dm, of) in pairs.items():

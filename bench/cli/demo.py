@@ -20,8 +20,6 @@ import sys
 from array import array
 from pathlib import Path
 
-import numpy as np
-
 import rac_native
 from bench.cli.common import (
     add_config_arg,
@@ -37,7 +35,7 @@ from bench.control_step import CONTROLLERS
 from bench.errors import BenchError
 from bench.loop import BUS_LOG_COLUMNS, ControllerNode, LoopOptions
 from bench.records import LiveRun, check_ticks
-from bench.report import read_run_log, true_error_um
+from bench.report import position_error_um, read_run_log
 from bench.rt import NoGc, describe, setup_realtime
 from canbus.factory import open_bus
 from dbc.codec import Codec
@@ -165,9 +163,8 @@ def _true_error(out: Path, sim: SimNode) -> dict[str, float]:
         return {}
     if len(log) == 0 or len(trace) < len(log):
         return {}
-    y_true = np.asarray(trace[len(trace) - len(log):], dtype=float)
-    return true_error_um(np.asarray(log["t"], dtype=float), np.asarray(log["y_d"], dtype=float),
-                         y_true)
+    whole, second_half = position_error_um(log["t"], log["y_d"], trace[len(trace) - len(log):])
+    return {"true_rms_error_um": whole, "true_rms_error_second_half_um": second_half}
 
 
 def _status(line: str, sim: SimNode) -> None:

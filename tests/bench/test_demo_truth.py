@@ -10,7 +10,7 @@ import pytest
 
 from bench.cli.demo import _true_error
 from bench.logfile import LOG_COLUMNS, write_csv
-from bench.report import true_error_um
+from bench.report import position_error_um
 
 N, DT = 400, 1e-3
 
@@ -32,7 +32,9 @@ def test_the_logs_rows_are_the_last_samples_of_the_trace(tmp_path) -> None:
     before = [-1.0] * 5
     sim = SimpleNamespace(truth_trace=array("d", [*before, *(y_d + err)]))
     got = _true_error(_run_dir(tmp_path, y_d), sim)
-    assert got == pytest.approx(true_error_um(np.arange(N) * DT, y_d, y_d + err), rel=1e-9)
+    whole, second_half = position_error_um(np.arange(N) * DT, y_d, y_d + err)
+    assert got == pytest.approx({"true_rms_error_um": whole,
+                                 "true_rms_error_second_half_um": second_half}, rel=1e-9)
     assert 1.0 < got["true_rms_error_um"] < 2.0
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from bench.logfile import LOG_COLUMNS, Log, TickLog, read_csv
 from bench.plots import FIGURE_FILES, compare_plot, decimate
-from bench.report import compare_table, report, summary, true_error_um, write_summary
+from bench.report import compare_table, position_error_um, report, summary, write_summary
 
 ETA, BETA, B = 2.545e-7, 1.7e9, 400.0
 TRUTH = {"eta": ETA, "beta": BETA, "b": B}
@@ -57,18 +57,17 @@ def test_rms_max_and_second_half() -> None:
     assert s["nonfinite_rows"] == 0
 
 
-def test_true_error_over_the_summarys_halves_without_the_ticks_lacking_truth() -> None:
+def test_position_error_over_the_summarys_halves_without_the_ticks_lacking_a_value() -> None:
     log = synthetic()
     t, y_d, y_true = (np.asarray(log[c]) for c in ("t", "y_d", "y_true"))
     s = summary(log)
-    got = true_error_um(t, y_d, y_true)
-    assert got["true_rms_error_um"] == pytest.approx(s["rms_error_um"], rel=1e-12)
-    assert got["true_rms_error_second_half_um"] == pytest.approx(
-        s["rms_error_second_half_um"], rel=1e-12)
+    whole, second_half = position_error_um(t, y_d, y_true)
+    assert whole == pytest.approx(s["rms_error_um"], rel=1e-12)
+    assert second_half == pytest.approx(s["rms_error_second_half_um"], rel=1e-12)
     y_true = y_true.copy()
     y_true[N // 2 + 7] = 1.0  # a wrong value ...
     y_true[N // 2 + 7] = math.nan  # ... is no value: left out
-    assert true_error_um(t, y_d, y_true)["true_rms_error_second_half_um"] == pytest.approx(
+    assert position_error_um(t, y_d, y_true)[1] == pytest.approx(
         s["rms_error_second_half_um"], rel=1e-3)
 
 
