@@ -24,6 +24,9 @@ from rac_core.rac import RacController, ThetaBounds
 from rac_core.trajectory import StartupBlend, make_trajectory
 
 CONTROLLERS = ("rac", "pid", "nominal", "arc")
+#: Real time: a sample is taken for another instant than its timestamps say when it fits the
+#: estimate that many standard deviations better there (one tick at 60 mm/s is ~30 sigma)
+ASSOCIATE = 4.0
 
 Reference = Callable[[float], tuple[float, float, float, float]]
 
@@ -140,7 +143,9 @@ class ControlStep:
         # at t when a tick's t is one of them, evaluated once (the reference is pure in t)
         self._ahead: deque[tuple[float, tuple[float, float, float, float]]] = deque()
         self._t_call: float | None = None  # t of the previous call
-        self._t_sample = -math.inf  # t of the call that brought the newest sample
+        self._t_sample = -math.inf  # t of the newest sample (its call's, or ``ahead`` past it)
+        self._est_ahead = 0  # ticks the estimate stood past the previous call's t
+        self._predicted = False  # the estimate's instant was reached by prediction alone
         self._due = math.inf  # the valve instant the last command was for (none yet: inf)
 
     def __call__(
@@ -152,6 +157,7 @@ class ControlStep:
         t_sample: float | None = None,
         t_now: float | None = None,
         repeat: bool = False,
+        ahead: int = 0,
     ) -> float:
         """Command for time t from the measured position ym and pressures p = (p1, p2, ps, pt).
 
@@ -160,20 +166,23 @@ class ControlStep:
         out, on one clock (receive timestamps): they say which commands are still in flight.
         ``repeat``: ym and p are the sample an earlier call used (no new one came in: the
         simulator or the bench stalled); it is not measured again, and not adapted on.
+        ``ahead``: a new sample taken that many ticks after t (a tick that woke late found the
+        next sample in; < 0: an older one): estimated there, and the law works on from there.
         """
         dt = self.dt
         step = self._elapsed(t)  # since the previous call: dt, or more after skipped ticks
         if x_true is not None:
             x, age = x_true, 0.0
         else:
-            x, age = self._estimate(t, ym, p, step, repeat)
+            x, age = self._estimate(t, ym, p, step, repeat, None if t_now is None else ahead)
+        t_x = t + self._est_ahead * dt if self._est_ahead else t  # the estimate's instant
         # Control the state the command will meet: it acts after the commands in flight (and
         # the valve's lag). Offline and in lockstep it acts at once, at the sample instant.
         if t_sample is None or t_now is None:
             t_sample, t_now = t, t + self.latency_s - self.timeline.latency_s
         elif not math.isfinite(t_sample):  # no receive timestamp: assume half a tick old
             t_sample = t_now - 0.5 * dt
-        else:  # a repeated sample's estimate is predicted over its age: it is for t_sample + age
+        else:  # the estimate is for t_sample + age (a repeated sample's: predicted over it)
             t_sample += age
         commands = self.timeline.horizon(t_sample, t_now, self.lag_ticks)
         # the last command reached the valve after the instant it was for (the one after its
@@ -189,7 +198,7 @@ class ControlStep:
         # it shows in sigma for ~3/K, and adapting on that drives theta1_hat to its bound;
         # seen at 5% late ticks, and at 5% skipped ones)
         late = len(commands) > self.lag_ticks + (1 if self.realtime else 0)
-        if late or repeat or step > dt:
+        if late or repeat or step > dt or ahead:
             self._hold_until = t + self.hold_after_late_s
         self.controller.hold_adaptation = t < self._hold_until
         if self.predicts:
@@ -197,7 +206,7 @@ class ControlStep:
             lead = len(commands) * dt
         else:
             x_pred, p_pred, lead = x, p, 0.0
-        ref_at = self.reference(t + lead)
+        ref_at = self.reference(t_x + lead)
         # eqs. (11) int(e_y) and (17) theta_hat integrate over time: Euler over the real step
         u = self.controller.update(ref_at, x_pred, p_pred, step)
         self.timeline.sent(t_now, u)
@@ -207,10 +216,11 @@ class ControlStep:
         if math.isfinite(b_h):  # the estimator's damping follows the controller's estimate
             self.estimator.set_damping(b_h)
         # the log pairs the reference and the state at the sample time t (not the predicted
-        # instant the law worked on), so y - y_d is the tracking error at t
+        # instant the law worked on), so y - y_d is the tracking error at t (at the sample's
+        # instant, ``ahead`` ticks later, when the tick found a newer sample)
         if lead:
-            ref = self._reference_at(t)
-            self._ahead.append((t + lead, ref_at))
+            ref = self._reference_at(t_x)
+            self._ahead.append((t_x + lead, ref_at))
         else:
             ref = ref_at
         # tuple.__new__, as namedtuple's own _make does, without its Python-level __new__
@@ -236,10 +246,54 @@ class ControlStep:
         return dt * min(round((t - t_last) / dt), MAX_STEP_TICKS)
 
     def _estimate(self, t: float, ym: float, p: tuple[float, float, float, float], step: float,
-                  repeat: bool) -> tuple[tuple[float, float, float], float]:
-        """The estimate at t and the age of the sample in it [s]: a Kalman step over ``step``
-        with ym, or (a repeated sample) the time update alone."""
+                  repeat: bool, ahead: int | None) -> tuple[tuple[float, float, float], float]:
+        """The estimate and how far its instant is past the sample's timestamp [s]: a
+        Kalman step over ``step`` with ym, or (a repeated sample) the time update alone. It
+        is for t, or ``ahead`` ticks past t (``_est_ahead``) when the sample is that much
+        newer than the tick (None: the sample is of t)."""
+        est, dt, was = self.estimator, self.dt, self._est_ahead
         if repeat and self._t_sample > -math.inf:
-            return self.estimator.predict(step), t - self._t_sample
-        self._t_sample = t
-        return self.estimator.update(ym, p[0], p[1], step), 0.0
+            if not was:
+                self._predicted = True
+                return est.predict(step), t - self._t_sample
+            # the estimate stood past the last tick: predict only what remains up to t
+            n = round(step / dt)
+            self._est_ahead = max(was - n, 0)
+            self._predicted = n > was
+            x = est.predict(step - was * dt if n > was else 0.0)  # was < 0: the sample's lag too
+            return x, t + self._est_ahead * dt - self._t_sample
+        moved = 0.0  # real time: how far the instant it fits is past its timestamps' [s]
+        if ahead is None:  # offline, lockstep: the sample is of this tick
+            ahead = 0
+        else:  # real time: the instant it fits best, of three (ASSOCIATE)
+            fits = self._associate(ym, step, ahead, was)
+            if fits != ahead:
+                moved, ahead = (fits - ahead) * dt, fits
+        h = step
+        if ahead != was:  # over the periods between the two samples (none: to a predicted one)
+            h = max(step + (ahead - was) * dt, 0.0 if self._predicted else dt)
+        self._predicted = False
+        self._est_ahead = ahead
+        self._t_sample = t + ahead * dt if ahead else t
+        return est.update(ym, p[0], p[1], h), moved
+
+    def _associate(self, ym: float, step: float, ahead: int, was: int) -> int:
+        """Of the sample instants ``ahead`` - 1, ``ahead``, ``ahead`` + 1 ticks past t (the
+        timestamps' guess first), the one the sample fits best, if it fits decisively better
+        (by ASSOCIATE sigma): a late tick and a late sample look alike by their timestamps,
+        not by where the piston was."""
+        est, dt = self.estimator, self.dt
+        # h = 0: the instant the estimate was predicted to (no sample measured there)
+        floor = 0.0 if self._predicted else dt
+        best, fit = ahead, est.misfit(ym, max(step + (ahead - was) * dt, floor))
+        if fit < ASSOCIATE:
+            return ahead
+        least = floor - 0.5 * dt
+        misfit = fit
+        for s in (ahead - 1, ahead + 1):
+            h = step + (s - was) * dt
+            if h > least:
+                f = est.misfit(ym, h)
+                if f + ASSOCIATE < fit and f < 0.5 * misfit:  # and explains most of it
+                    best, fit = s, f
+        return best

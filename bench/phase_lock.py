@@ -7,6 +7,8 @@ delay, which the predictor expects (``bench.loop.LoopOptions``: sync_*).
 
 from __future__ import annotations
 
+import math
+
 
 def phase_step(age: float, dt: float, offset_s: float, gain: float,
                max_step_s: float) -> float | None:
@@ -19,3 +21,14 @@ def phase_step(age: float, dt: float, offset_s: float, gain: float,
     err = (age - offset_s + 0.5 * dt) % dt - 0.5 * dt
     step = -gain * err
     return max(-max_step_s, min(max_step_s, step))
+
+
+def sample_offset(age: float, since: float, dt: float, offset_s: float) -> int:
+    """Sample periods between the newest POS_FB and the tick's own sample (locked, that one
+    arrives ``offset_s`` before the tick's grid instant): 1 when a tick that woke late found
+    the next sample in already, -1 when the one in is a period older (it came late, or the
+    loop skipped ticks). ``age``: the frame's age, ``since``: the time since the tick's grid
+    instant, both now [s]."""
+    if not math.isfinite(age):
+        return 0
+    return round((since - age + offset_s) / dt)

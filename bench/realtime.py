@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from bench.phase_lock import phase_step
+from bench.phase_lock import phase_step, sample_offset
 from canbus.rate import FixedRate
 
 if TYPE_CHECKING:
@@ -33,8 +33,14 @@ def run_realtime(node: ControllerNode) -> None:
         if node.peer is not None:
             node.peer(node.clock())
         node._drain()
-        if opts.sync_to_feedback and not _new_sample(node):
-            _await_sample(node, rate.deadline() - opts.sync_wait_margin_s)
+        node.sample_ahead = 0
+        if opts.sync_to_feedback:
+            if _new_sample(node):  # in at wake-up: maybe the next one, or an older one
+                node.sample_ahead = sample_offset(node.wall() - node.fb.pos_stamp,
+                                                  node.clock() - rate.deadline(k), node.dt,
+                                                  opts.sync_offset_s)
+            else:  # awaited: this tick's own, late
+                _await_sample(node, rate.deadline() - opts.sync_wait_margin_s)
         node.fb_age = node.wall() - node.fb.pos_stamp  # by the frame's receive timestamp
         if opts.sync_to_feedback:
             _phase_lock(node, rate)

@@ -20,7 +20,8 @@ Time between samples: ``update`` steps over the dt it is given, the time since t
 sample (n + 1 ticks after n missed ones: stepped 1 ms instead, a ramp sampled one tick in five
 reads five times as fast). When no new sample came, ``predict(dt)`` is the time update alone
 (no measurement update); a sample repeated as if new would pull v_hat toward zero, and the
-next one would jump it back.
+next one would jump it back. ``misfit`` says how well a sample fits a given step, for a caller
+that does not know which instant a sample is of.
 
 Output (y, v, a): the posterior y and v, and a = a_p + d_hat with a_p from the current
 pressures and the posterior v. a therefore carries the pressure noise unfiltered
@@ -175,6 +176,14 @@ class StateEstimator:
             raise RuntimeError("predict before the first update: no input a_p to hold yet")
         self._time_update(dt, self._ap)
         return self._y, self._v, self._ap + self._d
+
+    def misfit(self, y_meas: float, dt: float) -> float:
+        """|y_meas - the position predicted dt [s] on| in standard deviations (no state
+        change): which instant a sample whose time is uncertain fits best."""
+        ap = self._ap
+        acc = (ap if ap == ap else 0.0) + self._d
+        r = y_meas - (self._y + dt * self._v + 0.5 * dt * dt * acc)
+        return abs(r) / math.sqrt(self._p00 + self._r)
 
     def update(self, y_meas: float, p1: float, p2: float, dt: float) -> tuple[float, float, float]:
         """One predict/correct step over dt [s], the time since the previous new sample (or

@@ -127,3 +127,49 @@ def test_the_arc_adds_the_missed_command_to_its_next_one() -> None:
     b.missed_command = 0.25
     ua, ub = a.update(ref, x, P, DT), b.update(ref, x, P, DT)
     assert ub - ua == pytest.approx(0.25, abs=1e-12) and b.missed_command == 0.0
+
+
+def _realtime_ramp(feed: dict[int, tuple[int, int]], ticks: int = 260, v: float = 0.06
+                   ) -> list:
+    """A real-time control step following y = v*t, each tick k given the sample of tick k
+    with its timestamps, or ``feed[k]`` = (the tick whose sample it gets, the loop's offset
+    guess); a sample already used is given again as a repeat. Returns the records."""
+    dp = 400.0 * v / CFG.cylinder.area
+    p = (35e5 + dp / 2, 35e5 - dp / 2, 70e5, 1e5)
+    step = ControlStep(CFG, "arc", "bench", 0.0, realtime=True)
+    used, records = -1, []
+    for k in range(ticks):
+        j, guess = feed.get(k, (k, 0))
+        t = k * DT
+        step(t, v * j * DT, p, t_sample=j * DT, t_now=t + 0.35e-3, repeat=j == used,
+             ahead=guess)
+        used = j
+        records.append(step.record)
+    return records
+
+
+def test_a_late_tick_that_found_the_next_sample_estimates_it_at_its_instant() -> None:
+    """Tick 200 woke late and found tick 201's sample in (the loop's guess: one ahead); tick
+    201 has no newer one. The estimate stays on the ramp; taken as tick 200's, the
+    sample read as a jump (v_hat about doubled, then dropped)."""
+    v = 0.06
+    late = _realtime_ramp({200: (201, 1), 201: (201, 0)})
+    assert late[200].y == pytest.approx(v * 201 * DT, abs=2e-6)  # of 201, the sample's instant
+    assert late[201].y == pytest.approx(v * 201 * DT, abs=2e-6)  # no time update past it
+    for rec in late[200:205]:
+        assert rec.v == pytest.approx(v, rel=0.05)
+    # the log pairs it with the reference at its instant
+    assert late[200].y_d == pytest.approx(_realtime_ramp({}, ticks=202)[201].y_d, abs=1e-12)
+
+
+def test_a_late_sample_the_timestamps_took_for_the_ticks_own_fits_where_it_was_taken() -> None:
+    """Tick 199's sample came late: tick 199 repeated tick 198's, and tick 200 got 199's with
+    timestamps that look like its own. Where the piston was says which instant it is of."""
+    v = 0.06
+    late = _realtime_ramp({199: (198, 0), 200: (199, 0)})
+    assert late[200].y == pytest.approx(v * 199 * DT, abs=2e-6)
+    for rec in late[199:205]:
+        assert rec.v == pytest.approx(v, rel=0.05)
+    # and a sample that fits its timestamps' instant is taken there
+    on_time = _realtime_ramp({})
+    assert on_time[200].y == pytest.approx(v * 200 * DT, abs=2e-6)

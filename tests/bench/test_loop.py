@@ -291,3 +291,15 @@ def test_a_final_safe_command_that_cannot_be_sent_is_a_fault(tmp_path) -> None:
     assert "final safe command not sent" in node.sup.message
     assert node.result.tx_errors >= node.final_send_tries
     assert exit_code(node) == EXIT_FAULT
+
+
+def test_sample_offset_reads_which_sample_is_in_from_its_age() -> None:
+    """Locked, the tick's own sample arrives 0.3 ms before its grid instant."""
+    from bench.phase_lock import sample_offset
+
+    dt, offset = 1e-3, 0.3e-3
+    assert sample_offset(0.3e-3, 0.0, dt, offset) == 0  # on time
+    assert sample_offset(0.35e-3, 0.05e-3, dt, offset) == 0  # drained a little after waking
+    assert sample_offset(0.14e-3, 0.71e-3, dt, offset) == 1  # woke late: the next one is in
+    assert sample_offset(1.16e-3, 0.07e-3, dt, offset) == -1  # a period older
+    assert sample_offset(float("nan"), 0.0, dt, offset) == 0  # no timestamp

@@ -2,12 +2,13 @@
 
 Loose bounds only (the machines are shared and noisy): both run to the end, overruns are
 counted and reported, and the loop tracks within its bound (50 um on the control model; the
-ARC on the full model within 10 um, 5.9 um measured). Tracking is only judged when the machine
-kept the timing the controller tolerates: at most 2% overruns on either side and at most the
-late ticks (a tick whose command misses the simulator's next sample instant) it rides through in
-benchmarks/delay_study.py (the RAC about 1%, the PID far more), and the ARC, which rides through
-5% there (0.9 um), on 1%: at 2.6-4.4% late ticks on a loaded machine, late ticks and overruns
-came in bursts that delay_study's independent ones do not have (21.5 and 108 um were seen).
+ARC on the full model within 5 um: 0.55-0.67 um measured at 0.1 % late ticks, docs/controller.md).
+Tracking is only judged when the machine kept the timing the controller tolerates: at most 2%
+overruns on either side and at most the late ticks (a tick whose command misses the
+simulator's next sample instant) it rides through in benchmarks/delay_study.py (the RAC about
+1%, the PID far more), and the ARC, which rides through 5% there (0.9 um), on 1%: on a loaded
+machine late ticks and overruns come in bursts that delay_study's independent ones do not have
+(1.2-5.5 um at 1-4.5 % late ticks).
 Otherwise, and when the supervisor stops the run for an overrun burst or stale feedback
 (docs/safety.md), the test says so and skips the tracking judgement instead of failing on a
 slow day (timing goals live in benchmarks/bench_loop.py).
@@ -35,8 +36,7 @@ DURATION = 10.0
     ("rac", "control", "control", 0.01, 50.0),
     # 10 s of real time each: the RAC's run stays in `make test`, these in `make test-slow`
     pytest.param("pid", "control", "control", 1.0, 50.0, marks=pytest.mark.slow),
-    pytest.param("arc", "full", "bench", 0.01, 10.0,  # 5.9 um measured judged (CI, native,
-                 marks=pytest.mark.slow),             # 0.2% late)
+    pytest.param("arc", "full", "bench", 0.01, 5.0, marks=pytest.mark.slow),
 ])
 def test_realtime_run_over_the_bus(tmp_path, controller, plant, gains, late_limit,
                                    bound_um) -> None:
