@@ -2,7 +2,8 @@
 
 Loose bounds only (the machines are shared and noisy): both run to the end, overruns are
 counted and reported, and the loop tracks within its bound (50 um on the control model; the
-ARC on the full model within 5 um: 0.55-0.67 um measured at 0.1 % late ticks, docs/controller.md).
+ARC on the full model within 10 um: 0.55-0.67 um measured at 0.1 % late ticks, docs/controller.md;
+offline, bursts of 10 held ticks every 0.5 s give 9.3 um: one in the judged half, about 3 um).
 Tracking is only judged when the machine kept the timing the controller tolerates: at most 2%
 overruns on either side and at most the late ticks (a tick whose command misses the
 simulator's next sample instant) it rides through in benchmarks/delay_study.py (the RAC about
@@ -36,7 +37,7 @@ DURATION = 10.0
     ("rac", "control", "control", 0.01, 50.0),
     # 10 s of real time each: the RAC's run stays in `make test`, these in `make test-slow`
     pytest.param("pid", "control", "control", 1.0, 50.0, marks=pytest.mark.slow),
-    pytest.param("arc", "full", "bench", 0.01, 5.0, marks=pytest.mark.slow),
+    pytest.param("arc", "full", "bench", 0.01, 10.0, marks=pytest.mark.slow),
 ])
 def test_realtime_run_over_the_bus(tmp_path, controller, plant, gains, late_limit,
                                    bound_um) -> None:
