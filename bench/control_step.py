@@ -157,7 +157,7 @@ class ControlStep:
         t_sample: float | None = None,
         t_now: float | None = None,
         repeat: bool = False,
-        ahead: int = 0,
+        ahead: int | None = None,
     ) -> float:
         """Command for time t from the measured position ym and pressures p = (p1, p2, ps, pt).
 
@@ -166,15 +166,18 @@ class ControlStep:
         out, on one clock (receive timestamps): they say which commands are still in flight.
         ``repeat``: ym and p are the sample an earlier call used (no new one came in: the
         simulator or the bench stalled); it is not measured again, and not adapted on.
-        ``ahead``: a new sample taken that many ticks after t (a tick that woke late found the
-        next sample in; < 0: an older one): estimated there, and the law works on from there.
+        ``ahead`` (real time, locked to the sensor frames): the loop's guess from timestamps
+        of how many ticks after t the new sample was taken (1: a tick that woke late found the
+        next one in; -1: an older one came); it is estimated there or at the instant next to
+        it that it fits decisively better, and the law works on from there. None: the sample
+        is of t.
         """
         dt = self.dt
         step = self._elapsed(t)  # since the previous call: dt, or more after skipped ticks
         if x_true is not None:
             x, age = x_true, 0.0
         else:
-            x, age = self._estimate(t, ym, p, step, repeat, None if t_now is None else ahead)
+            x, age = self._estimate(t, ym, p, step, repeat, ahead)
         t_x = t + self._est_ahead * dt if self._est_ahead else t  # the estimate's instant
         # Control the state the command will meet: it acts after the commands in flight (and
         # the valve's lag). Offline and in lockstep it acts at once, at the sample instant.

@@ -179,7 +179,8 @@ class ControllerNode:
         self.closing = False  # set once the run's final sequence has started
         self.k = 0  # index of the current (last) tick
         self.fb_age = math.nan  # age of the newest POS_FB at the tick [s] (logged)
-        self.sample_ahead = 0  # real time: sample periods the newest POS_FB is past the tick's
+        # real time, locked: the sample periods the newest POS_FB seems past the tick's own
+        self.sample_ahead: int | None = None
         self.used_counter = -1  # POS_FB counter of the sample the last control step used
         self.next_status = 0.0  # when the console status line is due next (our clock)
         self._t_pres_used = -math.inf  # arrival of the PRES_FB the last control step used
@@ -348,7 +349,7 @@ class ControllerNode:
             if self.opts.mode == "realtime":  # which commands are in flight: timestamps
                 lat = self.cfg.loop.bus_latency_s
                 u = self.step(t, fb.y, p, t_sample=fb.pos_stamp - lat, t_now=self.wall(),
-                              repeat=repeat, ahead=0 if repeat else self.sample_ahead)
+                              repeat=repeat, ahead=self.sample_ahead)
             else:
                 u = self.step(t, fb.y, p, repeat=repeat)
             rec = self.step.record

@@ -33,8 +33,8 @@ def run_realtime(node: ControllerNode) -> None:
         if node.peer is not None:
             node.peer(node.clock())
         node._drain()
-        node.sample_ahead = 0
         if opts.sync_to_feedback:
+            node.sample_ahead = 0
             if _new_sample(node):  # in at wake-up: maybe the next one, or an older one
                 node.sample_ahead = sample_offset(node.wall() - node.fb.pos_stamp,
                                                   node.clock() - rate.deadline(k), node.dt,
