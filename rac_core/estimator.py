@@ -178,12 +178,23 @@ class StateEstimator:
         return self._y, self._v, self._ap + self._d
 
     def misfit(self, y_meas: float, dt: float) -> float:
-        """|y_meas - the position predicted dt [s] on| in standard deviations (no state
-        change): which instant a sample whose time is uncertain fits best."""
+        """|y_meas - the position predicted dt [s] on| in standard deviations of the
+        innovation there, sqrt(P00(dt) + R) with P(dt) the covariance predicted over dt (no
+        state change): which instant a sample whose time is uncertain fits best. The
+        posterior P00 alone is about 0.4 um: the velocity's uncertainty over the step
+        (sqrt(P11)*dt, as large) then read as a misfit, and after a skipped tick a
+        sample taken for the next instant locked the estimate a tick off."""
         ap = self._ap
         acc = (ap if ap == ap else 0.0) + self._d
-        r = y_meas - (self._y + dt * self._v + 0.5 * dt * dt * acc)
-        return abs(r) / math.sqrt(self._p00 + self._r)
+        h, hh = dt, 0.5 * dt * dt
+        r = y_meas - (self._y + h * self._v + hh * acc)
+        # P00 of the time update over h (``_time_update``, ``_set_dt``), not stored
+        va, qa, qd = self._va, self.params.accel_psd, self.params.disturbance_psd
+        h3 = h * hh * 2.0
+        q00 = va * h3 * h / 4.0 + qa * h3 / 3.0 + qd * h3 * h * h / 20.0
+        s = (self._p00 + 2.0 * (h * self._p01 + hh * self._p02 + h * hh * self._p12)
+             + h * h * self._p11 + hh * hh * self._p22 + q00)
+        return abs(r) / math.sqrt(s + self._r)
 
     def update(self, y_meas: float, p1: float, p2: float, dt: float) -> tuple[float, float, float]:
         """One predict/correct step over dt [s], the time since the previous new sample (or

@@ -173,3 +173,29 @@ def test_a_late_sample_the_timestamps_took_for_the_ticks_own_fits_where_it_was_t
     # and a sample that fits its timestamps' instant is taken there
     on_time = _realtime_ramp({})
     assert on_time[200].y == pytest.approx(v * 200 * DT, abs=2e-6)
+
+
+def test_skipped_ticks_leave_every_sample_at_its_own_instant(monkeypatch) -> None:
+    """benchmarks/delay_study.py's emulation, full plant, 5 % skipped ticks, 3 s: every sample
+    is of its tick. A held tick rings the plant, the estimate's next position is off by a few
+    posterior sigmas, and the innovation's sigma must include the velocity's uncertainty over
+    the step (StateEstimator.misfit): with the posterior P00 alone 181 samples were taken for
+    a neighbouring instant, the estimate locked a tick off and the error went to 12.7 um."""
+    import sys
+    from pathlib import Path
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    from delay_study import run
+
+    moved = []
+    associate = ControlStep._associate
+
+    def counted(self, ym, step, ahead, was):  # type: ignore[no-untyped-def]
+        fits = associate(self, ym, step, ahead, was)
+        if fits != ahead:
+            moved.append(fits - ahead)
+        return fits
+
+    monkeypatch.setattr(ControlStep, "_associate", counted)
+    rms = run("full", "bench", "arc", 0.0, CFG, seconds=3.0, seed=3, p_skip=0.05)
+    assert moved == []
+    assert rms < 0.7  # measured 0.53 um (0.44-0.53 with seeds 1-4)

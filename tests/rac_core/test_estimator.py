@@ -194,3 +194,23 @@ def test_predict_needs_a_first_sample():
     est = StateEstimator(model=M, b_hat=B)
     with pytest.raises(RuntimeError):
         est.predict(DT)
+
+
+@pytest.mark.parametrize("h", [0.0, DT, 2 * DT, 5 * DT])
+def test_misfit_is_in_sigmas_of_the_innovation_predicted_over_the_step(h):
+    """misfit(y, h) = |y - y_pred(h)| / sqrt(P00(h) + R), P(h) the time update's covariance
+    (what ``predict(h)`` then holds), not the posterior's; and it changes no state."""
+    _, _, _, _, yq, p1, p2 = _data(T=0.3)
+    a, b = StateEstimator(model=M, b_hat=B), StateEstimator(model=M, b_hat=B)
+    for est in (a, b):
+        _run(est, yq, p1, p2, [DT] * len(yq))
+    y_meas = float(yq[-1]) + 3e-6
+    before = a.std
+    fit = a.misfit(y_meas, h)
+    assert a.std == before and a.misfit(y_meas, h) == fit
+    y_pred = b.predict(h)[0]
+    sd = b.std[0]
+    want = abs(y_meas - y_pred) / math.sqrt(sd * sd + b.params.measurement_variance)
+    assert fit == pytest.approx(want, rel=1e-9)
+    if h > 0.0:  # the velocity's uncertainty over the step widens it
+        assert sd > before[0]
