@@ -27,6 +27,9 @@ CONTROLLERS = ("rac", "pid", "nominal", "arc")
 #: Real time: a sample is taken for another instant than its timestamps say when it fits the
 #: estimate that many standard deviations better there (one tick at 60 mm/s is ~30 sigma)
 ASSOCIATE = 4.0
+#: ... at most this many in a row: an estimate a tick off fits every next sample a tick off
+#: too, so past it the timestamps' instant is taken (timestamps err one sample at a time)
+OVERRULE_MAX = 3
 
 Reference = Callable[[float], tuple[float, float, float, float]]
 
@@ -146,6 +149,7 @@ class ControlStep:
         self._t_sample = -math.inf  # t of the newest sample (its call's, or ``ahead`` past it)
         self._est_ahead = 0  # ticks the estimate stood past the previous call's t
         self._predicted = False  # the estimate's instant was reached by prediction alone
+        self._overruled = 0  # samples in a row placed elsewhere than their timestamps say
         self._due = math.inf  # the valve instant the last command was for (none yet: inf)
 
     def __call__(
@@ -266,37 +270,41 @@ class ControlStep:
             x = est.predict(step - was * dt if n > was else 0.0)  # was < 0: the sample's lag too
             return x, t + self._est_ahead * dt - self._t_sample
         moved = 0.0  # real time: how far the instant it fits is past its timestamps' [s]
+        h = step
         if ahead is None:  # offline, lockstep: the sample is of this tick
             ahead = 0
-        else:  # real time: the instant it fits best, of three (ASSOCIATE)
-            fits = self._associate(ym, step, ahead, was)
-            if fits != ahead:
+        else:  # real time: the instant it fits best (ASSOCIATE), at most OVERRULE_MAX in a row
+            # the first instant after the estimate's (or the one it was predicted to)
+            first = was - round(step / dt) + (0 if self._predicted else 1)
+            fits = self._associate(ym, step, ahead, was, first)
+            if fits == ahead:
+                self._overruled = 0
+            elif self._overruled < OVERRULE_MAX:
+                self._overruled += 1
                 moved, ahead = (fits - ahead) * dt, fits
-        h = step
-        if ahead != was:  # over the periods between the two samples (none: to a predicted one)
-            h = max(step + (ahead - was) * dt, 0.0 if self._predicted else dt)
+            else:  # the timestamps win: the estimate was a tick off, it is put back there
+                self._overruled = 0
+            h = max(step + (ahead - was) * dt, 0.0) if ahead != was else step
         self._predicted = False
         self._est_ahead = ahead
         self._t_sample = t + ahead * dt if ahead else t
         return est.update(ym, p[0], p[1], h), moved
 
-    def _associate(self, ym: float, step: float, ahead: int, was: int) -> int:
+    def _associate(self, ym: float, step: float, ahead: int, was: int, first: int) -> int:
         """Of the sample instants ``ahead`` - 1, ``ahead``, ``ahead`` + 1 ticks past t (the
-        timestamps' guess first), the one the sample fits best, if it fits decisively better
-        (by ASSOCIATE sigma): a late tick and a late sample look alike by their timestamps,
-        not by where the piston was."""
+        timestamps' guess first) and not before ``first``, the one the sample fits best, if it
+        fits decisively better (by ASSOCIATE sigma): a late tick and a late sample look alike
+        by their timestamps, not by where the piston was."""
         est, dt = self.estimator, self.dt
-        # h = 0: the instant the estimate was predicted to (no sample measured there)
-        floor = 0.0 if self._predicted else dt
-        best, fit = ahead, est.misfit(ym, max(step + (ahead - was) * dt, floor))
-        if fit < ASSOCIATE:
-            return ahead
-        least = floor - 0.5 * dt
+        best, fit = ahead, math.inf  # before ``first``: not an instant a new sample can be of
+        if ahead >= first:
+            fit = est.misfit(ym, step + (ahead - was) * dt)
+            if fit < ASSOCIATE:
+                return ahead
         misfit = fit
         for s in (ahead - 1, ahead + 1):
-            h = step + (s - was) * dt
-            if h > least:
-                f = est.misfit(ym, h)
+            if s >= first:
+                f = est.misfit(ym, step + (s - was) * dt)
                 if f + ASSOCIATE < fit and f < 0.5 * misfit:  # and explains most of it
                     best, fit = s, f
         return best

@@ -62,7 +62,9 @@ def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None
             continue  # a skipped tick (an overrun): no control step, the valve holds
         t_now = t + (1.3e-3 if rng.random() < p_late else 0.3e-3)
         t_s, ym_s, p_s = sample
-        u = step(t, ym_s, p_s, t_sample=t_s, t_now=t_now, repeat=stall)
+        # ahead=0: the loop's guess from the frame's age, as locked on the bus (each sample
+        # is its tick's here), so the sample-instant check runs as it does there
+        u = step(t, ym_s, p_s, t_sample=t_s, t_now=t_now, repeat=stall, ahead=0)
         sent = [*sent[-15:], (t_now + lat, u)]
         err.append(y_true - step.record.y_d)
     e = np.array(err[len(err) // 2:])

@@ -189,8 +189,8 @@ def test_skipped_ticks_leave_every_sample_at_its_own_instant(monkeypatch) -> Non
     moved = []
     associate = ControlStep._associate
 
-    def counted(self, ym, step, ahead, was):  # type: ignore[no-untyped-def]
-        fits = associate(self, ym, step, ahead, was)
+    def counted(self, ym, step, ahead, *rest):  # type: ignore[no-untyped-def]
+        fits = associate(self, ym, step, ahead, *rest)
         if fits != ahead:
             moved.append(fits - ahead)
         return fits
@@ -199,3 +199,21 @@ def test_skipped_ticks_leave_every_sample_at_its_own_instant(monkeypatch) -> Non
     rms = run("full", "bench", "arc", 0.0, CFG, seconds=3.0, seed=3, p_skip=0.05)
     assert moved == []
     assert rms < 0.7  # measured 0.53 um (0.44-0.53 with seeds 1-4)
+
+
+def test_an_estimate_a_tick_off_is_set_back_by_the_timestamps() -> None:
+    """Samples a tick newer than their timestamps say, in a row from tick 150: the first fit
+    the next instant, and an estimate placed there fits every later one there too; after
+    OVERRULE_MAX in a row the timestamps' instant is taken, and the log pairs each sample
+    with its tick's reference again (not the next tick's, as a locked-off estimate would)."""
+    from bench.control_step import OVERRULE_MAX
+
+    v = 0.06
+    records = _realtime_ramp({k: (k + 1, 0) for k in range(150, 260)})
+    on_time = _realtime_ramp({})
+    assert OVERRULE_MAX == 3
+    for k in range(150, 150 + OVERRULE_MAX):  # placed at the instant they fit
+        assert records[k].y_d == pytest.approx(on_time[k + 1].y_d, abs=1e-12)
+    for k in range(200, 260):  # then at their timestamps' instant
+        assert records[k].y_d == pytest.approx(on_time[k].y_d, abs=1e-12)
+        assert records[k].v == pytest.approx(v, rel=0.05)
