@@ -30,6 +30,8 @@ ASSOCIATE = 4.0
 #: ... at most this many in a row: an estimate a tick off fits every next sample a tick off
 #: too, so past it the timestamps' instant is taken (timestamps err one sample at a time)
 OVERRULE_MAX = 3
+#: ... and only once the estimate has converged: not on the first samples of a run
+ASSOCIATE_AFTER = 100
 
 Reference = Callable[[float], tuple[float, float, float, float]]
 
@@ -146,10 +148,14 @@ class ControlStep:
         # at t when a tick's t is one of them, evaluated once (the reference is pure in t)
         self._ahead: deque[tuple[float, tuple[float, float, float, float]]] = deque()
         self._t_call: float | None = None  # t of the previous call
-        self._t_sample = -math.inf  # t of the newest sample (its call's, or ``ahead`` past it)
-        self._est_ahead = 0  # ticks the estimate stood past the previous call's t
-        self._predicted = False  # the estimate's instant was reached by prediction alone
+        self._t_sample = -math.inf  # t of the call that brought the newest sample
+        # real time (``ahead`` given): instants on the tick grid [s]
+        self._t_measured = -math.inf  # of the newest sample, where the estimate placed it
+        self._t_est = -math.inf  # the estimate's (past _t_measured: predicted on)
+        self._measured: tuple[float, ...] = ()  # the estimator at _t_measured, once predicted
+        self._stamp_off = 0.0  # _t_measured minus the instant its timestamps said [s]
         self._overruled = 0  # samples in a row placed elsewhere than their timestamps say
+        self._samples = 0  # new samples so far (the estimate converges over the first ones)
         self._due = math.inf  # the valve instant the last command was for (none yet: inf)
 
     def __call__(
@@ -181,8 +187,9 @@ class ControlStep:
         if x_true is not None:
             x, age = x_true, 0.0
         else:
-            x, age = self._estimate(t, ym, p, step, repeat, ahead)
-        t_x = t + self._est_ahead * dt if self._est_ahead else t  # the estimate's instant
+            x, age = (self._estimate(t, ym, p, step, repeat) if ahead is None
+                      else self._estimate_stamped(t, ym, p, step, repeat, ahead))
+        t_x = t if ahead is None else self._t_est  # the estimate's instant
         # Control the state the command will meet: it acts after the commands in flight (and
         # the valve's lag). Offline and in lockstep it acts at once, at the sample instant.
         if t_sample is None or t_now is None:
@@ -253,58 +260,70 @@ class ControlStep:
         return dt * min(round((t - t_last) / dt), MAX_STEP_TICKS)
 
     def _estimate(self, t: float, ym: float, p: tuple[float, float, float, float], step: float,
-                  repeat: bool, ahead: int | None) -> tuple[tuple[float, float, float], float]:
-        """The estimate and how far its instant is past the sample's timestamp [s]: a
-        Kalman step over ``step`` with ym, or (a repeated sample) the time update alone. It
-        is for t, or ``ahead`` ticks past t (``_est_ahead``) when the sample is that much
-        newer than the tick (None: the sample is of t)."""
-        est, dt, was = self.estimator, self.dt, self._est_ahead
+                  repeat: bool) -> tuple[tuple[float, float, float], float]:
+        """The estimate at t and the age of the sample in it [s]: a Kalman step over ``step``
+        with ym, or (a repeated sample) the time update alone."""
         if repeat and self._t_sample > -math.inf:
-            if not was:
-                self._predicted = True
-                return est.predict(step), t - self._t_sample
-            # the estimate stood past the last tick: predict only what remains up to t
-            n = round(step / dt)
-            self._est_ahead = max(was - n, 0)
-            self._predicted = n > was
-            x = est.predict(step - was * dt if n > was else 0.0)  # was < 0: the sample's lag too
-            return x, t + self._est_ahead * dt - self._t_sample
-        moved = 0.0  # real time: how far the instant it fits is past its timestamps' [s]
-        h = step
-        if ahead is None:  # offline, lockstep: the sample is of this tick
-            ahead = 0
-        else:  # real time: the instant it fits best (ASSOCIATE), at most OVERRULE_MAX in a row
-            # the first instant after the estimate's (or the one it was predicted to)
-            first = was - round(step / dt) + (0 if self._predicted else 1)
-            fits = self._associate(ym, step, ahead, was, first)
-            if fits == ahead:
-                self._overruled = 0
-            elif self._overruled < OVERRULE_MAX:
-                self._overruled += 1
-                moved, ahead = (fits - ahead) * dt, fits
-            else:  # the timestamps win: the estimate was a tick off, it is put back there
-                self._overruled = 0
-            h = max(step + (ahead - was) * dt, 0.0) if ahead != was else step
-        self._predicted = False
-        self._est_ahead = ahead
-        self._t_sample = t + ahead * dt if ahead else t
-        return est.update(ym, p[0], p[1], h), moved
+            return self.estimator.predict(step), t - self._t_sample
+        self._t_sample = t
+        return self.estimator.update(ym, p[0], p[1], step), 0.0
 
-    def _associate(self, ym: float, step: float, ahead: int, was: int, first: int) -> int:
-        """Of the sample instants ``ahead`` - 1, ``ahead``, ``ahead`` + 1 ticks past t (the
-        timestamps' guess first) and not before ``first``, the one the sample fits best, if it
-        fits decisively better (by ASSOCIATE sigma): a late tick and a late sample look alike
-        by their timestamps, not by where the piston was."""
+    def _estimate_stamped(self, t: float, ym: float, p: tuple[float, float, float, float],
+                          step: float, repeat: bool, ahead: int
+                          ) -> tuple[tuple[float, float, float], float]:
+        """Real time: ``_estimate`` with each sample at the instant it was taken, the
+        timestamps' guess ``ahead`` ticks past t or the one it fits (``_associate``); the
+        estimate is for ``_t_est`` (at least t). Returns it and how far its instant is past
+        the one the sample's timestamps say [s]."""
         est, dt = self.estimator, self.dt
-        best, fit = ahead, math.inf  # before ``first``: not an instant a new sample can be of
-        if ahead >= first:
-            fit = est.misfit(ym, step + (ahead - was) * dt)
-            if fit < ASSOCIATE:
-                return ahead
-        misfit = fit
-        for s in (ahead - 1, ahead + 1):
-            if s >= first:
-                f = est.misfit(ym, step + (s - was) * dt)
-                if f + ASSOCIATE < fit and f < 0.5 * misfit:  # and explains most of it
-                    best, fit = s, f
+        if repeat and self._t_measured > -math.inf:
+            if self._t_est < t:  # predicted on to t (from the sample's instant, kept)
+                if self._t_est == self._t_measured:
+                    self._measured = est.snapshot()
+                x = est.predict(t - self._t_est)
+                self._t_est = t
+            else:  # the sample is of t or later already
+                x = est.predict(0.0)
+            return x, self._t_est - self._t_measured + self._stamp_off
+        guess = t + ahead * dt if ahead else t
+        at = guess
+        if self._t_measured > -math.inf:
+            if self._t_est > self._t_measured:  # predicted on: back to the sample's instant
+                est.restore(self._measured)
+                self._t_est = self._t_measured
+            at = self._associate(ym, t, ahead)
+            h = at - self._t_measured
+        else:
+            h = step
+        self._t_measured = self._t_est = at
+        self._stamp_off = at - guess
+        return est.update(ym, p[0], p[1], h), self._stamp_off
+
+    def _associate(self, ym: float, t: float, ahead: int) -> float:
+        """The instant [s] of a new sample: the timestamps' guess, ``ahead`` ticks past t, or
+        one of the ticks from two before to one after it that the sample fits decisively
+        better (by ASSOCIATE sigma, and explaining most of the misfit), after the previous
+        sample's; at most OVERRULE_MAX in a row, then the guess (an estimate placed a tick off
+        fits every next sample a tick off too; it is put back, at the previous sample's
+        instant at the earliest). A late tick and a late sample look alike by their
+        timestamps, not by where the piston was."""
+        est, dt, last = self.estimator, self.dt, self._t_measured
+        after = last + 0.5 * dt  # the first instant a new sample can be of
+        guess = t + ahead * dt if ahead else t
+        fit = est.misfit(ym, guess - last) if guess > after else math.inf
+        self._samples += 1
+        if fit < ASSOCIATE or self._samples <= ASSOCIATE_AFTER:
+            self._overruled = 0
+            return guess
+        best, best_fit = guess, fit
+        for s in (ahead - 2, ahead - 1, ahead + 1):
+            at = t + s * dt
+            if at > after:
+                f = est.misfit(ym, at - last)
+                if f + ASSOCIATE < best_fit and f < 0.5 * fit:
+                    best, best_fit = at, f
+        if best == guess or self._overruled >= OVERRULE_MAX:
+            self._overruled = 0  # the guess; at the previous sample's instant at the earliest
+            return guess if guess > last else last
+        self._overruled += 1
         return best

@@ -177,6 +177,17 @@ class StateEstimator:
         self._time_update(dt, self._ap)
         return self._y, self._v, self._ap + self._d
 
+    def snapshot(self) -> tuple[float, ...]:
+        """The filter's state and covariance, for ``restore`` (a caller that predicted on and
+        then learns its next sample is of an earlier instant)."""
+        return (self._y, self._v, self._d, self._ap, self._p00, self._p01, self._p02,
+                self._p11, self._p12, self._p22)
+
+    def restore(self, snap: tuple[float, ...]) -> None:
+        """Back to a ``snapshot``."""
+        (self._y, self._v, self._d, self._ap, self._p00, self._p01, self._p02,
+         self._p11, self._p12, self._p22) = snap
+
     def misfit(self, y_meas: float, dt: float) -> float:
         """|y_meas - the position predicted dt [s] on| in standard deviations of the
         innovation there, sqrt(P00(dt) + R) with P(dt) the covariance predicted over dt (no

@@ -189,11 +189,11 @@ def test_skipped_ticks_leave_every_sample_at_its_own_instant(monkeypatch) -> Non
     moved = []
     associate = ControlStep._associate
 
-    def counted(self, ym, step, ahead, *rest):  # type: ignore[no-untyped-def]
-        fits = associate(self, ym, step, ahead, *rest)
-        if fits != ahead:
-            moved.append(fits - ahead)
-        return fits
+    def counted(self, ym, t, ahead):  # type: ignore[no-untyped-def]
+        at = associate(self, ym, t, ahead)
+        if abs(at - (t + ahead * DT)) > 0.5 * DT:
+            moved.append(round((at - t) / DT) - ahead)
+        return at
 
     monkeypatch.setattr(ControlStep, "_associate", counted)
     rms = run("full", "bench", "arc", 0.0, CFG, seconds=3.0, seed=3, p_skip=0.05)
@@ -217,3 +217,14 @@ def test_an_estimate_a_tick_off_is_set_back_by_the_timestamps() -> None:
     for k in range(200, 260):  # then at their timestamps' instant
         assert records[k].y_d == pytest.approx(on_time[k].y_d, abs=1e-12)
         assert records[k].v == pytest.approx(v, rel=0.05)
+
+
+def test_a_sample_two_ticks_older_than_its_tick_after_a_stall_is_placed_there() -> None:
+    """Ticks 200 and 201 had no new sample (the simulator stalled); tick 202 gets tick 200's
+    with timestamps of a fresh one (seen over udp_multicast: a 184 um spike at 92 mm/s).
+    The estimate goes back to the last sample's instant and steps from there."""
+    v = 0.06
+    records = _realtime_ramp({200: (199, 0), 201: (199, 0), 202: (200, 0)})
+    assert records[202].y == pytest.approx(v * 200 * DT, abs=2e-6)
+    for rec in records[199:210]:
+        assert rec.v == pytest.approx(v, rel=0.05)
