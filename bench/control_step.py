@@ -25,7 +25,8 @@ from rac_core.trajectory import StartupBlend, make_trajectory
 
 CONTROLLERS = ("rac", "pid", "nominal", "arc")
 #: Real time: a sample is taken for another instant than its timestamps say when it fits the
-#: estimate that many standard deviations better there (one tick at 60 mm/s is ~30 sigma)
+#: estimate there within, and better by, that many standard deviations (one tick at 60 mm/s
+#: is ~30 sigma); a loop that rings fits nowhere and keeps its timestamps' instants
 ASSOCIATE = 4.0
 #: ... at most this many in a row: an estimate a tick off fits every next sample a tick off
 #: too, so past it the timestamps' instant is taken (timestamps err one sample at a time)
@@ -156,6 +157,7 @@ class ControlStep:
         self._stamp_off = 0.0  # _t_measured minus the instant its timestamps said [s]
         self._overruled = 0  # samples in a row placed elsewhere than their timestamps say
         self._samples = 0  # new samples so far (the estimate converges over the first ones)
+        self.samples_moved = 0  # new samples placed elsewhere than their timestamps said
         self._due = math.inf  # the valve instant the last command was for (none yet: inf)
 
     def __call__(
@@ -168,6 +170,7 @@ class ControlStep:
         t_now: float | None = None,
         repeat: bool = False,
         ahead: int | None = None,
+        sent: int | None = None,
     ) -> float:
         """Command for time t from the measured position ym and pressures p = (p1, p2, ps, pt).
 
@@ -179,8 +182,9 @@ class ControlStep:
         ``ahead`` (real time, locked to the sensor frames): the loop's guess from timestamps
         of how many ticks after t the new sample was taken (1: a tick that woke late found the
         next one in; -1: an older one came); it is estimated there or at the instant next to
-        it that it fits decisively better, and the law works on from there. None: the sample
-        is of t.
+        it that it fits decisively better, and the law works on from there; not where the
+        guess is as many ticks past the last sample as the sensor sent samples since (``sent``,
+        its alive counter's step): then it is sure. None: the sample is of t.
         """
         dt = self.dt
         step = self._elapsed(t)  # since the previous call: dt, or more after skipped ticks
@@ -188,7 +192,7 @@ class ControlStep:
             x, age = x_true, 0.0
         else:
             x, age = (self._estimate(t, ym, p, step, repeat) if ahead is None
-                      else self._estimate_stamped(t, ym, p, step, repeat, ahead))
+                      else self._estimate_stamped(t, ym, p, step, repeat, ahead, sent))
         t_x = t if ahead is None else self._t_est  # the estimate's instant
         # Control the state the command will meet: it acts after the commands in flight (and
         # the valve's lag). Offline and in lockstep it acts at once, at the sample instant.
@@ -269,7 +273,7 @@ class ControlStep:
         return self.estimator.update(ym, p[0], p[1], step), 0.0
 
     def _estimate_stamped(self, t: float, ym: float, p: tuple[float, float, float, float],
-                          step: float, repeat: bool, ahead: int
+                          step: float, repeat: bool, ahead: int, sent: int | None
                           ) -> tuple[tuple[float, float, float], float]:
         """Real time: ``_estimate`` with each sample at the instant it was taken, the
         timestamps' guess ``ahead`` ticks past t or the one it fits (``_associate``); the
@@ -286,32 +290,50 @@ class ControlStep:
                 x = est.predict(0.0)
             return x, self._t_est - self._t_measured + self._stamp_off
         guess = t + ahead * dt if ahead else t
-        at = guess
-        if self._t_measured > -math.inf:
-            if self._t_est > self._t_measured:  # predicted on: back to the sample's instant
+        at, last = guess, self._t_measured
+        if last > -math.inf:
+            self._samples += 1
+            if sent is not None and round((guess - last) / dt) == sent:
+                self._overruled = 0  # as many ticks on as samples sent: the counter agrees
+            else:
+                at = self._associate(ym, t, ahead)
+            if at < self._t_est:  # before the instant predicted to: from the sample's again
                 est.restore(self._measured)
-                self._t_est = self._t_measured
-            at = self._associate(ym, t, ahead)
-            h = at - self._t_measured
+                self._t_est = last
+            n = round((at - self._t_est) / dt)
+            h = dt if n == 1 else n * dt  # whole ticks (0: the instant predicted to)
         else:
             h = step
         self._t_measured = self._t_est = at
         self._stamp_off = at - guess
+        if at != guess:
+            self.samples_moved += 1
         return est.update(ym, p[0], p[1], h), self._stamp_off
+
+    def _fit(self, ym: float, at: float) -> float:
+        """``StateEstimator.misfit`` of a sample at instant ``at``: from the estimate, or
+        before the instant it was predicted to, from the last sample's (then restored)."""
+        est = self.estimator
+        if at >= self._t_est:
+            return est.misfit(ym, at - self._t_est)
+        now = est.snapshot()
+        est.restore(self._measured)
+        f = est.misfit(ym, at - self._t_measured)
+        est.restore(now)
+        return f
 
     def _associate(self, ym: float, t: float, ahead: int) -> float:
         """The instant [s] of a new sample: the timestamps' guess, ``ahead`` ticks past t, or
-        one of the ticks from two before to one after it that the sample fits decisively
-        better (by ASSOCIATE sigma, and explaining most of the misfit), after the previous
+        one of the ticks from two before to one after it where the sample fits (within
+        ASSOCIATE sigma) and decisively better (by as much), after the previous
         sample's; at most OVERRULE_MAX in a row, then the guess (an estimate placed a tick off
         fits every next sample a tick off too; it is put back, at the previous sample's
         instant at the earliest). A late tick and a late sample look alike by their
         timestamps, not by where the piston was."""
-        est, dt, last = self.estimator, self.dt, self._t_measured
+        dt, last = self.dt, self._t_measured
         after = last + 0.5 * dt  # the first instant a new sample can be of
         guess = t + ahead * dt if ahead else t
-        fit = est.misfit(ym, guess - last) if guess > after else math.inf
-        self._samples += 1
+        fit = self._fit(ym, guess) if guess > after else math.inf
         if fit < ASSOCIATE or self._samples <= ASSOCIATE_AFTER:
             self._overruled = 0
             return guess
@@ -319,8 +341,8 @@ class ControlStep:
         for s in (ahead - 2, ahead - 1, ahead + 1):
             at = t + s * dt
             if at > after:
-                f = est.misfit(ym, at - last)
-                if f + ASSOCIATE < best_fit and f < 0.5 * fit:
+                f = self._fit(ym, at)
+                if f < ASSOCIATE and f + ASSOCIATE < best_fit:  # fits there, and far better
                     best, best_fit = at, f
         if best == guess or self._overruled >= OVERRULE_MAX:
             self._overruled = 0  # the guess; at the previous sample's instant at the earliest

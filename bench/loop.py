@@ -103,6 +103,7 @@ class LoopResult:
     ticks: int = 0
     overruns: int = 0
     stale_ticks: int = 0  # ticks without a new valid POS_FB and PRES_FB
+    samples_moved: int = 0  # real time: samples taken at another instant than their stamps'
     tx_errors: int = 0  # python-can exceptions on send
     rx_ok: int = 0
     rx_bad: dict[str, int] = field(default_factory=dict)
@@ -329,6 +330,8 @@ class ControllerNode:
         fb.new_pos = fb.new_pres = False
         if control and self._run_no != sup.runs:  # a new run: fresh estimates, reference
             self._run_no = sup.runs
+            if self.step is not None:
+                self.result.samples_moved += self.step.samples_moved
             self.step = ControlStep(
                 self.cfg, self.opts.controller, self.opts.gain_set, fb.y, self.opts.trajectory,
                 realtime=self.opts.mode == "realtime", t0=t,
@@ -343,13 +346,15 @@ class ControllerNode:
         if control and self.step is not None:
             # an old sample (position or pressures) is not measured again, nor adapted on
             repeat = fb.pos_counter == self.used_counter or fb.t_pres < self._t_pres_used
+            # POS_FBs the sensor sent since the last sample used (its alive counter's step)
+            sent = (fb.pos_counter - self.used_counter) % 16 if self.used_counter >= 0 else None
             self.used_counter = fb.pos_counter
             self._t_pres_used = fb.t_pres
             p = fb.pressures
             if self.opts.mode == "realtime":  # which commands are in flight: timestamps
                 lat = self.cfg.loop.bus_latency_s
                 u = self.step(t, fb.y, p, t_sample=fb.pos_stamp - lat, t_now=self.wall(),
-                              repeat=repeat, ahead=self.sample_ahead)
+                              repeat=repeat, ahead=self.sample_ahead, sent=sent)
             else:
                 u = self.step(t, fb.y, p, repeat=repeat)
             rec = self.step.record
@@ -467,6 +472,8 @@ class ControllerNode:
             self.closing = True
             self._send_final()
             self.result.ticks = len(self.writer.log)  # rows == ticks, whatever interrupted
+            if self.step is not None:
+                self.result.samples_moved += self.step.samples_moved
             self.result.rx_ok = self.intake.rx_ok
             self.result.wall_s = self.clock() - start
             self.result.log_path = self.writer.close()

@@ -46,6 +46,7 @@ def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None
     err = []
     applied = 0.0
     sample = (0.0, 0.0, (0.0,) * 4)
+    published, used = 0, None  # samples sent; how many had been when the last one was used
     for k in range(round(seconds / dt)):
         t = k * dt
         stall = bool(k > 1000 and p_stall and rng.random() < p_stall)
@@ -58,13 +59,17 @@ def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None
         plant.step(applied, dt)
         if not stall:
             sample = (t, ym, (p1, p2, ps, pt))
+            published += 1  # the sensor's alive counter steps per sample it sends
         if k > 1000 and p_skip and rng.random() < p_skip:
             continue  # a skipped tick (an overrun): no control step, the valve holds
         t_now = t + (1.3e-3 if rng.random() < p_late else 0.3e-3)
         t_s, ym_s, p_s = sample
         # ahead=0: the loop's guess from the frame's age, as locked on the bus (each sample
-        # is its tick's here), so the sample-instant check runs as it does there
-        u = step(t, ym_s, p_s, t_sample=t_s, t_now=t_now, repeat=stall, ahead=0)
+        # is its tick's here), and the counter's step, so the sample-instant check runs as
+        # it does there
+        new = None if used is None or stall else published - used
+        u = step(t, ym_s, p_s, t_sample=t_s, t_now=t_now, repeat=stall, ahead=0, sent=new)
+        used = published
         sent = [*sent[-15:], (t_now + lat, u)]
         err.append(y_true - step.record.y_d)
     e = np.array(err[len(err) // 2:])

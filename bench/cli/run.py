@@ -232,8 +232,9 @@ def run(args: argparse.Namespace) -> int:
         result.reason = "internal error"
     print(f"{node.sup.state.name} ({node.sup.fault.name}: {node.sup.message or '-'}); "
           f"{result.reason}: {result.ticks} ticks, {result.overruns} overruns, "
-          f"{result.stale_ticks} ticks without fresh feedback, rx errors {result.rx_bad or 0}"
-          f" -> {log_dir}")
+          f"{result.stale_ticks} ticks without fresh feedback, "
+          f"{result.samples_moved} samples taken at another instant than their timestamps "
+          f"said, rx errors {result.rx_bad or 0} -> {log_dir}")
     if meta_ok and node.writer.error is None:
         apply_log_format(log_dir, args.log_format or cfg.log.format, trace=args.trace)
     return finish_live(live, node, code, meta_ok, report_wanted=not args.no_report)
@@ -308,6 +309,7 @@ def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=No
             "arm": "auto" if cfg.supervisor.auto_arm else "operator",
             "duration_s": opts.duration_s, "config": cfg.source, "ticks": r.ticks,
             "overruns": r.overruns, "stale_ticks": r.stale_ticks, "rx_ok": r.rx_ok,
+            "samples_moved": r.samples_moved,
             "rx_bad": r.rx_bad, "wall_time_s": r.wall_s, "reason": r.reason,
             "tx_errors": r.tx_errors, "final_state": node.sup.state.name,
             "fault": node.sup.fault.name, "fault_message": node.sup.message,
