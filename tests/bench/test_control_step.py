@@ -129,11 +129,12 @@ def test_the_arc_adds_the_missed_command_to_its_next_one() -> None:
     assert ub - ua == pytest.approx(0.25, abs=1e-12) and b.missed_command == 0.0
 
 
-def _realtime_ramp(feed: dict[int, tuple[int, int]], ticks: int = 260, v: float = 0.06
-                   ) -> list:
+def _realtime_ramp(feed: dict[int, tuple[int, int]], ticks: int = 260, v: float = 0.06,
+                   counted: bool = False, step_out: list | None = None) -> list:
     """A real-time control step following y = v*t, each tick k given the sample of tick k
     with its timestamps, or ``feed[k]`` = (the tick whose sample it gets, the loop's offset
-    guess); a sample already used is given again as a repeat. Returns the records."""
+    guess); a sample already used is given again as a repeat. ``counted``: the alive
+    counter's step is given too (the sensor sent every tick's). Returns the records."""
     dp = 400.0 * v / CFG.cylinder.area
     p = (35e5 + dp / 2, 35e5 - dp / 2, 70e5, 1e5)
     step = ControlStep(CFG, "arc", "bench", 0.0, realtime=True)
@@ -141,10 +142,13 @@ def _realtime_ramp(feed: dict[int, tuple[int, int]], ticks: int = 260, v: float 
     for k in range(ticks):
         j, guess = feed.get(k, (k, 0))
         t = k * DT
+        sent = j - used if counted and used >= 0 and j != used else None
         step(t, v * j * DT, p, t_sample=j * DT, t_now=t + 0.35e-3, repeat=j == used,
-             ahead=guess)
+             ahead=guess, sent=sent)
         used = j
         records.append(step.record)
+    if step_out is not None:
+        step_out.append(step)
     return records
 
 
@@ -228,3 +232,18 @@ def test_a_sample_two_ticks_older_than_its_tick_after_a_stall_is_placed_there() 
     assert records[202].y == pytest.approx(v * 200 * DT, abs=2e-6)
     for rec in records[199:210]:
         assert rec.v == pytest.approx(v, rel=0.05)
+
+
+def test_where_the_alive_counter_agrees_with_the_timestamps_the_sample_stays_there() -> None:
+    """Tick 200 gets tick 201's sample, the timestamps say its own: the counter stepped by 2
+    (the sensor sent 200's and 201's) where the timestamps make it one tick: they disagree,
+    and the sample goes where it fits (201). Where the counter agrees with the guess the
+    guess is taken, whatever the fit (a ringing loop's estimate misses by many sigma)."""
+    v = 0.06
+    steps: list = []
+    records = _realtime_ramp({200: (201, 0)}, counted=True, step_out=steps)
+    assert records[200].y == pytest.approx(v * 201 * DT, abs=2e-6)
+    assert steps[0].samples_moved == 1
+    steps.clear()
+    _realtime_ramp({}, counted=True, step_out=steps)
+    assert steps[0].samples_moved == 0
