@@ -1,6 +1,7 @@
 """What the bus's timing does to the closed loop, in virtual time (deterministic, not a test).
 
-    .venv/bin/python benchmarks/delay_study.py [--controllers rac,pid,arc]
+    .venv/bin/python benchmarks/delay_study.py [--controllers rac,pid,arc] [--plants control,full]
+        [--seeds 1,2,3,4]
 
 Emulates real time over the bus without a clock: the simulator publishes sample k at t_k and
 applies, over [t_k, t_k+1], the newest command that reached it by t_k; the controller answers
@@ -79,31 +80,44 @@ def run(plant_kind: str, gain_set: str, controller: str, p_late: float, cfg=None
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--controllers", default="rac,pid,arc", help="comma-separated")
-    ctrls = ap.parse_args().controllers.split(",")
+    ap.add_argument("--plants", default="control,full",
+                    help="comma-separated: control (its gains: control), full (gains: bench)")
+    ap.add_argument("--seeds", default="1",
+                    help="comma-separated seeds of the events; each event column prints one "
+                         "RMS per seed, a / b / ...")
+    args = ap.parse_args()
+    ctrls = args.controllers.split(",")
+    pairs = [(p, {"control": "control", "full": "bench"}[p]) for p in args.plants.split(",")]
+    seeds = [int(s) for s in args.seeds.split(",")]
     cfg = load_config()
+
+    def rms(plant: str, gains: str, ctrl: str, p_late: float, **event: float) -> str:
+        return " / ".join(f"{run(plant, gains, ctrl, p_late, cfg, seed=s, **event):.2f}"
+                          for s in seeds)
+
     print("| plant | gains | controller | late ticks | 2nd-half RMS [um] |")
     print("|---|---|---|---|---|")
-    for plant, gains in (("control", "control"), ("full", "bench")):
+    for plant, gains in pairs:
         for ctrl in ctrls:
             for p in (0.0, 0.01, 0.05, 0.2):
-                print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | "
-                      f"{run(plant, gains, ctrl, p, cfg):.2f} |", flush=True)
+                cell = f"{run(plant, gains, ctrl, p, cfg):.2f}" if p == 0.0 else \
+                    rms(plant, gains, ctrl, p)
+                print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | {cell} |", flush=True)
     for label, event in (("skipped ticks", "p_skip"), ("simulator stalls", "p_stall")):
         print()
         print(f"| plant | gains | controller | {label} | 2nd-half RMS [um] |")
         print("|---|---|---|---|---|")
-        for plant, gains in (("control", "control"), ("full", "bench")):
+        for plant, gains in pairs:
             for ctrl in ctrls:
                 for p in (0.01, 0.02, 0.05):
-                    rms = run(plant, gains, ctrl, 0.0, cfg, **{event: p})
-                    print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | {rms:.2f} |",
-                          flush=True)
-    if "rac" in ctrls:
+                    print(f"| {plant} | {gains} | {ctrl} | {100 * p:g}% | "
+                          f"{rms(plant, gains, ctrl, 0.0, **{event: p})} |", flush=True)
+    if "rac" in ctrls and ("full", "bench") in pairs:
         print()
         # the offline full-model set under the bus's extra tick
         full = dataclasses.replace(cfg, rac={**cfg.rac, "bench": cfg.rac["full"]})
-        rms = run("full", "bench", "rac", 0.0, full)
-        print(f"| full | full (offline set) | rac | 0% | {rms:.1f} |")
+        rms_full = run("full", "bench", "rac", 0.0, full)
+        print(f"| full | full (offline set) | rac | 0% | {rms_full:.1f} |")
 
 
 if __name__ == "__main__":

@@ -95,6 +95,9 @@ class ArcGains:
     skip_makeup: after skipped ticks (no command went out, the valve held the last one) the
         next command makes up the volume the held one missed, from the feed-forward's trend;
         and after a late one (``missed_command``), what it missed.
+    kd_skip [-], kd_skip_ticks: for that many ticks from a skip, the load-pressure rate
+        damps the hydraulic mode the held command and its make-up ring: Q -= C*kd_skip*dPL/dt
+        (0: off; without skips the law is unchanged).
     """
 
     k1: float = 100.0
@@ -120,16 +123,20 @@ class ArcGains:
     u_max: float = 10.0
     adapt: bool = True
     skip_makeup: bool = True
+    kd_skip: float = 0.0
+    kd_skip_ticks: int = 10
 
     def __post_init__(self) -> None:
         _require(self, ("k1", "ki", "sf_velocity", "rls_time_s", "rls_filter_hz", "u_max",
                         "rls_p0"),
                  ("k2", "k3", "lead_s", "latency_s", "rest_band", "gamma_fc", "gamma_lag",
-                  "rls_min_opening"))
+                  "rls_min_opening", "kd_skip"))
         if not 0.0 < self.orifice_floor < 1.0:
             raise ValueError(f"orifice_floor must be within (0, 1), got {self.orifice_floor}")
         if not 1 <= self.rls_every <= 50:
             raise ValueError(f"rls_every must be within 1..50, got {self.rls_every}")
+        if self.kd_skip_ticks < 0:
+            raise ValueError(f"kd_skip_ticks must be >= 0, got {self.kd_skip_ticks}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -318,6 +325,8 @@ class ArcController(Controller):
         self._xv = self._xvd = 0.0  # nominal spool model [V, V/s]
         self._u_past = [0.0] * (self._n_lat + 1)  # the commands sent, newest last
         self._q_ff = 0.0  # the last feed-forward flow, for a skip's make-up [m^3/s]
+        self._pl = math.nan  # the last load pressure p1 - p2, for kd_skip's rate [Pa]
+        self._damp_left = 0  # ticks of kd_skip left
         # low-passed (value, rate) of y, p1, p2 and the spool model; None until the first sample
         self._fy = self._fyd = self._f1 = self._f1d = self._f2 = self._f2d = 0.0
         self._fx = self._fxd = self._fs = self._fsd = self._ft = self._ftd = 0.0
@@ -400,6 +409,20 @@ class ArcController(Controller):
             # also answers the error the held ticks left, which the sample already shows
             # (made up (n-1)/2 times over, 10 skipped ticks kicked the valve: 131 um, 82 now)
             q += (q_ff - q_ff_last) * (n - 1) / 2
+        if g.kd_skip > 0.0:
+            # the held command and its make-up are a flow pulse pair that rings the hydraulic
+            # mode (1000 rad/s on the control model), which at one tick of latency only the
+            # pressure loop damps, barely: its feedback lags ~86 deg there. The rate of PL,
+            # lagging ~115 deg, damps it (zeta ~ kd_skip*sin(115 deg)/2); applied always it
+            # costs tracking (control model, kd 0.2: 0.375 um against 0.321 without skips)
+            pl = p1 - p2
+            if n > 1:
+                self._damp_left = g.kd_skip_ticks
+            if self._damp_left > 0:
+                self._damp_left -= 1
+                if self._pl == self._pl:
+                    q -= c_h * g.kd_skip * (pl - self._pl) / dt
+            self._pl = pl
         u = self._invert(q, y, p1, p2, ps, pt)
         if g.skip_makeup:
             # the last command came late and never acted: the one before held instead, for

@@ -174,3 +174,40 @@ def test_after_skipped_ticks_the_command_makes_up_the_feed_forward_the_held_one_
     assert extra[0] > 0.0  # accelerating: the held command was short of the feed-forward
     # r*n*(n-1)/2: r after one skipped tick, 3r after two (r the trend per tick)
     assert extra[1] / extra[0] == pytest.approx(skipped * (skipped + 1) / 2, rel=0.02)
+
+
+def _commands(kd: float, skip_at: int | None, rate: float = 1.0e6, ticks: int = 30) -> list[float]:
+    """The commands on a ramp with the load pressure rising at ``rate`` [Pa/s], no call at
+    tick ``skip_at`` (a skipped tick); kd_skip = ``kd`` for 3 ticks."""
+    ctrl = ArcController(MODEL, bare_gains(k3=120.0, kd_skip=kd, kd_skip_ticks=3), PRIOR,
+                         ArcBounds(), DT)
+    ctrl.reset(0.0)
+    out, last = [], -1
+    for k in range(ticks):
+        if k == skip_at:
+            continue
+        t = k * DT
+        r = (0.01 * t, 0.01, 0.0, 0.0)
+        dp = 0.5 * rate * t
+        p = (40 * BAR + dp, 30 * BAR - dp, 70 * BAR, 1 * BAR)
+        out.append(ctrl.update(r, r[:3], p, (k - last) * DT))
+        last = k
+    return out
+
+
+def test_the_pressure_rate_damps_only_for_kd_skip_ticks_after_a_skip() -> None:
+    """Without skips kd_skip changes no command; from a skip it subtracts C*kd_skip*dPL/dt
+    (as flow) for kd_skip_ticks ticks, then the law is the plain one again."""
+    assert _commands(0.2, None) == _commands(0.0, None)
+    plain, damped = _commands(0.0, 20), _commands(0.2, 20)
+    diff = [b - a for a, b in zip(plain, damped, strict=True)]
+    assert diff[:20] == [0.0] * 20 and diff[23:] == [0.0] * (len(diff) - 23)
+    assert all(d < 0.0 for d in diff[20:23])  # PL rising: less flow into chamber 1
+    # proportional to the rate (the command is linear in the flow here, no block; the
+    # orifice drops differ a little on the steeper pressure ramp)
+    fast = [b - a for a, b in zip(_commands(0.0, 20, 2.0e6), _commands(0.2, 20, 2.0e6),
+                                  strict=True)]
+    assert fast[21] / diff[21] == pytest.approx(2.0, rel=0.01)
+    # and to kd_skip
+    half = [b - a for a, b in zip(plain, _commands(0.1, 20), strict=True)]
+    assert half[21] / diff[21] == pytest.approx(0.5, rel=1e-9)
