@@ -95,6 +95,8 @@ class ArcGains:
     skip_makeup: after skipped ticks (no command went out, the valve held the last one) the
         next command makes up the volume the held one missed, from the feed-forward's trend;
         and after a late one (``missed_command``), what it missed.
+    skip_makeup_scale [-]: the share of that make-up sent after a skip (with kd_skip on the
+        control model less rings less: 0.75).
     kd_skip [-], kd_skip_ticks: for that many ticks from a skip, the load-pressure rate
         damps the hydraulic mode the held command and its make-up ring: Q -= C*kd_skip*dPL/dt
         (0: off; without skips the law is unchanged).
@@ -123,6 +125,7 @@ class ArcGains:
     u_max: float = 10.0
     adapt: bool = True
     skip_makeup: bool = True
+    skip_makeup_scale: float = 1.0
     kd_skip: float = 0.0
     kd_skip_ticks: int = 10
 
@@ -130,7 +133,7 @@ class ArcGains:
         _require(self, ("k1", "ki", "sf_velocity", "rls_time_s", "rls_filter_hz", "u_max",
                         "rls_p0"),
                  ("k2", "k3", "lead_s", "latency_s", "rest_band", "gamma_fc", "gamma_lag",
-                  "rls_min_opening", "kd_skip"))
+                  "rls_min_opening", "kd_skip", "skip_makeup_scale"))
         if not 0.0 < self.orifice_floor < 1.0:
             raise ValueError(f"orifice_floor must be within (0, 1), got {self.orifice_floor}")
         if not 1 <= self.rls_every <= 50:
@@ -408,7 +411,7 @@ class ArcController(Controller):
             # out now. The feed-forward's trend, not the command's: after a skip the command
             # also answers the error the held ticks left, which the sample already shows
             # (made up (n-1)/2 times over, 10 skipped ticks kicked the valve: 131 um, 82 now)
-            q += (q_ff - q_ff_last) * (n - 1) / 2
+            q += g.skip_makeup_scale * (q_ff - q_ff_last) * (n - 1) / 2
         if g.kd_skip > 0.0:
             # the held command and its make-up are a flow pulse pair that rings the hydraulic
             # mode (1000 rad/s on the control model), which at one tick of latency only the

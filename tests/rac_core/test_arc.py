@@ -141,11 +141,13 @@ def test_bad_bounds_are_refused(kw: dict) -> None:
         ArcBounds(**kw)
 
 
-def _after_a_skip(accel: float, skipped: int, makeup: bool, error: float = 0.0) -> float:
+def _after_a_skip(accel: float, skipped: int, makeup: bool, error: float = 0.0,
+                  scale: float = 1.0) -> float:
     """The command after ``skipped`` ticks without one, on y_d = accel*t^2/2 (v_d = 0.01 m/s
     at the start), the state ``error`` off the reference at that tick."""
     p = (40 * BAR, 30 * BAR, 70 * BAR, 1 * BAR)
-    ctrl = ArcController(MODEL, bare_gains(skip_makeup=makeup), PRIOR, ArcBounds(), DT)
+    ctrl = ArcController(MODEL, bare_gains(skip_makeup=makeup, skip_makeup_scale=scale), PRIOR,
+                         ArcBounds(), DT)
     ctrl.reset(0.0)
 
     def ref(t: float) -> tuple[float, float, float, float]:
@@ -174,6 +176,10 @@ def test_after_skipped_ticks_the_command_makes_up_the_feed_forward_the_held_one_
     assert extra[0] > 0.0  # accelerating: the held command was short of the feed-forward
     # r*n*(n-1)/2: r after one skipped tick, 3r after two (r the trend per tick)
     assert extra[1] / extra[0] == pytest.approx(skipped * (skipped + 1) / 2, rel=0.02)
+    # skip_makeup_scale sends that share of it (the command is linear in the flow: no block)
+    part = (_after_a_skip(2.0, skipped, makeup=True, scale=0.75)
+            - _after_a_skip(2.0, skipped, makeup=False))
+    assert part / extra[1] == pytest.approx(0.75, rel=1e-3)
 
 
 def _commands(kd: float, skip_at: int | None, rate: float = 1.0e6, ticks: int = 30) -> list[float]:
