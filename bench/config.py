@@ -28,6 +28,7 @@ from rac_core.baselines import PidGains
 from rac_core.estimator import EstimatorParams
 from rac_core.model import CylinderModel
 from rac_core.rac import RacGains
+from rac_native.hints import type_hints
 from sim_bus.faults import FaultSpec
 from sim_bus.faults import from_config as faults_from_config
 from sim_bus.fmu_plant import FmuMapping
@@ -355,7 +356,7 @@ def build_dataclass(cls: type, table: Any, where: str) -> Any:
     """Build a (possibly nested) frozen dataclass from a TOML table, checking every key."""
     if not isinstance(table, dict):
         raise ConfigError(f"[{where}] must be a table, got {type(table).__name__}")
-    hints = typing.get_type_hints(cls)
+    hints = type_hints(cls)  # compiled (rac_native) or not: the hints the source writes
     fields = {f.name for f in dataclasses.fields(cls) if f.init}
     kwargs: dict[str, Any] = {}
     for key, value in table.items():

@@ -26,6 +26,7 @@ MODULES = (
     "rac_core.rac",
     "rac_core.estimator",
     "rac_core.baselines",
+    "rac_core.arc",
     "bench.control_step",
     "bench.feedback",
     "bench.tick_record",

@@ -111,28 +111,65 @@ def test_a_missing_build_is_silent(monkeypatch, tmp_path) -> None:
 def test_the_modules_loaded_are_the_build_the_process_chose() -> None:
     import bench.control_step
     import dbc.codec
+    import rac_core.arc
     import rac_core.predictor
     import sim_bus.integrator
 
     native = rac_native.state().active
-    for module in (rac_core.predictor, sim_bus.integrator, bench.control_step, dbc.codec):
+    for module in (rac_core.predictor, rac_core.arc, sim_bus.integrator, bench.control_step,
+                   dbc.codec):
         assert module.__file__ is not None
         assert module.__file__.endswith(".py") is not native, module.__file__
     assert rac_native.describe() == rac_native.state().reason
 
 
-def _offline_log(build: str, out: Path) -> bytes:
+def _offline_log(build: str, out: Path, controller: str = "rac") -> bytes:
     env = {**os.environ, "RAC_NATIVE": build}
     subprocess.run([sys.executable, "-m", "bench.cli.main", "simulate", "--plant", "full",
                     "--state", "estimated", "--duration", "1.5", "--seed", "3", "--out",
-                    str(out), "--no-plots"], check=True, env=env, capture_output=True,
-                   cwd=rac_native.ROOT, timeout=300)
+                    str(out), "--no-plots", "--controller", controller], check=True, env=env,
+                   capture_output=True, cwd=rac_native.ROOT, timeout=300)
     return (out / "log.csv").read_bytes()
 
 
-@pytest.mark.skipif(not check(env="").active, reason="no fresh native build (`make native`)")
-def test_native_and_pure_python_runs_are_bit_identical(tmp_path) -> None:
-    """The full plant, the estimator and the RAC over 1.5 s: every logged digit the same."""
-    pure = _offline_log("0", tmp_path / "pure")
-    native = _offline_log("1", tmp_path / "native")
+needs_build = pytest.mark.skipif(not check(env="").active,
+                                 reason="no fresh native build (`make native`)")
+
+
+@needs_build
+@pytest.mark.parametrize("controller", ["rac", "arc"])
+def test_native_and_pure_python_runs_are_bit_identical(tmp_path, controller) -> None:
+    """The full plant, the estimator and the RAC (ARC) over 1.5 s: every logged digit the same."""
+    pure = _offline_log("0", tmp_path / "pure", controller)
+    native = _offline_log("1", tmp_path / "native", controller)
     assert len(pure) > 100_000 and native == pure
+
+
+_HINTS = """
+import dataclasses
+from bench.config import BenchConfig
+from rac_native.hints import type_hints
+seen, todo = set(), [BenchConfig]
+while todo:
+    cls = todo.pop()
+    if cls not in seen:
+        seen.add(cls)
+        hints = type_hints(cls)
+        print(cls.__module__, cls.__qualname__, sorted((k, repr(v)) for k, v in hints.items()))
+        todo += [v for v in hints.values() if dataclasses.is_dataclass(v)]
+"""
+
+
+@needs_build
+def test_config_dataclasses_read_the_same_type_hints_compiled_and_pure() -> None:
+    """mypyc keeps ``tuple[float, float]`` as ``type``: rac_native.hints reads the source."""
+    def hints(build: str) -> list[str]:
+        out = subprocess.run([sys.executable, "-c", _HINTS], check=True, text=True,
+                             env={**os.environ, "RAC_NATIVE": build}, capture_output=True,
+                             cwd=rac_native.ROOT, timeout=120).stdout
+        return sorted(out.splitlines())
+
+    pure, native = hints("0"), hints("1")
+    assert any(line.startswith("rac_core.arc ArcBounds") and "tuple[float, float]" in line
+               for line in native)
+    assert len(pure) > 20 and native == pure
