@@ -3,15 +3,17 @@ simulation goes on, then draw Figs. 1-10 in parallel once the log is there.
 
 `rac simulate` starts them (one: ``FIGURE_WORKERS``) before it simulates (the import and the
 first figure's set-up, about 0.6 s of CPU each, then happen on the other core) and hands them
-the log at the end, writing the CSV meanwhile; each draws every ``n``-th figure. Where
-``fork`` is not available, or a worker died, the figures are drawn in this process (the same
-``bench.plots.paper_figures``).
+the log at the end, writing the CSV meanwhile; each draws every ``n``-th figure, half of them
+in a child it forks then (``_draw``: warm matplotlib and the log shared, no second import).
+Where ``fork`` is not available, or a worker died, the figures are drawn in this process (the
+same ``bench.plots.paper_figures``).
 """
 
 from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import os
 from collections.abc import Mapping
 from multiprocessing.connection import Connection
 from pathlib import Path
@@ -39,10 +41,42 @@ def _serve(conn: Connection) -> None:
             return
         columns, data, out_dir, truth, only = job
         try:
-            paths = plots.paper_figures(Log(columns, data), out_dir, truth, only)
+            paths = _draw(Log(columns, data), out_dir, truth, only)
             conn.send((True, [str(p) for p in paths]))
         except Exception as exc:  # reported to the parent, which raises it
             conn.send((False, f"{type(exc).__name__}: {exc}"))
+
+
+def _draw(log: Log, out_dir: str, truth: dict, only: tuple[int, ...]) -> list[Path]:
+    """``bench.plots.paper_figures`` of ``only`` with every second figure drawn by a forked
+    child: two processes draw while the parent writes the log, without a second matplotlib
+    import (the child shares this one's). Their paths in the order of ``only``."""
+    from bench import plots
+
+    theirs = only[1::2]
+    if not theirs or not hasattr(os, "fork"):
+        return plots.paper_figures(log, out_dir, truth, only)
+    rfd, wfd = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: its figures, then what failed (nothing: done) on the pipe
+        os.close(rfd)
+        failed = b""
+        try:
+            plots.paper_figures(log, out_dir, truth, theirs)
+        except BaseException as exc:
+            failed = f"{type(exc).__name__}: {exc}".encode()
+        os.write(wfd, failed)
+        os._exit(1 if failed else 0)
+    os.close(wfd)
+    try:
+        plots.paper_figures(log, out_dir, truth, only[::2])
+    finally:
+        with os.fdopen(rfd, "rb") as pipe:
+            failed = pipe.read()
+        code = os.waitstatus_to_exitcode(os.waitpid(pid, 0)[1])
+    if failed or code:
+        raise RuntimeError(failed.decode() or f"the figure child exited with {code}")
+    return [Path(out_dir) / plots.FIGURE_FILES[i] for i in only]
 
 
 class FigureWorkers:

@@ -32,6 +32,9 @@ MAX_POINTS = 20_000  # per drawn line; above this, min/max decimation
 DPI = 110
 SIZE = (8.0, 4.2)
 MARGIN_IN = (0.95, 0.15, 0.5, 0.4)  # left, right, bottom, top
+# zlib level of the PNGs: 3 encodes a figure in 17 ms instead of 28 (level 6, the default)
+# for 5-10 % larger files; the pixels are the same
+PNG_COMPRESS = 3
 MAIN, DESIRED, USED, TRUTH = "C0", "k", "C1", "C3"
 # the signal the controller used, drawn lighter and behind the true one
 LIGHT: dict[str, object] = {"color": USED, "lw": 0.7, "alpha": 0.5, "zorder": 1}
@@ -85,7 +88,7 @@ def _save(fig: Figure, path: Path) -> Path:
     fig.subplots_adjust(left=MARGIN_IN[0] / w, right=1.0 - MARGIN_IN[1] / w,
                         bottom=MARGIN_IN[2] / h, top=1.0 - MARGIN_IN[3] / h,
                         hspace=0.12 if rows > 1 else 0.2)
-    fig.savefig(path)
+    fig.savefig(path, pil_kwargs={"compress_level": PNG_COMPRESS})
     return path
 
 

@@ -5,6 +5,7 @@ byte."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from bench.figure_workers import FigureWorkers
 from bench.offline import RunSpec, run_offline
@@ -40,3 +41,18 @@ def test_the_figure_workers_draw_the_figures_of_one_process(tmp_path) -> None:
     for name in FIGURE_FILES:
         assert (tmp_path / "workers" / name).read_bytes() == (tmp_path / "here" / name
                                                               ).read_bytes(), name
+
+
+def test_a_figure_that_fails_in_the_forked_child_is_reported(tmp_path, monkeypatch) -> None:
+    from bench import figure_workers, plots
+
+    def draw(log, out_dir, truth, only):  # the child draws only[1::2]: index 3 here
+        if 3 in only:
+            raise ValueError("no figure 3")
+        return [tmp_path / plots.FIGURE_FILES[i] for i in only]
+
+    monkeypatch.setattr(plots, "paper_figures", draw)
+    assert figure_workers._draw(None, str(tmp_path), {}, (0, 2)) == [  # type: ignore[arg-type]
+        tmp_path / plots.FIGURE_FILES[0], tmp_path / plots.FIGURE_FILES[2]]
+    with pytest.raises(RuntimeError, match="ValueError: no figure 3"):
+        figure_workers._draw(None, str(tmp_path), {}, (0, 3, 4))  # type: ignore[arg-type]
