@@ -16,7 +16,6 @@ tuned for); the RAC and the PID with their shipped sets: for the plant at latenc
 from __future__ import annotations
 
 import math
-import tomllib
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
@@ -24,7 +23,7 @@ from typing import Any
 
 import numpy as np
 
-from bench.config import BenchConfig, config_from_table, default_toml, merge_tables
+from bench.config import BenchConfig, config_from_table, default_table, merge_tables
 from bench.offline import RunSpec, run_offline
 from sim_bus.diverged import PlantDiverged
 
@@ -104,7 +103,7 @@ def case_by_name(name: str) -> Case:
 
 
 def config_for(over: Table) -> BenchConfig:
-    return config_from_table(merge_tables(tomllib.loads(default_toml()), over), "robustness")
+    return config_from_table(merge_tables(default_table(), over), "robustness")
 
 
 @dataclass(frozen=True)

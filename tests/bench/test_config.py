@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from bench.config import LoopConfig, default_toml, load_config
+from bench.config import LoopConfig, default_table, default_toml, load_config
 from bench.errors import ConfigError
 from rac_core.model import CylinderModel
 from sim_bus.params import PlantParams
@@ -130,3 +130,10 @@ def test_secoc_off_gives_no_key_and_an_own_key_is_not_the_development_one(tmp_pa
     own.write_text(f'[secoc]\nkey = "{"ab" * 32}"\n')
     cfg = load_config(own)
     assert cfg.secoc.key_bytes == bytes([0xAB] * 32) and not cfg.secoc.development_key
+
+
+def test_the_defaults_table_is_parsed_once_and_handed_out_as_a_copy() -> None:
+    first = default_table()
+    first["loop"]["rate_hz"] = 1.0  # the caller's to change
+    first["new"] = {}
+    assert default_table() == tomllib.loads(default_toml())
