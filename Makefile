@@ -3,6 +3,10 @@ PY ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+# Python writes its bytecode caches (__pycache__, git-ignored) even where the environment says
+# not to: every pytest process and every `rac` a test starts would compile the project and
+# rewrite the tests' asserts again (about 6 s a pytest process here).
+unexport PYTHONDONTWRITEBYTECODE
 
 .PHONY: demo test test-slow test-browser lint bench clean native test-native
 

@@ -1,9 +1,10 @@
 """The one codec: SI signal values <-> ``can.Message``, with E2E protection, from the DBC.
 
 Nothing else in the project builds or parses frame bytes. The DBC (``rac_bench.dbc``) is the
-truth: it is loaded once with ``strict=True`` and each frame's constants derived from it
-(``dbc.frames``). This module: ``Codec``, the frames and the sending side; the receiving side
-is ``dbc.receiver``; bus load and the tables of docs/can.md ``dbc.busload``.
+truth: it is loaded with ``strict=True`` and each frame's constants derived from it
+(``dbc.frames``), once per process and file (``Codec.load`` parses a file again only when its
+size or modification time changed). This module: ``Codec``, the frames and the sending side;
+the receiving side is ``dbc.receiver``; bus load and the tables of docs/can.md ``dbc.busload``.
 
 Sending (``Codec``, one per sending node: it owns the per-frame alive counters):
 
@@ -30,7 +31,8 @@ layouts to (``tests/dbc/test_layout.py``, ``tests/support/reference_codec.py``).
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -67,8 +69,10 @@ class Codec:
     """
 
     def __init__(self, database: Database, secoc_key: bytes | None = None,
-                 fv: int | None = None) -> None:
-        specs = [frame_spec(m) for m in database.messages]
+                 fv: int | None = None, *, specs: Sequence[FrameSpec] | None = None) -> None:
+        """``specs``: ``database``'s frames already checked (``load``), else built here."""
+        if specs is None:
+            specs = [frame_spec(m) for m in database.messages]
         data_ids = [f.data_id for f in specs]
         if len(set(data_ids)) != len(data_ids):
             raise DatabaseError(f"E2E data IDs are not unique: {sorted(data_ids)}")
@@ -101,13 +105,14 @@ class Codec:
     @classmethod
     def load(cls, path: str | Path | None = None, *, secoc_key: bytes | None = None,
              fv: int | None = None) -> Codec:
-        """Load the packaged DBC (or ``path``) strictly; ``secoc_key``, ``fv``: as ``Codec``."""
-        db = cantools.database.load_file(
-            str(path or DEFAULT_DBC), database_format="dbc", strict=True
-        )
-        if not isinstance(db, Database):
-            raise DatabaseError(f"{path or DEFAULT_DBC}: not a CAN database")
-        return cls(db, secoc_key, fv)
+        """Load the packaged DBC (or ``path``) strictly; ``secoc_key``, ``fv``: as ``Codec``.
+
+        The parsed file and its checked frames are shared by the codecs of one process (they
+        are read only); each codec has its own counters, freshness and MACs."""
+        file = Path(path or DEFAULT_DBC).resolve()
+        stat = file.stat()
+        db, specs = _parsed(str(file), stat.st_mtime_ns, stat.st_size)
+        return cls(db, secoc_key, fv, specs=specs)
 
     @property
     def secured(self) -> bool:
@@ -267,6 +272,16 @@ class Codec:
 
 
 _VALVE_MODES = frozenset(int(m) for m in ValveMode)
+
+
+@lru_cache(maxsize=4)
+def _parsed(path: str, mtime_ns: int, size: int) -> tuple[Database, tuple[FrameSpec, ...]]:
+    """The DBC at ``path`` parsed strictly and its frames checked (``frame_spec``), cached by
+    the file's path, modification time and size."""
+    db = cantools.database.load_file(path, database_format="dbc", strict=True)
+    if not isinstance(db, Database):
+        raise DatabaseError(f"{path}: not a CAN database")
+    return db, tuple(frame_spec(m) for m in db.messages)
 
 
 def _refusal(spec: FrameSpec, values: Mapping[str, Any], check: bool, saturate: bool) -> str:

@@ -352,6 +352,21 @@ def test_database_rules(old: str, new: str, match: str) -> None:
         codec_from(DBC_TEXT.replace(old, new))
 
 
+def test_loads_share_the_parsed_file_but_not_their_counters(tmp_path) -> None:
+    a, b = Codec.load(), Codec.load()
+    assert a.frames == b.frames and a.database is b.database  # parsed and checked once
+    a.encode_position(0.01)
+    assert a.next_counter("POS_FB") == 1 and b.next_counter("POS_FB") == 0
+    copy = tmp_path / "copy.dbc"
+    copy.write_text(DBC_TEXT)
+    assert Codec.load(copy).database is not a.database  # another file, its own parse
+    edited = DBC_TEXT.replace("BA_ \"GenMsgCycleTime\" BO_ 16 1;",
+                              "BA_ \"GenMsgCycleTime\" BO_ 16 20;")
+    assert edited != DBC_TEXT
+    copy.write_text(edited)  # changed on disk (another size): parsed again
+    assert Codec.load(copy).frame("VALVE_CMD").cycle_time == 0.02
+
+
 def test_own_and_received_ids(codec: Codec) -> None:
     ids = {name: spec.frame_id for name, spec in codec.frames.items()}
     assert codec.ids_sent_by("CONTROLLER") == {
