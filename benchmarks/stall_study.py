@@ -8,7 +8,7 @@ second, per tick, the shared loop overruns with probability p_overrun (both miss
 the controller skips it, the simulator sees the gap) or the simulator alone stalls with
 probability p_stall (no new sample that tick: a repeated one for the controller); each
 overrun or stall lasts 1 to ``longest`` ticks (uniform; a loaded machine stalls in bursts). Frame
-stamps and the loop's ``time.time()`` read the virtual clock (as tests/integration/vclock.py
+stamps and the loop's ``time.time()`` read the virtual clock (as tests/support/vclock.py
 does). Second-half RMS error, paper sine, 10 s; by default the RAC on the control model with
 its gains.
 """

@@ -56,7 +56,7 @@ def test_a_killed_process_leaves_a_log_complete_to_its_last_flush(tmp_path) -> N
 
 def test_a_full_disk_stops_the_writing_and_every_written_byte_stays_readable(tmp_path) -> None:
     """A real ENOSPC: a 64 kB tmpfs in a user/mount namespace, 40 kB of log per flush."""
-    from tmpfs import on_tmpfs
+    from tests.support.tmpfs import on_tmpfs
 
     mnt = tmp_path / "mnt"
     mnt.mkdir()

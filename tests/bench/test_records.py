@@ -13,7 +13,6 @@ import time
 from pathlib import Path
 
 import pytest
-from tmpfs import on_tmpfs
 
 import bench.cli.run
 import bench.cli.simulate
@@ -29,6 +28,7 @@ from bench.records import (
     read_record,
     write_json,
 )
+from tests.support.tmpfs import on_tmpfs
 
 REPO = Path(__file__).resolve().parents[2]
 SIM = ["simulate", "--duration", "0.05", "--no-plots"]
