@@ -44,6 +44,7 @@ from bench.slow_frames import SlowFrames, busy_ticks
 from bench.supervisor import Supervisor
 from bench.tick_record import TickRecord
 from bench.tick_timing import TickTiming
+from canbus.modes import MODES
 from canbus.receive import BUS_ERRORS, recv_foreign
 from canbus.spin import lockstep_spin
 from dbc import secoc
@@ -56,7 +57,6 @@ from rac_core.controller import TELEMETRY
 
 TIMING_COLUMNS = ("tick_late_s", "compute_s", "fb_age_s", "state", "fault")
 BUS_LOG_COLUMNS = (*TICK_COLUMNS, *CONTROLLER_COLUMNS, *TIMING_COLUMNS)
-MODES = ("realtime", "lockstep")
 FIRST_SYNC_WAIT_S = 0.25  # authenticated feedback: the first sync without a VALVE_FV after this
 WAIT_SYNC_REPEAT_S = 1.0  # ... and again after this while no feedback verifies [s]
 _NAN_TELEMETRY = (math.nan,) * len(TELEMETRY)

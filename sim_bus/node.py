@@ -42,10 +42,10 @@ import time
 from array import array
 from collections import deque
 from collections.abc import Callable
-from typing import Literal
 
 import can
 
+from canbus.modes import MODES, Mode
 from canbus.rate import FixedRate
 from canbus.receive import drain
 from canbus.spin import lockstep_spin
@@ -64,8 +64,6 @@ from sim_bus.plant import Plant
 from sim_bus.publisher import FeedbackPublisher
 from sim_bus.stall_catch_up import StallCatchUp
 
-Mode = Literal["realtime", "lockstep"]
-MODES: tuple[Mode, ...] = ("realtime", "lockstep")
 NODE = "SIMULATOR"
 CONTROLLER = "CONTROLLER"
 NULL_COMMAND = 0.0  # HOLD: spool to null [V]

@@ -41,7 +41,7 @@ from bench.console import print_status
 from bench.control_step import CONTROLLERS
 from bench.errors import BenchError, ConfigError
 from bench.excite import Design
-from bench.loop import BUS_LOG_COLUMNS, MODES, ControllerNode, LoopOptions
+from bench.loop import BUS_LOG_COLUMNS, ControllerNode, LoopOptions
 from bench.mf4log import apply_log_format, require_for
 from bench.records import LiveRun, NoSpaceError, RecordWriteError, check_ticks, write_json
 from bench.report import report
@@ -50,6 +50,7 @@ from bench.timing import run_latency
 from bench.trace import FORMATS as TRACE_FORMATS
 from bench.trace import CanTrace
 from canbus.factory import open_bus, resolve
+from canbus.modes import MODES
 from dbc.enums import ControllerState, FaultCode
 from rac_core.trajectory import TRAJECTORIES
 

@@ -26,11 +26,12 @@ from bench.errors import ConfigError
 from bench.rt import describe, set_affinity
 from bench.timing import acting_latency, run_latency
 from canbus.factory import open_bus, resolve
+from canbus.modes import MODES
 from dbc.codec import Codec
 from sim_bus.faults import FAULT_NAMES, FaultInjector, FaultSpec, FaultSpecError, parse_fault
 from sim_bus.freshness_store import FreshnessStore
 from sim_bus.latency import VALVE_POLICIES
-from sim_bus.node import MODES, SimNode
+from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
 
 STATUS_PERIOD_TTY_S = 0.2  # the '\r' status line on a terminal (~5 Hz)
