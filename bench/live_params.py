@@ -28,14 +28,13 @@ import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 from dbc.enums import ControllerState, ParamResult
 
 REF_OFFSET = "ref.offset"
 GAIN_PREFIX = "gain."
 MAX_PARAMS = 16  # PARAM_SET.param is 4 bits
-LOG_COLUMNS = ("tick", "t", "state", "name", "requested", "result", "value")
 _TAKES = frozenset({ControllerState.READY, ControllerState.RUNNING})
 Reference = Callable[[float], tuple[float, float, float, float]]
 
@@ -147,6 +146,21 @@ class OffsetReference:
         return y + o, v + o1, a + o2, j + o3
 
 
+class Decision(NamedTuple):
+    """One request's decision: a row of ``params.csv``."""
+
+    tick: int
+    t: float
+    state: str  # the supervisor's, when it came
+    name: str  # the parameter's (``#i`` for an index beyond the list)
+    requested: float
+    result: str  # ``ParamResult``'s name
+    value: float  # the parameter's target after it
+
+
+LOG_COLUMNS = Decision._fields
+
+
 class LiveParams:
     """The controller's live parameters: requests in, decisions, ramps, the log."""
 
@@ -155,7 +169,7 @@ class LiveParams:
         self.index = {s.name: i for i, s in enumerate(specs)}
         # the target value of each parameter (a gain's: the configured one until changed)
         self.values: dict[str, float] = {s.name: defaults.get(s.name, math.nan) for s in specs}
-        self.log: list[tuple[int, float, str, str, float, str, float]] = []
+        self.log: list[Decision] = []
         self._pending: list[tuple[ParamResult, int, float]] = []
         self._gain_ramps: dict[str, _Ramp] = {}
         self._offset = _Ramp(0.0, self.values.get(REF_OFFSET, 0.0) or 0.0, 0.0, 0.0)
@@ -205,7 +219,7 @@ class LiveParams:
         if result is ParamResult.ACCEPTED:
             self._apply(t, state, step, self.specs[i], value)
         after = self.values.get(name, math.nan)
-        self.log.append((k, t, state.name, name, value, result.name, after))
+        self.log.append(Decision(k, t, state.name, name, value, result.name, after))
         return i, result, after
 
     def _check(self, state: ControllerState, step: Any, i: int, value: float) -> ParamResult:
@@ -248,9 +262,9 @@ class LiveParams:
         with tmp.open("w", newline="") as f:
             w = csv.writer(f)
             w.writerow(LOG_COLUMNS)
-            for row in self.log:
-                w.writerow([row[0], f"{row[1]:.6f}", row[2], row[3], repr(row[4]), row[5],
-                            repr(row[6])])
+            for d in self.log:
+                w.writerow([d.tick, f"{d.t:.6f}", d.state, d.name, repr(d.requested), d.result,
+                            repr(d.value)])
         os.replace(tmp, path)
         return path
 

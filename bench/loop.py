@@ -262,8 +262,8 @@ class ControllerNode:
                 if self.event is not None:
                     self.event(f"PARAM_ACK not sent: {exc}")
             if self.event is not None:
-                row = self.live.log[-1]
-                self.event(f"tick {k} t {t:.3f} s: param {row[3]} = {row[4]:g}: {row[5]}")
+                d = self.live.log[-1]
+                self.event(f"tick {k} t {t:.3f} s: param {d.name} = {d.requested:g}: {d.result}")
         if decided:
             try:
                 self.live.write(self.writer.dir)
