@@ -52,7 +52,7 @@ demo: $(STAMP)
 # realtime test beside another worker would only judge a machine it had half of).
 test: $(STAMP)
 	$(BIN)/ruff check .
-	RAC_NATIVE=0 $(BIN)/python -m pytest -q -n 2 -m "not slow and not browser and not realtime"
+	RAC_NATIVE=0 $(BIN)/python -m pytest -q -n 2 --dist worksteal -m "not slow and not browser and not realtime"
 	RAC_NATIVE=0 $(BIN)/python -m pytest -q -m "realtime and not slow and not browser"
 
 # The slow tests alone (CI runs both).
