@@ -47,7 +47,8 @@ demo: $(STAMP)
 	$(BIN)/rac demo
 
 # Everything but the slow tests (the 60 s soak, the codec equivalence sweep, the long HIL and
-# identification runs): 182 s here at load 0.5-2 on 2 cores (893 + 9 tests passed), 353 s at 4-10.
+# identification runs): 81-83 s here at load 1.5-1.8 on 2 cores (897 + 11 tests passed; about
+# 126 s of CPU), 100 s at load 2.6-3.4, 180-225 s at 5-7 (`time make test`, 2026-12-18).
 # Two pytest workers for what runs in virtual time, then the wall-clock tests alone (a
 # realtime test beside another worker would only judge a machine it had half of).
 test: $(STAMP)
