@@ -17,62 +17,13 @@ import pytest
 
 from bench.cli import ctl
 from bench.cli.main import main
-from bench.cli.run import EXIT_OK, exit_code, with_arm_mode
-from bench.config import load_config
-from bench.logfile import read_csv
-from bench.loop import ControllerNode, LoopOptions
-from canbus.clock import VirtualClock
+from bench.cli.run import EXIT_OK, exit_code
 from canbus.factory import open_bus
 from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode, OperatorRequest
-from sim_bus.faults import FaultInjector
-from sim_bus.node import SimNode
-from sim_bus.plant import make_plant
-from tests.support.vclock import virtual_wall_clock
+from tests.support.operator_loop import run_operator_loop
 
 S, F, R = ControllerState, FaultCode, OperatorRequest
-
-
-def _run(tmp_path, monkeypatch, duration: float, script: dict[int, Callable[[str], None]],
-         faults: tuple[str, ...] = ()) -> dict:
-    """The loop in operator mode against the simulator; ``script[k](channel)`` runs at the
-    start of controller tick k, before the loop drains the bus (so tick k sees its frames)."""
-    channel = f"test-op-{uuid.uuid4().hex[:8]}"
-    cfg = with_arm_mode(load_config(), "operator")
-    buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True) for _ in range(3)]
-    sim_bus, ctl_bus, mon = buses
-    vc = VirtualClock()
-    virtual_wall_clock(monkeypatch, vc)
-    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0),
-                  Codec.load(secoc_key=cfg.secoc.key_bytes),  # as rac sim: it signs the feedback
-                  mode="realtime", clock=vc, sleep=vc.sleep, spin_s=0.0,
-                  faults=FaultInjector(list(faults), seed=0))
-    opts = LoopOptions(duration_s=duration, controller="rac", gain_set="control",
-                       sync_to_feedback=False, spin_s=0.0)
-    events: list[str] = []
-    node: ControllerNode
-
-    def peer(now: float) -> None:
-        sim.realtime_tick(now)
-        k = node.result.ticks
-        if k in script and not node.closing:
-            script.pop(k)(channel)
-
-    node = ControllerNode(ctl_bus, cfg, opts, tmp_path / "run", clock=vc, sleep=vc.sleep,
-                          wall=vc,
-                          peer=peer, event=events.append)
-    try:
-        result = node.run()
-        rx = Codec.load().receiver()
-        frames = [rx.decode(m) for m in iter(lambda: mon.recv(0.0), None)]
-    finally:
-        for b in buses:
-            b.shutdown()
-    assert not script, f"script steps not run: {sorted(script)}"
-    return {"node": node, "result": result, "events": events, "offset": sim.k - result.ticks,
-            "frames": frames, "cmds": [r for r in frames if r.name == "VALVE_CMD"],
-            "status": [r for r in frames if r.name == "CTRL_STATUS"],
-            "log": read_csv(tmp_path / "run" / "log.csv")}
 
 
 def operator(request: OperatorRequest) -> Callable[[str], None]:
@@ -100,7 +51,7 @@ def _spans(log, state: ControllerState) -> list[tuple[int, int]]:
 
 def test_arm_fault_reset_arm_stop(tmp_path, monkeypatch) -> None:
     spike_at = 0.3  # [s] simulated time: one position sample beyond the soft limit
-    out = _run(tmp_path, monkeypatch, 1.2, {
+    out = run_operator_loop(tmp_path, monkeypatch, 1.2, {
         100: operator(R.ARM), 500: operator(R.ARM), 550: operator(R.RESET),
         650: operator(R.ARM), 900: operator(R.STOP),
     }, faults=(f"spike:sensor=position,offset=0.16,at={spike_at}",))
@@ -142,7 +93,7 @@ def test_arm_fault_reset_arm_stop(tmp_path, monkeypatch) -> None:
 
 
 def test_without_an_arm_the_run_stays_ready_and_ends_safe(tmp_path, monkeypatch) -> None:
-    out = _run(tmp_path, monkeypatch, 0.3, {})
+    out = run_operator_loop(tmp_path, monkeypatch, 0.3, {})
     node, log = out["node"], out["log"]
     assert [tr.to for tr in node.sup.transitions] == [S.READY, S.STOPPING, S.SAFE]
     assert set(log["state"]) == {float(S.READY)} and set(log["u"]) == {0.0}
@@ -151,7 +102,7 @@ def test_without_an_arm_the_run_stays_ready_and_ends_safe(tmp_path, monkeypatch)
 
 
 def test_rac_ctl_over_the_virtual_bus_drives_the_loop(tmp_path, monkeypatch, capsys) -> None:
-    out = _run(tmp_path, monkeypatch, 0.4, {
+    out = run_operator_loop(tmp_path, monkeypatch, 0.4, {
         50: rac_ctl("arm"), 150: rac_ctl("stop"), 200: rac_ctl("reset"), 250: rac_ctl("arm"),
     })
     sup = out["node"].sup

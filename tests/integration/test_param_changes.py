@@ -20,7 +20,7 @@ from bench.config import load_config
 from dbc.codec import Codec
 from dbc.enums import ControllerState, OperatorRequest, ParamResult
 from dbc.param_auth import ParamSigner, decode_ack
-from tests.integration.test_operator import _run as run_operator
+from tests.support.operator_loop import run_operator_loop as run_operator
 
 KEY = load_config().secoc.key_bytes
 NAMES = tuple(s.name for s in load_config().live)
