@@ -296,7 +296,7 @@ class ControlStep:
             if sent is not None and round((guess - last) / dt) == sent:
                 self._overruled = 0  # as many ticks on as samples sent: the counter agrees
             else:
-                at = self._associate(ym, t, ahead)
+                at = self._associate(ym, guess)
             if at < self._t_est:  # before the instant predicted to: from the sample's again
                 est.restore(self._measured)
                 self._t_est = last
@@ -322,9 +322,9 @@ class ControlStep:
         est.restore(now)
         return f
 
-    def _associate(self, ym: float, t: float, ahead: int) -> float:
-        """The instant [s] of a new sample: the timestamps' guess, ``ahead`` ticks past t, or
-        one of the ticks from two before to one after it where the sample fits (within
+    def _associate(self, ym: float, guess: float) -> float:
+        """The instant [s] of a new sample: the timestamps' ``guess``, or one of the ticks
+        from two before to one after it where the sample fits (within
         ASSOCIATE sigma) and decisively better (by as much), after the previous
         sample's; at most OVERRULE_MAX in a row, then the guess (an estimate placed a tick off
         fits every next sample a tick off too; it is put back, at the previous sample's
@@ -332,14 +332,13 @@ class ControlStep:
         timestamps, not by where the piston was."""
         dt, last = self.dt, self._t_measured
         after = last + 0.5 * dt  # the first instant a new sample can be of
-        guess = t + ahead * dt if ahead else t
         fit = self._fit(ym, guess) if guess > after else math.inf
         if fit < ASSOCIATE or self._samples <= ASSOCIATE_AFTER:
             self._overruled = 0
             return guess
         best, best_fit = guess, fit
-        for s in (ahead - 2, ahead - 1, ahead + 1):
-            at = t + s * dt
+        for ticks in (-2, -1, 1):
+            at = guess + ticks * dt
             if at > after:
                 f = self._fit(ym, at)
                 if f < ASSOCIATE and f + ASSOCIATE < best_fit:  # fits there, and far better

@@ -345,14 +345,15 @@ class ControllerNode:
             self._live_tick(k, t)
         if control and self.step is not None:
             # an old sample (position or pressures) is not measured again, nor adapted on
-            repeat = fb.pos_counter == self.used_counter or fb.t_pres < self._t_pres_used
-            # POS_FBs the sensor sent since the last sample used (its alive counter's step)
-            sent = (fb.pos_counter - self.used_counter) % 16 if self.used_counter >= 0 else None
+            used = self.used_counter
+            repeat = fb.pos_counter == used or fb.t_pres < self._t_pres_used
             self.used_counter = fb.pos_counter
             self._t_pres_used = fb.t_pres
             p = fb.pressures
             if self.opts.mode == "realtime":  # which commands are in flight: timestamps
                 lat = self.cfg.loop.bus_latency_s
+                # POS_FBs the sensor sent since the last sample used (its alive counter's step)
+                sent = (fb.pos_counter - used) % 16 if used >= 0 else None
                 u = self.step(t, fb.y, p, t_sample=fb.pos_stamp - lat, t_now=self.wall(),
                               repeat=repeat, ahead=self.sample_ahead, sent=sent)
             else:

@@ -193,10 +193,10 @@ def test_skipped_ticks_leave_every_sample_at_its_own_instant(monkeypatch) -> Non
     moved = []
     associate = ControlStep._associate
 
-    def counted(self, ym, t, ahead):  # type: ignore[no-untyped-def]
-        at = associate(self, ym, t, ahead)
-        if abs(at - (t + ahead * DT)) > 0.5 * DT:
-            moved.append(round((at - t) / DT) - ahead)
+    def counted(self, ym, guess):  # type: ignore[no-untyped-def]
+        at = associate(self, ym, guess)
+        if abs(at - guess) > 0.5 * DT:
+            moved.append(round((at - guess) / DT))
         return at
 
     monkeypatch.setattr(ControlStep, "_associate", counted)
