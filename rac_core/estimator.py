@@ -156,13 +156,19 @@ class StateEstimator:
         """Process noise Q(h): ZOH pressure noise on a_p, white accel error, random walk of d."""
         va, qa, qd = self._va, self.params.accel_psd, self.params.disturbance_psd
         h2, h3 = h * h, h * h * h
-        self._q00 = va * h2 * h2 / 4.0 + qa * h3 / 3.0 + qd * h2 * h3 / 20.0
+        self._q00 = self._q00_over(h)
         self._q01 = va * h3 / 2.0 + qa * h2 / 2.0 + qd * h2 * h2 / 8.0
         self._q02 = qd * h3 / 6.0
         self._q11 = va * h2 + qa * h + qd * h3 / 3.0
         self._q12 = qd * h2 / 2.0
         self._q22 = qd * h
         self._dt = h
+
+    def _q00_over(self, h: float) -> float:
+        """Q(h)[0, 0], the position's process noise over h [s] (``_set_dt``)."""
+        va, qa, qd = self._va, self.params.accel_psd, self.params.disturbance_psd
+        h2, h3 = h * h, h * h * h
+        return va * h2 * h2 / 4.0 + qa * h3 / 3.0 + qd * h2 * h3 / 20.0
 
     # -- per-sample path (plain floats) ------------------------------------------------------
 
@@ -199,12 +205,11 @@ class StateEstimator:
         acc = (ap if ap == ap else 0.0) + self._d
         h, hh = dt, 0.5 * dt * dt
         r = y_meas - (self._y + h * self._v + hh * acc)
-        # P00 of the time update over h (``_time_update``, ``_set_dt``), not stored
-        va, qa, qd = self._va, self.params.accel_psd, self.params.disturbance_psd
-        h3 = h * hh * 2.0
-        q00 = va * h3 * h / 4.0 + qa * h3 / 3.0 + qd * h3 * h * h / 20.0
-        s = (self._p00 + 2.0 * (h * self._p01 + hh * self._p02 + h * hh * self._p12)
-             + h * h * self._p11 + hh * hh * self._p22 + q00)
+        # P00 of the time update over h, as ``_time_update`` forms it, not stored
+        a00 = self._p00 + h * self._p01 + hh * self._p02
+        a01 = self._p01 + h * self._p11 + hh * self._p12
+        a02 = self._p02 + h * self._p12 + hh * self._p22
+        s = a00 + h * a01 + hh * a02 + self._q00_over(h)
         return abs(r) / math.sqrt(s + self._r)
 
     def update(self, y_meas: float, p1: float, p2: float, dt: float) -> tuple[float, float, float]:
