@@ -100,6 +100,9 @@ class ArcGains:
     kd_skip [-], kd_skip_ticks: for that many ticks from a skip, the load-pressure rate
         damps the hydraulic mode the held command and its make-up ring: Q -= C*kd_skip*dPL/dt
         (0: off; without skips the law is unchanged).
+    skip_cancel [ticks]: instead of the make-up and kd_skip, cancel what the held ticks did on
+        the design model (``deviation_model``) in that many ticks, the law's feedback fed the
+        measurements net of it (0: off; an ideal valve's model: the `control` set's).
     """
 
     k1: float = 100.0
@@ -128,6 +131,7 @@ class ArcGains:
     skip_makeup_scale: float = 1.0
     kd_skip: float = 0.0
     kd_skip_ticks: int = 10
+    skip_cancel: int = 0
 
     def __post_init__(self) -> None:
         _require(self, ("k1", "ki", "sf_velocity", "rls_time_s", "rls_filter_hz", "u_max",
@@ -136,6 +140,8 @@ class ArcGains:
                   "rls_min_opening", "kd_skip", "skip_makeup_scale"))
         if not 0.0 < self.orifice_floor < 1.0:
             raise ValueError(f"orifice_floor must be within (0, 1), got {self.orifice_floor}")
+        if self.skip_cancel and not 4 <= self.skip_cancel <= 20:
+            raise ValueError(f"skip_cancel must be 0 or within 4..20, got {self.skip_cancel}")
         if not 1 <= self.rls_every <= 50:
             raise ValueError(f"rls_every must be within 1..50, got {self.rls_every}")
         if self.kd_skip_ticks < 0:
@@ -242,6 +248,63 @@ def zoh_second_order(wn: float, zeta: float, dt: float) -> tuple[float, ...]:
     return f11, f12, f21, f22, g1, g2
 
 
+def _mat(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    return [[sum(x * b[k][j] for k, x in enumerate(row)) for j in range(len(b[0]))]
+            for row in a]
+
+
+def _vec(a: list[list[float]], x: list[float]) -> list[float]:
+    return [sum(r * xi for r, xi in zip(row, x, strict=True)) for row in a]
+
+
+def _inverse(w: list[list[float]]) -> list[list[float]]:
+    """Gauss-Jordan with partial pivoting (construction only: a 4 x 4)."""
+    n = len(w)
+    m = [[*row, *(float(i == j) for j in range(n))] for i, row in enumerate(w)]
+    for c in range(n):
+        piv = max(range(c, n), key=lambda r: abs(m[r][c]))
+        m[c], m[piv] = m[piv], m[c]
+        d = m[c][c]
+        m[c] = [x / d for x in m[c]]
+        for r in range(n):
+            if r != c and m[r][c] != 0.0:
+                f = m[r][c]
+                m[r] = [x - f * y for x, y in zip(m[r], m[c], strict=True)]
+    return [row[n:] for row in m]
+
+
+def deviation_model(mass: float, area: float, b: float, c_load: float, dt: float,
+                    horizon: int = 5) -> tuple[list[list[float]], list[float], list[float]]:
+    """ZOH of the design model's deviation (eqs. 1-2 linearised, ideal valve) in (y, v, PL)
+    with a load-flow input held over dt: Phi, Gamma; and the row K of the correction's step,
+    dc = K @ (dx_next, c_last): the least sum of steps dc^2 that brings dx and the
+    correction c to 0 in ``horizon`` ticks (a held tick repeats c: it costs one step)."""
+    a = [[0.0, 1.0, 0.0], [0.0, -b / mass, area / mass], [0.0, -area / c_load, 0.0]]
+    bb = [0.0, 0.0, 1.0 / c_load]
+    # exp(A dt) and int_0^dt exp(A s) ds B by their series (|A dt| ~ 1: 30 terms, ~1e-15)
+    phi = [[float(i == j) for j in range(3)] for i in range(3)]
+    term = [row[:] for row in phi]
+    integ = [[dt * float(i == j) for j in range(3)] for i in range(3)]
+    for k in range(1, 30):
+        term = [[x * dt / k for x in row] for row in _mat(term, a)]
+        phi = [[phi[i][j] + term[i][j] for j in range(3)] for i in range(3)]
+        integ = [[integ[i][j] + term[i][j] * dt / (k + 1) for j in range(3)] for i in range(3)]
+    gam = _vec(integ, bb)
+    # z = (dx, c): z' = [[Phi, G], [0, 1]] z + [G; 1] dc
+    az = [[*phi[i], gam[i]] for i in range(3)] + [[0.0, 0.0, 0.0, 1.0]]
+    bz = [*gam, 1.0]
+    cols = [bz]  # W = [Az^(N-1) Bz ... Az Bz, Bz], built from the back
+    for _ in range(horizon - 1):
+        cols.insert(0, _vec(az, cols[0]))
+    inv = _inverse([[sum(c[i] * c[j] for c in cols) for j in range(4)] for i in range(4)])
+    azn = az
+    for _ in range(horizon - 1):
+        azn = _mat(azn, az)
+    row = _vec(inv, cols[0])  # (W W^T)^-1 symmetric: first row of W^T (W W^T)^-1
+    k = [-sum(row[i] * azn[i][j] for i in range(4)) for j in range(4)]
+    return phi, gam, k
+
+
 class FlowRegression:
     """The flow equation of one valve path as a linear regression (indirect adaptation).
 
@@ -311,6 +374,12 @@ class ArcController(Controller):
         st = gains.stribeck and prior.coulomb > 0.0
         self._r_st = (prior.static - prior.coulomb) / prior.coulomb if st else 0.0
         self._inv_vst = 1.0 / prior.stribeck_velocity
+        # skip_cancel's deviation model per 1/16 of the stroke: C, so the mode, moves with y
+        self._dev_step = model.stroke / 16.0
+        self._devs = [] if not gains.skip_cancel else [
+            deviation_model(model.mass, s, prior.b, (self._v0 ** 2 - (s * yj) ** 2)
+                            / (2.0 * self._v0 * prior.beta), dt, gains.skip_cancel)
+            for yj in (self._dev_step * (j - 8) for j in range(17))]
         self.reset()
 
     def reset(self, y0: float = 0.0) -> None:
@@ -330,6 +399,11 @@ class ArcController(Controller):
         self._q_ff = 0.0  # the last feed-forward flow, for a skip's make-up [m^3/s]
         self._pl = math.nan  # the last load pressure p1 - p2, for kd_skip's rate [Pa]
         self._damp_left = 0  # ticks of kd_skip left
+        # skip_cancel: the deviation (y, v, PL) the held ticks and the corrections leave at the
+        # next sample, the correction in the last command sent [m^3/s], the model in use
+        self._dx = (0.0, 0.0, 0.0)
+        self._dq = 0.0
+        self._dev: tuple | None = None
         # low-passed (value, rate) of y, p1, p2 and the spool model; None until the first sample
         self._fy = self._fyd = self._f1 = self._f1d = self._f2 = self._f2d = 0.0
         self._fx = self._fxd = self._fs = self._fsd = self._ft = self._ftd = 0.0
@@ -360,16 +434,6 @@ class ArcController(Controller):
         y, v, _a = x
         p1, p2, ps, pt = p
         s, m = self._s, self._m
-        e = y - yd
-        # conditional integration (anti-windup), the lumped-disturbance box, and no
-        # integrating inside rest_band while the reference rests (stick-slip hunting)
-        i_new = self.int_e + e * dt
-        resting = (-1e-6 < vd < 1e-6 and -1e-4 < ad < 1e-4  # 1 um/s, 0.1 mm/s^2
-                   and -g.rest_band < e < g.rest_band)
-        if not ((self._sat < 0 and e > 0.0) or (self._sat > 0 and e < 0.0) or resting):
-            lim = self._i_max
-            self.int_e = lim if i_new > lim else (-lim if i_new < -lim else i_new)
-        eps = g.k1 * e + g.ki * self.int_e
         # feed-forward flow from the reference, led by the valve and aimed lead_s ahead
         h = g.lead_s + g.latency_s
         t1, t2 = self.lag_h, self._tau2
@@ -391,6 +455,43 @@ class ArcController(Controller):
                 dsf = (1.0 + r * gs) * dsf - 2.0 * r * w * self._inv_vst * gs * th * ad
             phi_fc = c_h * dsf / s  # [m^3/s per N]
             q_comp = c_h * (m * jd + self.prior.b * ad) / s + self.fc_h * phi_fc
+        n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), MAX_STEP_TICKS)
+        y_raw, p1_raw, p2_raw = y, p1, p2
+        dx_next = None
+        if g.skip_cancel and (n > 1 or self._dev is not None):
+            # the plant's deviation from where the commands the law meant would have taken it:
+            # the tick after the last command held it (correction _dq), then n - 1 ticks held
+            # it where the law, on the feed-forward's trend r, meant r, 2r ... more
+            if self._dev is None:
+                j = min(max(round(y / self._dev_step) + 8, 0), 16)
+                self._dev = self._devs[j]
+            phi, gam, _k = self._dev
+            r_ff = (s * w_ff + q_comp - self._q_ff) / n
+            dx, c = self._dx, self._dq
+            for i in range(n):
+                if i:  # the sample's instant reached: it shows dx
+                    dx = dx_next
+                d = c - i * r_ff
+                dx_next = (phi[0][0] * dx[0] + phi[0][1] * dx[1] + phi[0][2] * dx[2] + gam[0] * d,
+                           phi[1][0] * dx[0] + phi[1][1] * dx[1] + phi[1][2] * dx[2] + gam[1] * d,
+                           phi[2][0] * dx[0] + phi[2][1] * dx[1] + phi[2][2] * dx[2] + gam[2] * d)
+            # the feedback answers the plant net of the deviation the correction cancels:
+            # answering it too is the make-up's second pulse that rings the mode
+            y -= dx[0]
+            v -= dx[1]
+            w1 = (self._v0 - s * y) / (2.0 * self._v0)  # dp1 = dPL*V2/(V1 + V2), eq. (2)
+            p1 -= dx[2] * w1
+            p2 += dx[2] * (1.0 - w1)
+        e = y - yd
+        # conditional integration (anti-windup), the lumped-disturbance box, and no
+        # integrating inside rest_band while the reference rests (stick-slip hunting)
+        i_new = self.int_e + e * dt
+        resting = (-1e-6 < vd < 1e-6 and -1e-4 < ad < 1e-4  # 1 um/s, 0.1 mm/s^2
+                   and -g.rest_band < e < g.rest_band)
+        if not ((self._sat < 0 and e > 0.0) or (self._sat > 0 and e < 0.0) or resting):
+            lim = self._i_max
+            self.int_e = lim if i_new > lim else (-lim if i_new < -lim else i_new)
+        eps = g.k1 * e + g.ki * self.int_e
         q = s * (w_ff - eps) + q_comp
         if g.k3 > 0.0:  # pressure loop: z3 = PL - PLd, PLd from step 1 (velocity source + damping)
             ev = v - vd
@@ -402,10 +503,18 @@ class ArcController(Controller):
                 sfd *= 1.0 + self._r_st * math.exp(-w * w)
             pld = (m * dve + self.prior.b * v + self.fc_h * sfd - g.k2 * (v - ve)) / s
             q -= c_h * g.k3 * ((p1 - p2) - pld)
-        n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), MAX_STEP_TICKS)
         q_ff = s * w_ff + q_comp  # the feed-forward flow: the reference's alone
         q_ff_last, self._q_ff = self._q_ff, q_ff
-        if n > 1 and g.skip_makeup:
+        if dx_next is not None:
+            # the correction's step from the deviation model's row (``deviation_model``)
+            k, c = self._dev[2], self._dq
+            c += k[0] * dx_next[0] + k[1] * dx_next[1] + k[2] * dx_next[2] + k[3] * c
+            self._dx, self._dq = dx_next, c
+            q += c
+            if (-1e-12 < c < 1e-12 and -1e-12 < dx_next[0] < 1e-12  # done: 1e-12 m^3/s, 1 pm,
+                    and -1e-3 < dx_next[2] < 1e-3):  # 1 mPa
+                self._dx, self._dq, self._dev = (0.0, 0.0, 0.0), 0.0, None
+        elif n > 1 and g.skip_makeup:
             # n - 1 skipped ticks held the last command where the feed-forward, on its trend
             # r = (q_ff - q_ff_last)/n, wanted r, 2r ... more: their sum, r*n*(n-1)/2, goes
             # out now. The feed-forward's trend, not the command's: after a skip the command
@@ -426,7 +535,7 @@ class ArcController(Controller):
                 if self._pl == self._pl:
                     q -= c_h * g.kd_skip * (pl - self._pl) / dt
             self._pl = pl
-        u = self._invert(q, y, p1, p2, ps, pt)
+        u = self._invert(q, y_raw, p1_raw, p2_raw, ps, pt)
         if g.skip_makeup:
             # the last command came late and never acted: the one before held instead, for
             # a tick; what the valve missed goes out now, as after a skip
@@ -440,7 +549,7 @@ class ArcController(Controller):
         else:
             self._sat = 0
         for _ in range(n):
-            self._filter(y, p1, p2, ps, pt)
+            self._filter(y_raw, p1_raw, p2_raw, ps, pt)
         self._tick += 1
         if g.adapt and not self.hold_adaptation:
             self._n_adapt += 1

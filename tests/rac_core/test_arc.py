@@ -6,12 +6,21 @@ from __future__ import annotations
 import itertools
 import math
 
+import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from rac_core.arc import ArcBounds, ArcController, ArcGains, ArcPrior, zoh_second_order
+from rac_core.arc import (
+    ArcBounds,
+    ArcController,
+    ArcGains,
+    ArcPrior,
+    deviation_model,
+    zoh_second_order,
+)
 from rac_core.model import BAR, CylinderModel, psi1, psi2
+from sim_bus.plant import make_plant
 
 MODEL = CylinderModel()
 PRIOR = ArcPrior()
@@ -217,3 +226,88 @@ def test_the_pressure_rate_damps_only_for_kd_skip_ticks_after_a_skip() -> None:
     # and to kd_skip
     half = [b - a for a, b in zip(plain, _commands(0.1, 20), strict=True)]
     assert half[21] / diff[21] == pytest.approx(0.5, rel=1e-9)
+
+
+def _design_deviation(horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """deviation_model at mid-stroke as arrays: Phi, Gamma, the augmented (dx, c) loop with its
+    row K, and A of eqs. (1)-(2) linearised."""
+    c_load = MODEL.v0 / (2.0 * PRIOR.beta)
+    phi, gam, k = deviation_model(MODEL.mass, MODEL.area, PRIOR.b, c_load, DT, horizon)
+    a = np.array([[0.0, 1.0, 0.0], [0.0, -PRIOR.b / MODEL.mass, MODEL.area / MODEL.mass],
+                  [0.0, -MODEL.area / c_load, 0.0]])
+    az = np.block([[np.array(phi), np.array(gam)[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])
+    loop = az + np.outer(np.r_[gam, 1.0], k)
+    return np.array(phi), np.array(gam), loop, a
+
+
+def test_deviation_model_is_the_zoh_of_the_linearised_design_model() -> None:
+    """Phi = exp(A dt), Gamma = int exp(A s) ds B (against an eigen-decomposition), and the
+    correction's row: with 4 ticks the one sequence that cancels (dx, c) (deadbeat: the loop
+    is nilpotent); with more, stable and at rest within a few dozen ticks."""
+    phi, gam, loop4, a = _design_deviation(4)
+    w, v = np.linalg.eig(a)
+    vi = np.linalg.inv(v)
+    assert np.allclose(phi, (v @ np.diag(np.exp(w * DT)) @ vi).real, rtol=1e-9, atol=1e-12)
+    # int_0^dt exp(w s) ds, w = 0 (the position's integrator) as dt
+    iw = np.array([DT if abs(x) < 1e-9 else (np.exp(x * DT) - 1.0) / x for x in w])
+    bb = np.array([0.0, 0.0, 1.0 / (MODEL.v0 / (2.0 * PRIOR.beta))])
+    assert np.allclose(gam, (v @ np.diag(iw) @ vi @ bb).real, rtol=1e-9)
+    z0 = np.array([1e-6, 1e-3, 1e5, 1e-6])  # 1 um, 1 mm/s, 1 bar, 1 cm^3/s
+    scale = np.array([1e-6, 1e-3, 1e5, 1e-6])
+    z = np.linalg.matrix_power(loop4, 4) @ z0
+    assert np.all(np.abs(z / scale) < 1e-3)
+    loop6 = _design_deviation(6)[2]
+    assert max(abs(np.linalg.eigvals(loop6))) < 0.8
+    assert np.all(np.abs(np.linalg.matrix_power(loop6, 60) @ z0 / scale) < 1e-5)
+
+
+def _skip_run(cancel: int, skip_at: int | None, ticks: int
+              ) -> tuple[list[tuple[float, float]], ArcController]:
+    """The control model under the ARC from its true state, each command acting one tick after
+    its sample (the bus's); no call at ``skip_at`` (the valve holds). (y, v) at each sample,
+    the one after the last call's included."""
+    plant = make_plant("control", seed=0)
+    plant.reset(0.01)
+    gains = bare_gains(k3=120.0, ki=3.5e4, latency_s=DT, skip_cancel=cancel)
+    ctrl = ArcController(MODEL, gains, PRIOR, ArcBounds(), DT)
+    ctrl.reset(0.01)
+    u_next = u_now = 0.0
+    last, ys = -1, []
+    for k in range(ticks):
+        t = k * DT
+        tr = plant.truth()
+        ys.append((tr.y, tr.v))
+        if k != skip_at:
+            r = (0.01 * math.cos(10.0 * t), -0.1 * math.sin(10.0 * t), -math.cos(10.0 * t),
+                 10.0 * math.sin(10.0 * t))  # from rest at 10 mm
+            u_next = ctrl.update(r, (tr.y, tr.v, tr.a), (tr.p1, tr.p2, tr.ps, tr.pt),
+                                 (k - last) * DT)
+            last = k
+        plant.step(u_now, DT)
+        u_now = u_next  # the command acts from the next sample on
+    tr = plant.truth()
+    ys.append((tr.y, tr.v))
+    return ys, ctrl
+
+
+@pytest.mark.parametrize("skip_at", [100, 243, 334])
+def test_skip_cancel_models_the_held_tick_and_rings_the_mode_less_than_the_make_up(
+        skip_at: int) -> None:
+    """On the design model: without skips skip_cancel changes no command; after a skipped
+    tick its model of the deviation is the plant's (to 15 %), and the skip's position error
+    over the 40 ticks after is a fraction of what the one-tick make-up leaves (which rings the
+    1000 rad/s mode: docs/tuning.md)."""
+    ticks = skip_at + 42
+    clean = _skip_run(6, None, ticks)[0]
+    assert clean == _skip_run(0, None, ticks)[0]
+    # the call after the skip predicts the deviation at the next sample (held tick included)
+    ys, ctrl = _skip_run(6, skip_at, skip_at + 2)
+    dy, dv = ys[-1][0] - clean[skip_at + 2][0], ys[-1][1] - clean[skip_at + 2][1]
+    assert abs(dy) > 1e-8 and abs(dv) > 1e-5  # the held tick moved the plant: 0.01 um, 0.01 mm/s
+    assert ctrl._dx[0] == pytest.approx(dy, rel=0.15)
+    assert ctrl._dx[1] == pytest.approx(dv, rel=0.15)
+    ys_c = _skip_run(6, skip_at, ticks)[0]
+    ys_m = _skip_run(0, skip_at, ticks)[0]
+    e_c = sum((a[0] - b[0]) ** 2 for a, b in zip(ys_c[skip_at:], clean[skip_at:], strict=True))
+    e_m = sum((a[0] - b[0]) ** 2 for a, b in zip(ys_m[skip_at:], clean[skip_at:], strict=True))
+    assert e_c < 0.7 * e_m
