@@ -140,6 +140,8 @@ class ControlStep:
         self.predictor = StatePredictor(cfg.cylinder, self.dt, cfg.predictor[gain_set].substeps)
         self.realtime = realtime
         self.hold_after_late_s = 0.02
+        # after skipped ticks, a law that cancels their trace holds for as long as it says
+        self._skip_hold_s = self.controller.skip_hold_s
         self._hold_until = -1.0
         # the predictor runs on the data-sheet values: fed the adapting estimates, it and the
         # adaptation chase each other (seen: theta to its lower bounds within seconds)
@@ -217,7 +219,10 @@ class ControlStep:
         # seen at 5% late ticks, and at 5% skipped ones)
         late = len(commands) > self.lag_ticks + (1 if self.realtime else 0)
         if late or repeat or step > dt or ahead:
-            self._hold_until = t + self.hold_after_late_s
+            hold = self.hold_after_late_s
+            if not (late or repeat or ahead) and self._skip_hold_s is not None:
+                hold = self._skip_hold_s
+            self._hold_until = max(self._hold_until, t + hold)
         self.controller.hold_adaptation = t < self._hold_until
         if self.predicts:
             x_pred, p_pred = self.predictor.predict(x, p, commands, *self._phys)

@@ -100,9 +100,11 @@ class ArcGains:
     kd_skip [-], kd_skip_ticks: for that many ticks from a skip, the load-pressure rate
         damps the hydraulic mode the held command and its make-up ring: Q -= C*kd_skip*dPL/dt
         (0: off; without skips the law is unchanged).
-    skip_cancel [ticks]: instead of the make-up and kd_skip, cancel what the held ticks did on
-        the design model (``deviation_model``) in that many ticks, the law's feedback fed the
-        measurements net of it (0: off; an ideal valve's model: the `control` set's).
+    skip_cancel: instead of the make-up, cancel what held ticks did to the plant on the design
+        model (``deviation_model``; an ideal valve: the `control` set's), the law's feedback
+        fed the measurements net of it. skip_weight [-]: the LQ weight of the correction's
+        steps against the position deviation (``deviation_model``). skip_hold_ticks: the
+        adaptation's hold from a skip with it (``skip_hold_s``).
     """
 
     k1: float = 100.0
@@ -131,17 +133,21 @@ class ArcGains:
     skip_makeup_scale: float = 1.0
     kd_skip: float = 0.0
     kd_skip_ticks: int = 10
-    skip_cancel: int = 0
+    skip_cancel: bool = False
+    skip_weight: float = 0.3
+    skip_hold_ticks: int = 6
 
     def __post_init__(self) -> None:
         _require(self, ("k1", "ki", "sf_velocity", "rls_time_s", "rls_filter_hz", "u_max",
                         "rls_p0"),
                  ("k2", "k3", "lead_s", "latency_s", "rest_band", "gamma_fc", "gamma_lag",
                   "rls_min_opening", "kd_skip", "skip_makeup_scale"))
+        if not self.skip_weight > 0.0:
+            raise ValueError(f"skip_weight must be > 0, got {self.skip_weight}")
         if not 0.0 < self.orifice_floor < 1.0:
             raise ValueError(f"orifice_floor must be within (0, 1), got {self.orifice_floor}")
-        if self.skip_cancel and not 4 <= self.skip_cancel <= 20:
-            raise ValueError(f"skip_cancel must be 0 or within 4..20, got {self.skip_cancel}")
+        if self.skip_hold_ticks < 0:
+            raise ValueError(f"skip_hold_ticks must be >= 0, got {self.skip_hold_ticks}")
         if not 1 <= self.rls_every <= 50:
             raise ValueError(f"rls_every must be within 1..50, got {self.rls_every}")
         if self.kd_skip_ticks < 0:
@@ -274,11 +280,12 @@ def _inverse(w: list[list[float]]) -> list[list[float]]:
 
 
 def deviation_model(mass: float, area: float, b: float, c_load: float, dt: float,
-                    horizon: int = 5) -> tuple[list[list[float]], list[float], list[float]]:
+                    weight: float) -> tuple[list[list[float]], list[float], list[float]]:
     """ZOH of the design model's deviation (eqs. 1-2 linearised, ideal valve) in (y, v, PL)
     with a load-flow input held over dt: Phi, Gamma; and the row K of the correction's step,
-    dc = K @ (dx_next, c_last): the least sum of steps dc^2 that brings dx and the
-    correction c to 0 in ``horizon`` ticks (a held tick repeats c: it costs one step)."""
+    dc = K @ (dx_next, c_last), the discrete LQ regulator of z = (dx, c) that minimises
+    sum((dy/1 um)^2 + weight*(dc*dt/S/1 um)^2): the position error the skip leaves against the
+    correction's steps, which a held tick misses (it repeats c)."""
     a = [[0.0, 1.0, 0.0], [0.0, -b / mass, area / mass], [0.0, -area / c_load, 0.0]]
     bb = [0.0, 0.0, 1.0 / c_load]
     # exp(A dt) and int_0^dt exp(A s) ds B by their series (|A dt| ~ 1: 30 terms, ~1e-15)
@@ -290,19 +297,28 @@ def deviation_model(mass: float, area: float, b: float, c_load: float, dt: float
         phi = [[phi[i][j] + term[i][j] for j in range(3)] for i in range(3)]
         integ = [[integ[i][j] + term[i][j] * dt / (k + 1) for j in range(3)] for i in range(3)]
     gam = _vec(integ, bb)
-    # z = (dx, c): z' = [[Phi, G], [0, 1]] z + [G; 1] dc
+    # z' = Az z + Bz dc, Az = [[Phi, G], [0, 1]], Bz = [G; 1]; scaled to 1 um and to the flow
+    # that moves the piston 1 um in a tick, so the Riccati iteration is well conditioned
+    ys, qs = 1.0e-6, 1.0e-6 * area / dt
+    sc = [ys, ys / dt, ys * area / (dt * dt * c_load), qs]  # y, v, PL, c per unit
     az = [[*phi[i], gam[i]] for i in range(3)] + [[0.0, 0.0, 0.0, 1.0]]
-    bz = [*gam, 1.0]
-    cols = [bz]  # W = [Az^(N-1) Bz ... Az Bz, Bz], built from the back
-    for _ in range(horizon - 1):
-        cols.insert(0, _vec(az, cols[0]))
-    inv = _inverse([[sum(c[i] * c[j] for c in cols) for j in range(4)] for i in range(4)])
-    azn = az
-    for _ in range(horizon - 1):
-        azn = _mat(azn, az)
-    row = _vec(inv, cols[0])  # (W W^T)^-1 symmetric: first row of W^T (W W^T)^-1
-    k = [-sum(row[i] * azn[i][j] for i in range(4)) for j in range(4)]
-    return phi, gam, k
+    az = [[az[i][j] * sc[j] / sc[i] for j in range(4)] for i in range(4)]
+    bz = [gam[0] * qs / sc[0], gam[1] * qs / sc[1], gam[2] * qs / sc[2], 1.0]
+    p = [[float(i == j == 0) for j in range(4)] for i in range(4)]
+    kz = [0.0] * 4
+    for _ in range(2000):  # P = Q + Az' P (Az - Bz K), K = (R + Bz' P Bz)^-1 Bz' P Az
+        pb = _vec(p, bz)
+        den = weight + sum(x * y for x, y in zip(bz, pb, strict=True))
+        pa = _mat(p, az)
+        k_new = [sum(bz[i] * pa[i][j] for i in range(4)) / den for j in range(4)]
+        acl = [[az[i][j] - bz[i] * k_new[j] for j in range(4)] for i in range(4)]
+        p = _mat([list(col) for col in zip(*az, strict=True)], _mat(p, acl))
+        p[0][0] += 1.0
+        done = max(abs(x - y) for x, y in zip(k_new, kz, strict=True)) < 1e-13
+        kz = k_new
+        if done:
+            break
+    return phi, gam, [-kz[j] * qs / sc[j] for j in range(4)]
 
 
 class FlowRegression:
@@ -374,12 +390,12 @@ class ArcController(Controller):
         st = gains.stribeck and prior.coulomb > 0.0
         self._r_st = (prior.static - prior.coulomb) / prior.coulomb if st else 0.0
         self._inv_vst = 1.0 / prior.stribeck_velocity
-        # skip_cancel's deviation model per 1/16 of the stroke: C, so the mode, moves with y
-        self._dev_step = model.stroke / 16.0
+        # skip_cancel's deviation model per 1/8 of the stroke: C, so the mode, moves with y
+        self._dev_step = model.stroke / 8.0
         self._devs = [] if not gains.skip_cancel else [
             deviation_model(model.mass, s, prior.b, (self._v0 ** 2 - (s * yj) ** 2)
-                            / (2.0 * self._v0 * prior.beta), dt, gains.skip_cancel)
-            for yj in (self._dev_step * (j - 8) for j in range(17))]
+                            / (2.0 * self._v0 * prior.beta), dt, gains.skip_weight)
+            for yj in (self._dev_step * (j - 4) for j in range(9))]
         self.reset()
 
     def reset(self, y0: float = 0.0) -> None:
@@ -463,7 +479,7 @@ class ArcController(Controller):
             # the tick after the last command held it (correction _dq), then n - 1 ticks held
             # it where the law, on the feed-forward's trend r, meant r, 2r ... more
             if self._dev is None:
-                j = min(max(round(y / self._dev_step) + 8, 0), 16)
+                j = min(max(round(y / self._dev_step) + 4, 0), 8)
                 self._dev = self._devs[j]
             phi, gam, _k = self._dev
             r_ff = (s * w_ff + q_comp - self._q_ff) / n
@@ -571,6 +587,14 @@ class ArcController(Controller):
         self._spool(u, n)
         self.eps = eps
         return u
+
+    @property
+    def skip_hold_s(self) -> float | None:
+        """With skip_cancel: skip_hold_ticks (``Controller.skip_hold_s``). The held tick's
+        deviation is masked from eps and mostly cancelled by then, and the regression's spool
+        model holds the command as the valve did: little of the skip is left to adapt on (the
+        bench's 20 ms starved the adaptation at 5 % skipped ticks)."""
+        return self.gains.skip_hold_ticks * self.dt if self.gains.skip_cancel else None
 
     def _spr(self, st: list[float], phi: float, dt: float) -> float:
         """H[phi], H(s) = (k1 s + ki)/(s^2 + k1 s + ki) the filter eps sees: one semi-implicit

@@ -108,6 +108,7 @@ class PidController:
     """
 
     PREDICTED: ClassVar[bool] = True  # rac_core.controller.Controller.PREDICTED
+    skip_hold_s: ClassVar[float | None] = None  # Controller.skip_hold_s: the bench's hold
 
     __slots__ = ("_e", "_integral", "_load", "_supply", "_u_unsat", "gains", "hold_adaptation",
                  "missed_command",

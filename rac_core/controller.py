@@ -50,6 +50,12 @@ class Controller(Protocol):
         that subclasses ``Controller`` and does not say (the ARC: PREDICTED false)."""
         return False
 
+    @property
+    def skip_hold_s(self) -> float | None:
+        """How long from skipped ticks the bench holds the adaptation [s]; None (a law that
+        does not say): the bench's own hold, as after a late tick."""
+        return None
+
     def reset(self, y0: float) -> None:
         """Back to the initial state for a run starting at position y0 [m]."""
         ...

@@ -105,6 +105,7 @@ class RacController:
 
     PREDICTED: ClassVar[bool] = True  # rac_core.controller.Controller.PREDICTED
     predicts_valve_lag: ClassVar[bool] = True  # it cancels the stiffness: over the lag too
+    skip_hold_s: ClassVar[float | None] = None  # Controller.skip_hold_s: the bench's hold
 
     def __init__(
         self,

@@ -79,6 +79,24 @@ def test_adaptation_holds_after_a_command_that_never_went_out(event: str) -> Non
     assert set(range(k_event, k_event + n)) <= holding <= set(range(k_event, k_event + n + 1))
 
 
+@pytest.mark.parametrize("event", ["skip", "repeat"])
+def test_a_law_that_cancels_a_skip_holds_its_adaptation_as_long_as_it_says(event: str) -> None:
+    """The ARC's control set (skip_cancel): skip_hold_s from a skipped tick; a repeated
+    sample holds for the bench's own hold_after_late_s as before."""
+    step = ControlStep(CFG, "arc", "control", 0.0)
+    hold_s = step.controller.skip_hold_s if event == "skip" else step.hold_after_late_s
+    assert step.controller.skip_hold_s == pytest.approx(CFG.arc["control"].skip_hold_ticks * DT)
+    k_event = 100
+    ticks = [k for k in range(160) if event != "skip" or k != k_event - 1]
+    holding = set()
+    for k in ticks:
+        step(k * DT, 0.0, P, repeat=event == "repeat" and k == k_event)
+        if step.controller.hold_adaptation:
+            holding.add(k)
+    n = round(hold_s / DT)
+    assert set(range(k_event, k_event + n)) <= holding <= set(range(k_event, k_event + n + 1))
+
+
 def test_the_step_and_the_loop_know_a_controller_only_through_its_protocol() -> None:
     """No Any, hasattr or getattr in ControlStep or the loop: rac_core.controller.Controller."""
     import ast

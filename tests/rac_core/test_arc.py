@@ -228,40 +228,36 @@ def test_the_pressure_rate_damps_only_for_kd_skip_ticks_after_a_skip() -> None:
     assert half[21] / diff[21] == pytest.approx(0.5, rel=1e-9)
 
 
-def _design_deviation(horizon: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """deviation_model at mid-stroke as arrays: Phi, Gamma, the augmented (dx, c) loop with its
-    row K, and A of eqs. (1)-(2) linearised."""
+def test_deviation_model_is_the_zoh_of_the_design_model_and_its_lq_regulator() -> None:
+    """Phi = exp(A dt), Gamma = int exp(A s) ds B (against an eigen-decomposition); the row K
+    is the LQ regulator of (dx, c) (against numpy's Riccati iteration, unscaled), and its loop
+    settles: the deviation one held tick leaves is under 1 % within 20 ticks."""
     c_load = MODEL.v0 / (2.0 * PRIOR.beta)
-    phi, gam, k = deviation_model(MODEL.mass, MODEL.area, PRIOR.b, c_load, DT, horizon)
-    a = np.array([[0.0, 1.0, 0.0], [0.0, -PRIOR.b / MODEL.mass, MODEL.area / MODEL.mass],
-                  [0.0, -MODEL.area / c_load, 0.0]])
-    az = np.block([[np.array(phi), np.array(gam)[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])
-    loop = az + np.outer(np.r_[gam, 1.0], k)
-    return np.array(phi), np.array(gam), loop, a
-
-
-def test_deviation_model_is_the_zoh_of_the_linearised_design_model() -> None:
-    """Phi = exp(A dt), Gamma = int exp(A s) ds B (against an eigen-decomposition), and the
-    correction's row: with 4 ticks the one sequence that cancels (dx, c) (deadbeat: the loop
-    is nilpotent); with more, stable and at rest within a few dozen ticks."""
-    phi, gam, loop4, a = _design_deviation(4)
+    s, m, b = MODEL.area, MODEL.mass, PRIOR.b
+    phi, gam, k = (np.array(x) for x in deviation_model(m, s, b, c_load, DT, 0.3))
+    a = np.array([[0.0, 1.0, 0.0], [0.0, -b / m, s / m], [0.0, -s / c_load, 0.0]])
     w, v = np.linalg.eig(a)
     vi = np.linalg.inv(v)
     assert np.allclose(phi, (v @ np.diag(np.exp(w * DT)) @ vi).real, rtol=1e-9, atol=1e-12)
-    # int_0^dt exp(w s) ds, w = 0 (the position's integrator) as dt
     iw = np.array([DT if abs(x) < 1e-9 else (np.exp(x * DT) - 1.0) / x for x in w])
-    bb = np.array([0.0, 0.0, 1.0 / (MODEL.v0 / (2.0 * PRIOR.beta))])
-    assert np.allclose(gam, (v @ np.diag(iw) @ vi @ bb).real, rtol=1e-9)
-    z0 = np.array([1e-6, 1e-3, 1e5, 1e-6])  # 1 um, 1 mm/s, 1 bar, 1 cm^3/s
-    scale = np.array([1e-6, 1e-3, 1e5, 1e-6])
-    z = np.linalg.matrix_power(loop4, 4) @ z0
-    assert np.all(np.abs(z / scale) < 1e-3)
-    loop6 = _design_deviation(6)[2]
-    assert max(abs(np.linalg.eigvals(loop6))) < 0.8
-    assert np.all(np.abs(np.linalg.matrix_power(loop6, 60) @ z0 / scale) < 1e-5)
+    assert np.allclose(gam, (v @ np.diag(iw) @ vi @ np.array([0.0, 0.0, 1.0 / c_load])).real,
+                       rtol=1e-9)
+    az = np.block([[phi, gam[:, None]], [np.zeros((1, 3)), np.ones((1, 1))]])
+    bz = np.r_[gam, 1.0][:, None]
+    q = np.diag([1e12, 0.0, 0.0, 0.0])  # (dy / 1 um)^2
+    r = np.array([[0.3 * (DT / s / 1e-6) ** 2]])  # 0.3 (dc*dt/S / 1 um)^2
+    p = q.copy()
+    for _ in range(3000):
+        p = q + az.T @ p @ az - az.T @ p @ bz @ np.linalg.solve(r + bz.T @ p @ bz, bz.T @ p @ az)
+    k_ref = -np.linalg.solve(r + bz.T @ p @ bz, bz.T @ p @ az)[0]
+    assert np.allclose(k, k_ref, rtol=1e-6)
+    loop = az + bz @ k[None, :]
+    z = np.r_[gam, 0.0] * 1e-6  # one tick of 1 cm^3/s missed
+    zn = np.linalg.matrix_power(loop, 20) @ z
+    assert abs(zn[0]) < 0.01 * abs(z[0]) and abs(zn[2]) < 0.01 * abs(z[2])
 
 
-def _skip_run(cancel: int, skip_at: int | None, ticks: int
+def _skip_run(cancel: bool, skip_at: int | None, ticks: int
               ) -> tuple[list[tuple[float, float]], ArcController]:
     """The control model under the ARC from its true state, each command acting one tick after
     its sample (the bus's); no call at ``skip_at`` (the valve holds). (y, v) at each sample,
@@ -290,24 +286,25 @@ def _skip_run(cancel: int, skip_at: int | None, ticks: int
     return ys, ctrl
 
 
-@pytest.mark.parametrize("skip_at", [100, 243, 334])
+@pytest.mark.parametrize(("skip_at", "share"), [(100, 0.4), (243, 0.35), (334, 0.25),
+                                                (308, 0.8)])
 def test_skip_cancel_models_the_held_tick_and_rings_the_mode_less_than_the_make_up(
-        skip_at: int) -> None:
+        skip_at: int, share: float) -> None:
     """On the design model: without skips skip_cancel changes no command; after a skipped
     tick its model of the deviation is the plant's (to 15 %), and the skip's position error
     over the 40 ticks after is a fraction of what the one-tick make-up leaves (which rings the
     1000 rad/s mode: docs/tuning.md)."""
     ticks = skip_at + 42
-    clean = _skip_run(6, None, ticks)[0]
-    assert clean == _skip_run(0, None, ticks)[0]
+    clean = _skip_run(True, None, ticks)[0]
+    assert clean == _skip_run(False, None, ticks)[0]
     # the call after the skip predicts the deviation at the next sample (held tick included)
-    ys, ctrl = _skip_run(6, skip_at, skip_at + 2)
+    ys, ctrl = _skip_run(True, skip_at, skip_at + 2)
     dy, dv = ys[-1][0] - clean[skip_at + 2][0], ys[-1][1] - clean[skip_at + 2][1]
     assert abs(dy) > 1e-8 and abs(dv) > 1e-5  # the held tick moved the plant: 0.01 um, 0.01 mm/s
     assert ctrl._dx[0] == pytest.approx(dy, rel=0.15)
     assert ctrl._dx[1] == pytest.approx(dv, rel=0.15)
-    ys_c = _skip_run(6, skip_at, ticks)[0]
-    ys_m = _skip_run(0, skip_at, ticks)[0]
+    ys_c = _skip_run(True, skip_at, ticks)[0]
+    ys_m = _skip_run(False, skip_at, ticks)[0]
     e_c = sum((a[0] - b[0]) ** 2 for a, b in zip(ys_c[skip_at:], clean[skip_at:], strict=True))
     e_m = sum((a[0] - b[0]) ** 2 for a, b in zip(ys_m[skip_at:], clean[skip_at:], strict=True))
-    assert e_c < 0.7 * e_m
+    assert e_c < share * e_m  # measured 0.31, 0.25, 0.16; 0.61 at the reversal (friction)
