@@ -37,6 +37,11 @@ Adaptation (each estimate projected onto its box, ``ArcBounds``):
 - The lumped disturbance: the integral term ki*int(e) of ve, a flow offset d = -S*ki*int(e)
   [m^3/s] held in its bound (conditional integration past it).
 
+Skipped ticks (docs/controller.md, "Skipped ticks"): the next command makes up the flow the
+held one missed (``skip_makeup``), or (``skip_cancel``) the held ticks' deviation is carried on
+the design model's linearisation (``deviation_model``), masked from the feedback and cancelled
+by an LQ-stepped correction.
+
 Plain floats throughout: this runs at 1 kHz.
 """
 
@@ -255,28 +260,14 @@ def zoh_second_order(wn: float, zeta: float, dt: float) -> tuple[float, ...]:
 
 
 def _mat(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    """The matrix product a @ b of lists (construction only)."""
     return [[sum(x * b[k][j] for k, x in enumerate(row)) for j in range(len(b[0]))]
             for row in a]
 
 
 def _vec(a: list[list[float]], x: list[float]) -> list[float]:
+    """a @ x of lists (construction only)."""
     return [sum(r * xi for r, xi in zip(row, x, strict=True)) for row in a]
-
-
-def _inverse(w: list[list[float]]) -> list[list[float]]:
-    """Gauss-Jordan with partial pivoting (construction only: a 4 x 4)."""
-    n = len(w)
-    m = [[*row, *(float(i == j) for j in range(n))] for i, row in enumerate(w)]
-    for c in range(n):
-        piv = max(range(c, n), key=lambda r: abs(m[r][c]))
-        m[c], m[piv] = m[piv], m[c]
-        d = m[c][c]
-        m[c] = [x / d for x in m[c]]
-        for r in range(n):
-            if r != c and m[r][c] != 0.0:
-                f = m[r][c]
-                m[r] = [x - f * y for x, y in zip(m[r], m[c], strict=True)]
-    return [row[n:] for row in m]
 
 
 def deviation_model(mass: float, area: float, b: float, c_load: float, dt: float,
@@ -564,6 +555,10 @@ class ArcController(Controller):
             u, self._sat = -umax, -1
         else:
             self._sat = 0
+        if self._sat and self._dev is not None:
+            # a saturated command did not deliver the correction: the model no longer knows
+            # the plant's deviation, and the feedback takes the measurements as they are
+            self._dx, self._dq, self._dev = (0.0, 0.0, 0.0), 0.0, None
         for _ in range(n):
             self._filter(y_raw, p1_raw, p2_raw, ps, pt)
         self._tick += 1
