@@ -4,22 +4,17 @@ DBC, the windows' statistics, and a virtual-time run sending them (docs/panel.md
 from __future__ import annotations
 
 import math
-import uuid
 
 import can
 import pytest
 
 from bench.config import load_config
-from bench.loop import ControllerNode, LoopOptions
 from bench.slow_frames import SlowFrames
 from bench.supervisor import Transition
 from bench.tick_timing import FRAMES, OFFSET, TickTiming, window_stats
-from canbus.clock import VirtualClock
 from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode
-from sim_bus.node import SimNode
-from sim_bus.plant import make_plant
-from tests.support.vclock import virtual_wall_clock
+from tests.support.virtual_bench import received, run_options, virtual_bench
 
 S = ControllerState
 
@@ -123,30 +118,14 @@ def test_a_virtual_time_run_sends_its_timing_and_each_transition_with_its_tick(
     with the ticks run since; one CTRL_TRANSITION per supervisor transition, its tick the
     supervisor's, the final SAFE included."""
     cfg = load_config()
-    clock = VirtualClock()
-    virtual_wall_clock(monkeypatch, clock)
-    channel = f"test-tt-{uuid.uuid4().hex[:8]}-vbus"
-    buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True) for _ in range(3)]
-    sim_bus, ctl_bus, mon = buses
-    try:
-        sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0),
-                      Codec.load(secoc_key=cfg.secoc.key_bytes), mode="realtime", clock=clock,
-                      sleep=clock.sleep, spin_s=0.0)
-        opts = LoopOptions(duration_s=0.6, controller="rac", gain_set="control",
-                           sync_to_feedback=False, spin_s=0.0)
-        node = ControllerNode(ctl_bus, cfg, opts, tmp_path / "run", clock=clock,
-                              sleep=clock.sleep, wall=clock, peer=sim.realtime_tick,
-                              event=lambda line: None)
+    with virtual_bench(monkeypatch, cfg, tag="test-tt") as vb:
+        mon = vb.bus()
+        node = vb.controller(cfg, run_options(0.6), tmp_path / "run")
         node.run()
-        rx = Codec.load().receiver()
         got: dict[str, list[dict]] = {}
-        while (m := mon.recv(0.0)) is not None:
-            r = rx.decode(m)
+        for r in received(mon):
             if r.ok and r.name.startswith(("CTRL_TIMING", "CTRL_TRANSITION")):
                 got.setdefault(r.name, []).append(r.signals)
-    finally:
-        for b in buses:
-            b.shutdown()
     n_late = [s["late_n"] for s in got["CTRL_TIMING_LATE"]]
     assert len(n_late) == 6 and n_late[1:] == [100] * 5  # 600 ticks: 6 windows
     assert sum(n_late) <= node.result.ticks

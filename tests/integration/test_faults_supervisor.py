@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import uuid
 
 import can
 import numpy as np
@@ -19,14 +18,9 @@ import pytest
 
 from bench.config import BenchConfig, load_config
 from bench.logfile import read_csv
-from bench.loop import ControllerNode, LoopOptions
-from canbus.clock import VirtualClock
 from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode, Status
-from sim_bus.faults import FaultInjector
-from sim_bus.node import SimNode
-from sim_bus.plant import make_plant
-from tests.support.vclock import virtual_wall_clock
+from tests.support.virtual_bench import received, run_options, virtual_bench
 
 S, F = ControllerState, FaultCode
 AT = 0.2  # [s] when the fault starts
@@ -55,36 +49,18 @@ CASES = [
 def _run(tmp_path, monkeypatch, spec: str | None, cfg: BenchConfig | None = None,
          duration: float = DURATION, plant: str = "control", gain_set: str = "control",
          controller: str = "rac", trace=None, secoc: bool = False):
-    channel = f"test-fs-{uuid.uuid4().hex[:8]}"
     cfg = cfg or load_config()
     if not secoc:  # a simulator without the key cannot sign its feedback
         cfg = dataclasses.replace(cfg, secoc=dataclasses.replace(cfg.secoc, feedback=False))
-    sim_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-    ctl_bus = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-    mon = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-    vc = VirtualClock()
-    virtual_wall_clock(monkeypatch, vc)
     specs = [f"{spec}{',' if ':' in spec else ':'}at={AT}"] if spec else []
-    rogue = can.Bus(interface="virtual", channel=channel, ignore_config=True)
-    sim_codec = Codec.load(secoc_key=cfg.secoc.key_bytes if secoc else None)
-    sim = SimNode(sim_bus, make_plant(plant, cfg.plant, seed=0), sim_codec,
-                  mode="realtime", clock=vc, sleep=vc.sleep, spin_s=0.0,
-                  faults=FaultInjector(specs, seed=0, rogue_bus=rogue))
-    opts = LoopOptions(duration_s=duration, controller=controller, gain_set=gain_set,
-                       sync_to_feedback=False, spin_s=0.0)
-    node = ControllerNode(ctl_bus, cfg, opts, tmp_path / "run", clock=vc, sleep=vc.sleep,
-                          wall=vc,
-                          peer=sim.realtime_tick, event=lambda line: None, trace=trace)
-    try:
+    with virtual_bench(monkeypatch, cfg, plant=plant, tag="test-fs", sign=secoc,
+                       faults=specs) as vb:
+        sim = vb.sim
+        mon = vb.bus()
+        opts = run_options(duration, controller, gain_set)
+        node = vb.controller(cfg, opts, tmp_path / "run", trace=trace)
         result = node.run()
-        rx = Codec.load().receiver()
-        cmds = []
-        while (m := mon.recv(0.0)) is not None:
-            if m.arbitration_id == 0x010:
-                cmds.append(rx.decode(m))
-    finally:
-        for b in (sim_bus, ctl_bus, mon, rogue):
-            b.shutdown()
+        cmds = [r for r in received(mon) if r.name == "VALVE_CMD"]
     # the simulator ticked alone while the controller waited for its first feedback
     offset = sim.k - result.ticks
     node.sim = sim  # type: ignore[attr-defined]  # for the SecOC tests' counters

@@ -11,9 +11,7 @@ from __future__ import annotations
 
 import json
 import sys
-import uuid
 
-import can
 import numpy as np
 import pytest
 
@@ -21,15 +19,10 @@ import bench.loop
 from bench.cli.run import EXIT_LOG_WRITE, exit_code, finish_live, write_meta
 from bench.config import load_config
 from bench.logwriter import LogWriter, read_bin
-from bench.loop import ControllerNode, LoopOptions
 from bench.records import LiveRun, read_record
-from canbus.clock import VirtualClock
-from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode
-from sim_bus.node import SimNode
-from sim_bus.plant import make_plant
 from tests.support.full_disk import FullAfter
-from tests.support.vclock import virtual_wall_clock
+from tests.support.virtual_bench import received, run_options, virtual_bench
 
 ROW_BYTES = 8 * len(bench.loop.BUS_LOG_COLUMNS)
 ROOM_ROWS = 150  # the disk takes 150 rows and a part of the 151st
@@ -51,30 +44,16 @@ class FillingWriter(LogWriter):
 
 def test_a_full_disk_mid_run_stops_safe_with_log_write(tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(bench.loop, "LogWriter", FillingWriter)
-    channel = f"test-full-{uuid.uuid4().hex[:8]}"
     cfg = load_config()
-    buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True) for _ in range(3)]
-    sim_bus, ctl_bus, mon = buses
-    vc = VirtualClock()
-    virtual_wall_clock(monkeypatch, vc)
-    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0),
-                  Codec.load(secoc_key=cfg.secoc.key_bytes),  # as rac sim: it signs the feedback
-                  mode="realtime", clock=vc, sleep=vc.sleep, spin_s=0.0)
-    opts = LoopOptions(duration_s=0.4, controller="rac", gain_set="control",
-                       sync_to_feedback=False, spin_s=0.0)
-    live = LiveRun(tmp_path / "runs/", overwrite=False, n_ticks=400,
-                   n_columns=len(bench.loop.BUS_LOG_COLUMNS), report=True)
-    run_dir = live.start("run", cfg, ["rac", "run"])
-    node = ControllerNode(ctl_bus, cfg, opts, run_dir, clock=vc, sleep=vc.sleep, wall=vc,
-                          peer=sim.realtime_tick, event=lambda line: None)
-    try:
+    with virtual_bench(monkeypatch, cfg, tag="test-full") as vb:
+        mon = vb.bus()
+        opts = run_options(0.4)
+        live = LiveRun(tmp_path / "runs/", overwrite=False, n_ticks=400,
+                       n_columns=len(bench.loop.BUS_LOG_COLUMNS), report=True)
+        run_dir = live.start("run", cfg, ["rac", "run"])
+        node = vb.controller(cfg, opts, run_dir)
         result = node.run()
-        rx = Codec.load().receiver()
-        cmds = [rx.decode(m) for m in iter(lambda: mon.recv(0.0), None)
-                if m.arbitration_id == 0x010]
-    finally:
-        for b in buses:
-            b.shutdown()
+        cmds = [r for r in received(mon) if r.name == "VALVE_CMD"]
     sup = node.sup
     assert sup.state is ControllerState.FAULT and sup.fault is FaultCode.LOG_WRITE
     assert "No space left on device after 150 rows" in sup.message

@@ -15,19 +15,17 @@ import threading
 import time
 import uuid
 
-import can
 import pytest
 
 from bench.config import load_config
 from bench.loop import ControllerNode, LoopOptions
-from canbus.clock import VirtualClock
 from dbc import secoc
 from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode
 from sim_bus.node import SimNode
 from sim_bus.plant import make_plant
 from tests.support.vbus import open_virtual
-from tests.support.vclock import virtual_wall_clock
+from tests.support.virtual_bench import virtual_bench
 
 DURATION = 0.3
 OTHER_KEY = bytes(range(16))
@@ -91,31 +89,21 @@ def test_lockstep_a_session_with_another_key_is_refused_with_a_message(lockstep_
 
 def _realtime(tmp_path, monkeypatch, second_key=None):
     cfg = load_config()
-    channel = f"test-second-rt-{uuid.uuid4().hex[:8]}"
-    vc = VirtualClock()
-    virtual_wall_clock(monkeypatch, vc)
-    buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True)]
-    sim = SimNode(buses[0], make_plant("control", cfg.plant, seed=0),
-                  Codec.load(secoc_key=cfg.secoc.key_bytes), mode="realtime", clock=vc,
-                  sleep=vc.sleep, spin_s=0.0)
-    # the lock-in (valve disabled, 0.3 s) is when the session meets the valve's VALVE_FV
-    opts = LoopOptions(duration_s=DURATION, gain_set="control", spin_s=0.0)
-    # the first session far ahead of the clock (as after a lockstep run), the second at it
-    fv0 = secoc.initial_fv(vc())
-    nodes = []
-    for i, (fv, key) in enumerate(((fv0 + 10**6, None), (fv0, second_key))):
-        codec = Codec.load(secoc_key=key or cfg.secoc.key_bytes, fv=fv)
-        buses.append(can.Bus(interface="virtual", channel=channel, ignore_config=True))
-        node = ControllerNode(buses[-1], cfg, opts, tmp_path / str(i), codec=codec,
-                              clock=vc, sleep=vc.sleep, wall=vc, peer=sim.realtime_tick,
-                              event=lambda line: None)
-        node.run()
-        nodes.append((node, sim.commands_ok))
-        for _ in range(200):  # the next session starts a moment later: the valve ticks on,
-            vc.sleep(1e-3)  # its watchdog runs out
-            sim.realtime_tick(vc())
-    for b in buses:
-        b.shutdown()
+    with virtual_bench(monkeypatch, cfg, tag="test-second-rt") as vb:
+        sim, vc = vb.sim, vb.clock
+        # the lock-in (valve disabled, 0.3 s) is when the session meets the valve's VALVE_FV
+        opts = LoopOptions(duration_s=DURATION, gain_set="control", spin_s=0.0)
+        # the first session far ahead of the clock (as after a lockstep run), the second at it
+        fv0 = secoc.initial_fv(vc())
+        nodes = []
+        for i, (fv, key) in enumerate(((fv0 + 10**6, None), (fv0, second_key))):
+            codec = Codec.load(secoc_key=key or cfg.secoc.key_bytes, fv=fv)
+            node = vb.controller(cfg, opts, tmp_path / str(i), codec=codec)
+            node.run()
+            nodes.append((node, sim.commands_ok))
+            for _ in range(200):  # the next session starts a moment later: the valve ticks on,
+                vc.sleep(1e-3)  # its watchdog runs out
+                sim.realtime_tick(vc())
     return sim, nodes
 
 

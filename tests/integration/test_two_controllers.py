@@ -12,27 +12,15 @@ each of its commands rejected by the valve.
 from __future__ import annotations
 
 import dataclasses
-import uuid
 
-import can
 import pytest
 
 from bench.config import load_config
-from bench.loop import ControllerNode, LoopOptions
-from canbus.clock import VirtualClock
-from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode
-from sim_bus.node import SimNode
-from sim_bus.plant import make_plant
-from tests.support.vclock import virtual_wall_clock
+from tests.support.virtual_bench import run_options, virtual_bench
 
 B_START = 150  # A's tick at which B starts
 BOUND = 3  # ticks from B's first frames to each one's FAULT
-
-
-def _bus(channel: str, echo: bool = False) -> can.BusABC:
-    return can.Bus(interface="virtual", channel=channel, ignore_config=True,
-                   receive_own_messages=echo)
 
 
 @pytest.mark.parametrize("secoc", [True, False], ids=["secoc", "no-secoc"])
@@ -41,34 +29,26 @@ def test_both_controllers_see_the_other_and_stop(tmp_path, monkeypatch, secoc, e
     cfg = load_config()
     if not secoc:
         cfg = dataclasses.replace(cfg, secoc=dataclasses.replace(cfg.secoc, enabled=False))
-    channel = f"test-two-{uuid.uuid4().hex[:8]}"
-    vc = VirtualClock()
-    virtual_wall_clock(monkeypatch, vc)
-    buses = [_bus(channel), _bus(channel, echo), _bus(channel, echo)]
-    sim_bus, a_bus, b_bus = buses
-    key = cfg.secoc.key_bytes
-    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0), Codec.load(secoc_key=key),
-                  mode="realtime", clock=vc, sleep=vc.sleep, spin_s=0.0)
-    opts = LoopOptions(duration_s=0.3, gain_set="control", sync_to_feedback=False, spin_s=0.0)
-    b = ControllerNode(b_bus, cfg, opts, tmp_path / "b", clock=vc, sleep=vc.sleep, wall=vc,
-                       event=lambda line: None)
-    b_ticks: list[int] = []
+    with virtual_bench(monkeypatch, cfg, tag="test-two") as vb:
+        sim = vb.sim
+        opts = run_options(0.3)
+        b = vb.controller(cfg, opts, tmp_path / "b", bus=vb.bus(receive_own_messages=echo),
+                          peer=None)
+        b_ticks: list[int] = []
 
-    def peer(now: float) -> None:
-        sim.realtime_tick(now)
-        if a.k + 1 >= B_START and a.result.ticks >= B_START:
-            b._drain()
-            b._tick(len(b_ticks), 0.0)
-            b_ticks.append(a.k + 1)  # the A tick this B tick ran before
+        def peer(now: float) -> None:
+            sim.realtime_tick(now)
+            if a.k + 1 >= B_START and a.result.ticks >= B_START:
+                b._drain()
+                b._tick(len(b_ticks), 0.0)
+                b_ticks.append(a.k + 1)  # the A tick this B tick ran before
 
-    a = ControllerNode(a_bus, cfg, opts, tmp_path / "a", clock=vc, sleep=vc.sleep, wall=vc,
-                       peer=peer, event=lambda line: None)
-    try:
-        a.run()
-    finally:
-        b.writer.close()
-        for bus in buses:
-            bus.shutdown()
+        a = vb.controller(cfg, opts, tmp_path / "a", bus=vb.bus(receive_own_messages=echo),
+                          peer=peer)
+        try:
+            a.run()
+        finally:
+            b.writer.close()
     assert b_ticks, "B never ran"
     for node, start in ((a, b_ticks[0]), (b, 0)):
         sup = node.sup
@@ -86,20 +66,9 @@ def test_both_controllers_see_the_other_and_stop(tmp_path, monkeypatch, secoc, e
 def test_a_controller_alone_on_an_echoing_bus_never_takes_its_echoes_for_another(
         tmp_path, monkeypatch) -> None:
     cfg = load_config()
-    channel = f"test-one-{uuid.uuid4().hex[:8]}"
-    vc = VirtualClock()
-    virtual_wall_clock(monkeypatch, vc)
-    sim_bus, a_bus = _bus(channel), _bus(channel, echo=True)
-    sim = SimNode(sim_bus, make_plant("control", cfg.plant, seed=0),
-                  Codec.load(secoc_key=cfg.secoc.key_bytes), mode="realtime", clock=vc,
-                  sleep=vc.sleep, spin_s=0.0)
-    opts = LoopOptions(duration_s=0.3, gain_set="control", sync_to_feedback=False, spin_s=0.0)
-    a = ControllerNode(a_bus, cfg, opts, tmp_path / "a", clock=vc, sleep=vc.sleep, wall=vc,
-                       peer=sim.realtime_tick, event=lambda line: None)
-    try:
+    with virtual_bench(monkeypatch, cfg, tag="test-one") as vb:
+        a = vb.controller(cfg, run_options(0.3), tmp_path / "a",
+                          bus=vb.bus(receive_own_messages=True))
         a.run()
-    finally:
-        sim_bus.shutdown()
-        a_bus.shutdown()
     assert a.sup.fault is FaultCode.NONE, a.sup.message
     assert not a.result.rx_bad, a.result.rx_bad

@@ -5,28 +5,22 @@ or from the demo's log tap through a pipe (as `rac demo --panel`), served on a f
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
 import threading
 import time
-import uuid
 from pathlib import Path
 from typing import Any
 
-import can
-
 from bench.cli.panel import live_params, theta_bounds
 from bench.config import load_config
-from bench.loop import BUS_LOG_COLUMNS, ControllerNode, LoopOptions
+from bench.loop import BUS_LOG_COLUMNS
 from bench.panel import free_port
 from bench.panel.hub import Hub
 from bench.panel.server import serve
 from bench.panel.sources import BusSource, DemoTap, read_pipe
 from bench.trace import CanTrace
-from canbus.clock import VirtualClock
-from dbc.codec import Codec
-from sim_bus.node import SimNode
-from sim_bus.plant import make_plant
-from tests.support.vclock import virtual_wall_clock
+from tests.support.virtual_bench import run_options, virtual_bench
 
 
 class _End(KeyboardInterrupt):
@@ -38,28 +32,22 @@ class PanelRun:
 
     def __init__(self, out_dir: Path, source: str, monkeypatch: Any, pace_s: float = 0.001,
                  duration_s: float = 600.0) -> None:
-        self.channel = f"test-panel-{uuid.uuid4().hex[:8]}-vbus"  # .blf: no trailing digits
         self.cfg = load_config()
         self.source = source
         self.pace_s = pace_s
-        self.clock = VirtualClock()
-        virtual_wall_clock(monkeypatch, self.clock)  # frame stamps on the virtual clock too
-        self.buses = [can.Bus(interface="virtual", channel=self.channel, ignore_config=True)
-                      for _ in range(3)]
-        sim_bus, ctl_bus, self.panel_bus = self.buses
-        self.sim = SimNode(sim_bus, make_plant("full", self.cfg.plant, seed=0),
-                           Codec.load(secoc_key=self.cfg.secoc.key_bytes), mode="realtime",
-                           clock=self.clock, sleep=self.clock.sleep, spin_s=0.0)
-        opts = LoopOptions(duration_s=duration_s, controller="arc", gain_set="bench",
-                           sync_to_feedback=False, spin_s=0.0)
+        self._stack = contextlib.ExitStack()  # the bench's buses, closed by close()
+        bench = self._stack.enter_context(
+            virtual_bench(monkeypatch, self.cfg, plant="full", tag="test-panel"))
+        self.clock, self.sim = bench.clock, bench.sim
+        ctl_bus, self.panel_bus = bench.bus(), bench.bus()
+        opts = run_options(duration_s, "arc", "bench")
         self.events: list[str] = []
         self._end = threading.Event()
         self.opts = opts
         out_dir.mkdir(parents=True, exist_ok=True)
         self.trace = CanTrace(out_dir / "trace.blf")  # as `rac run --trace` records it
-        self.node = ControllerNode(ctl_bus, self.cfg, opts, out_dir, clock=self.clock,
-                                   sleep=self.clock.sleep, wall=self.clock, peer=self._peer,
-                                   event=self.events.append, trace=self.trace.record)
+        self.node = bench.controller(self.cfg, opts, out_dir, bus=ctl_bus, peer=self._peer,
+                                     event=self.events.append, trace=self.trace.record)
         self.hub = Hub("bus" if source == "bus" else "demo", live_params(self.cfg))
         self.port = free_port()
         self.url = f"http://127.0.0.1:{self.port}/"
@@ -106,8 +94,7 @@ class PanelRun:
         self.feeder.stop()
         self._stop_server.set()
         self.server.join(10)
-        for b in self.buses:
-            b.shutdown()
+        self._stack.close()
         if self.trace is not None:
             self.trace.close()
             self.trace = None

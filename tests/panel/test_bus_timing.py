@@ -7,24 +7,19 @@ import json
 import math
 import shutil
 import time
-import uuid
 
 import can
 import numpy as np
 import pytest
 
 from bench.config import load_config
-from bench.loop import ControllerNode, LoopOptions
 from bench.panel.feed import INDEX, window_summary
 from bench.panel.hub import TIMING_EDGES, Hub
 from bench.panel.sources import BusFrames, estimate_bounds, load_run
 from bench.trace import CanTrace
-from canbus.clock import VirtualClock
 from dbc.codec import Codec
 from dbc.enums import ControllerState, FaultCode
-from sim_bus.node import SimNode
-from sim_bus.plant import make_plant
-from tests.support.vclock import virtual_wall_clock
+from tests.support.virtual_bench import run_options, virtual_bench
 
 S = ControllerState
 
@@ -88,28 +83,13 @@ def traced_run(tmp_path_factory):
 
     d = tmp_path_factory.mktemp("traced") / "run"
     cfg = load_config()
-    clock = VirtualClock()
-    channel = f"test-trace-{uuid.uuid4().hex[:8]}-vbus"  # .blf: no trailing number (16-bit channel)
-    with pytest.MonkeyPatch.context() as mp:
-        virtual_wall_clock(mp, clock)
-        buses = [can.Bus(interface="virtual", channel=channel, ignore_config=True)
-                 for _ in range(2)]
-        try:
-            sim = SimNode(buses[0], make_plant("control", cfg.plant, seed=0),
-                          Codec.load(secoc_key=cfg.secoc.key_bytes), mode="realtime",
-                          clock=clock, sleep=clock.sleep, spin_s=0.0)
-            opts = LoopOptions(duration_s=0.6, controller="rac", gain_set="control",
-                               sync_to_feedback=False, spin_s=0.0)
-            d.mkdir(parents=True)
-            trace = CanTrace(d / "trace.blf")
-            node = ControllerNode(buses[1], cfg, opts, d, clock=clock, sleep=clock.sleep,
-                                  wall=clock, peer=sim.realtime_tick, event=lambda line: None,
-                                  trace=trace.record)
-            node.run()
-            trace.close()
-        finally:
-            for b in buses:
-                b.shutdown()
+    with pytest.MonkeyPatch.context() as mp, virtual_bench(mp, cfg, tag="test-trace") as vb:
+        opts = run_options(0.6)
+        d.mkdir(parents=True)
+        trace = CanTrace(d / "trace.blf")
+        node = vb.controller(cfg, opts, d, trace=trace.record)
+        node.run()
+        trace.close()
     assert write_meta(d, cfg, opts, node, extra={"trace": str(d / "trace.blf")})
     return d, node
 
