@@ -214,9 +214,10 @@ class ControlStep:
         # no adapting (eq. 17) on an old sample, after skipped ticks, nor on a late tick:
         # a command that never went out, or may never act (nor for a settling time after:
         # it shows in sigma for ~3/K, and adapting on that drives theta1_hat to its bound;
-        # seen at 5% late ticks, and at 5% skipped ones)
+        # seen at 5% late ticks, and at 5% skipped ones), nor on a sample of another instant
+        # than its timestamps said (moved: the bus's timing was off there too)
         late = len(commands) > self.lag_ticks + (1 if self.realtime else 0)
-        if late or repeat or step > dt or ahead:
+        if late or repeat or step > dt or ahead or (ahead is not None and self._stamp_off):
             self._hold_until = t + self.hold_after_late_s
         self.controller.hold_adaptation = t < self._hold_until
         if self.predicts:

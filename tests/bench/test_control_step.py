@@ -130,11 +130,13 @@ def test_the_arc_adds_the_missed_command_to_its_next_one() -> None:
 
 
 def _realtime_ramp(feed: dict[int, tuple[int, int]], ticks: int = 260, v: float = 0.06,
-                   counted: bool = False, step_out: list | None = None) -> list:
+                   counted: bool = False, step_out: list | None = None,
+                   holds: list | None = None) -> list:
     """A real-time control step following y = v*t, each tick k given the sample of tick k
     with its timestamps, or ``feed[k]`` = (the tick whose sample it gets, the loop's offset
     guess); a sample already used is given again as a repeat. ``counted``: the alive
-    counter's step is given too (the sensor sent every tick's). Returns the records."""
+    counter's step is given too (the sensor sent every tick's). Returns the records;
+    ``holds`` gets each tick's ``hold_adaptation``."""
     dp = 400.0 * v / CFG.cylinder.area
     p = (35e5 + dp / 2, 35e5 - dp / 2, 70e5, 1e5)
     step = ControlStep(CFG, "arc", "bench", 0.0, realtime=True)
@@ -147,6 +149,8 @@ def _realtime_ramp(feed: dict[int, tuple[int, int]], ticks: int = 260, v: float 
              ahead=guess, sent=sent)
         used = j
         records.append(step.record)
+        if holds is not None:
+            holds.append(step.controller.hold_adaptation)
     if step_out is not None:
         step_out.append(step)
     return records
@@ -247,3 +251,20 @@ def test_where_the_alive_counter_agrees_with_the_timestamps_the_sample_stays_the
     steps.clear()
     _realtime_ramp({}, counted=True, step_out=steps)
     assert steps[0].samples_moved == 0
+
+
+def test_no_adapting_for_a_while_after_a_sample_placed_off_its_timestamps() -> None:
+    """Tick 200 gets tick 201's sample with timestamps of its own (no late tick, no repeat
+    before it; tick 201 then gets it again): placed at 201, and the adaptation holds from
+    tick 200 for hold_after_late_s, as after a late tick; a run whose samples all fit their
+    timestamps never holds."""
+    holds: list[bool] = []
+    steps: list = []
+    _realtime_ramp({200: (201, 0)}, counted=True, step_out=steps, holds=holds)
+    assert steps[0].samples_moved == 1
+    hold_ticks = round(steps[0].hold_after_late_s / DT)
+    assert not any(holds[:200])
+    assert all(holds[200:200 + hold_ticks]) and not any(holds[200 + hold_ticks + 1:])
+    holds.clear()
+    _realtime_ramp({}, counted=True, holds=holds)
+    assert not any(holds)
