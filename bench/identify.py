@@ -3,10 +3,11 @@
 Method: multiple shooting with the project's own plant (``sim_bus.full_model``, the same
 integrator the simulator runs). The record is cut into segments of ``segment_s``; each segment
 restarts the model from the logged state at its first tick (y, v, p1, p2, ps, pt as the loop
-logged them; the spool at the previous command, at rest) and replays the logged valve command
-(ZOH, as the loop applied it). The residuals are the predicted minus logged y, p1 and p2 over
-each segment, divided by the channel's noise level; ``scipy.optimize.least_squares`` (trust
-region reflective, 2-point Jacobian) fits theta_i = ln(p_i / p_i,0), so each step is relative.
+logged them; the spool at the previous command, at rest) and replays the valve command as it
+acted (ZOH; a command acts after its sample: ``Record``, ``valve_input``). The residuals are
+the predicted minus logged y, p1 and p2 over each segment, divided by the channel's noise
+level; ``scipy.optimize.least_squares`` (trust region reflective, 2-point Jacobian) fits
+theta_i = ln(p_i / p_i,0), so each step is relative.
 Short segments keep the position integrator from drifting: output error over the whole record
 is one segment of the record's length.
 
@@ -31,8 +32,10 @@ from typing import Any
 
 import numpy as np
 
+from bench.config import BenchConfig, load_config
 from bench.errors import ConfigError
 from bench.logfile import Log, read_csv
+from sim_bus.latency import step_split
 from sim_bus.params import PlantParams
 from sim_bus.plant import make_plant
 
@@ -61,7 +64,14 @@ def _least_squares() -> Any:
 
 @dataclass(frozen=True)
 class Record:
-    """The columns of a run a fit uses, as numpy arrays [SI], one row per tick."""
+    """The columns of a run a fit uses, as numpy arrays [SI], one row per tick.
+
+    ``u[k]`` is the command the valve held at the end of tick k, as it acted, not as it was
+    logged: a command acts after its sample (``valve_input``); for ``lag[k]`` [s] from t_k the
+    valve still held ``u[k - 1]`` (None: 0, the command acts at its sample). ``valid[k]``:
+    row k is a fresh sample one tick after row k - 1 (None: every row); a segment of the fit
+    spans valid rows only (a real-time run's overruns and stalls leave gaps).
+    """
 
     t: np.ndarray
     u: np.ndarray
@@ -71,64 +81,182 @@ class Record:
     p2: np.ndarray
     ps: np.ndarray
     pt: np.ndarray
+    lag: np.ndarray | None = None
+    valid: np.ndarray | None = None
+    note: str = "each command acts at its sample"  # how the commands were placed
 
     @classmethod
-    def from_log(cls, log: Log) -> Record:
+    def from_log(cls, log: Log, arrival_s: float | np.ndarray = 0.0,
+                 policy: str = "on-arrival", age_s: float | np.ndarray = 0.0,
+                 note: str | None = None) -> Record:
+        """A log's rows; row k's sample was taken ``age_s`` before its t, and its command
+        reached the valve ``arrival_s`` after that sample (each per row, or one value) and
+        acted as ``policy`` says (``valve_input``). A row whose timing is not finite (no
+        feedback yet) is not valid."""
         missing = [c for c in NEEDED if c not in log.columns]
         if missing:
             raise ConfigError(f"the log lacks the columns {missing} a fit needs")
         cols = {c: np.asarray(log[c], dtype=float) for c in NEEDED}
         if not all(np.all(np.isfinite(a)) for a in cols.values()):
             raise ConfigError("the log has non-finite samples in " + ", ".join(NEEDED))
-        return cls(**cols)
+        t = cols["t"]
+        dt = _median_dt(t)
+        arrival = np.array(np.broadcast_to(np.asarray(arrival_s, dtype=float), t.shape))
+        age = np.array(np.broadcast_to(np.asarray(age_s, dtype=float), t.shape))
+        timed = np.isfinite(arrival) & np.isfinite(age)
+        if not np.any(timed):
+            raise ConfigError("the log's timing columns have no finite value")
+        arrival[~timed] = np.median(arrival[timed])  # keeps the commands in order
+        age[~timed] = np.median(age[timed])
+        tau = t - age
+        cols["u"], lag = valve_input(tau, tau + arrival, cols["u"], policy, dt)
+        valid = timed & one_tick_on(tau, dt)
+        if "fb_age_s" in log.columns:  # a repeated sample (a stall) is a tick old or more
+            valid &= ~(np.asarray(log["fb_age_s"], dtype=float) >= dt)
+        return cls(**cols, lag=lag, valid=valid,
+                   note=note or _placement(policy, float(np.median(arrival))))
 
     def head(self, seconds: float) -> Record:
         """The first ``seconds`` of the record."""
         n = max(2, round(seconds / self.dt) + 1)
-        return Record(*(getattr(self, f)[:n] for f in NEEDED))
+        cut = {f: getattr(self, f)[:n] for f in NEEDED}
+        return Record(**cut, lag=None if self.lag is None else self.lag[:n],
+                      valid=None if self.valid is None else self.valid[:n], note=self.note)
 
     @property
     def dt(self) -> float:
-        return float(np.median(np.diff(self.t)))
+        return _median_dt(self.t)
 
     def __len__(self) -> int:
         return len(self.t)
 
 
-def load_record(path: str | Path) -> Record:
-    """A run directory's ``log.csv`` (or the CSV itself) as a :class:`Record`."""
+def _median_dt(t: np.ndarray) -> float:
+    return float(np.median(np.diff(t)))
+
+
+def _placement(policy: str, arrival_s: float) -> str:
+    if arrival_s == 0.0:
+        return "each command acts at its sample"
+    return f"commands reach the valve {arrival_s * 1e6:.0f} us after their sample, {policy}"
+
+
+#: Timestamps closer than this count as one instant [s] (a trace's float stamps).
+SAME_INSTANT_S = 1e-6
+
+
+def valve_input(tau: np.ndarray, cmd_t: np.ndarray, cmd_u: np.ndarray, policy: str,
+                dt: float, u0: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """What the valve held in each tick: (u, lag) per tick k of sample instants ``tau``.
+
+    The commands ``cmd_u`` reach the valve at ``cmd_t`` (in order) and act then
+    (``on-arrival``) or from the first sample instant at or after it (``next-cycle``, a
+    synchronous valve: ``sim_bus.latency.applied_latency``); before the first, ``u0``. u[k] is
+    the command held at the end of tick k, lag[k] how long into the tick the one before it
+    still held (on-arrival; several arriving in one tick: the last from the first's instant).
+    """
+    if policy not in ("on-arrival", "next-cycle"):
+        raise ConfigError(f"valve policy must be on-arrival or next-cycle, not {policy!r}")
+    tau_l, ct, cu = tau.tolist(), cmd_t.tolist(), cmd_u.tolist()
+    n, m = len(tau_l), len(ct)
+    u, lag = np.empty(n), np.zeros(n)
+    cur, i = u0, 0
+    eps = SAME_INSTANT_S
+    for k in range(n):
+        if policy == "next-cycle":
+            while i < m and ct[i] <= tau_l[k] + eps:
+                cur = cu[i]
+                i += 1
+        else:
+            end = tau_l[k + 1] if k + 1 < n else tau_l[k] + dt
+            first = None
+            while i < m and ct[i] < end - eps:
+                if first is None:
+                    first = ct[i] - tau_l[k]
+                cur = cu[i]
+                i += 1
+            if first is not None and first > eps:
+                lag[k] = min(first, dt)
+        u[k] = cur
+    return u, lag
+
+
+def load_record(path: str | Path, cfg: BenchConfig | None = None) -> Record:
+    """A run directory's ``log.csv`` (or the CSV itself, or a CAN trace) as a
+    :class:`Record`, each command where it acted: from the run's ``meta.json`` (its latency
+    and valve policy; a real-time run's from each row's timing columns and ``cfg``'s timing
+    model), or, without one, at its sample."""
+    cfg = cfg or load_config()
     p = Path(path)
     if p.is_dir():
         p = p / "log.csv"
     if not p.is_file():
         raise ConfigError(f"{p}: no such log")
     if p.suffix.lower() in TRACE_SUFFIXES:
-        return record_from_trace(p)
+        return record_from_trace(p, cfg)
     try:
-        return Record.from_log(read_csv(p))
+        log = read_csv(p)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
+    extra = _meta(p.parent / "meta.json").get("extra", {})
+    policy = str(extra.get("valve_policy", cfg.timing.valve_policy))
+    if extra.get("mode") == "realtime":
+        if "fb_age_s" not in log.columns or "compute_s" not in log.columns:
+            raise ConfigError(f"{p}: a real-time run's log without its timing columns")
+        command_s = _timing(cfg).command_s
+        age = np.asarray(log["fb_age_s"], dtype=float)
+        arrival = age + np.asarray(log["compute_s"], dtype=float) + command_s
+        note = (f"a real-time run: each command reaches the valve its row's fb_age_s + "
+                f"compute_s + {command_s * 1e6:.0f} us (VALVE_CMD on the bus) after its "
+                f"sample, {policy}")
+        return Record.from_log(log, arrival, policy, age_s=age, note=note)
+    if "latency_s" in extra:
+        return Record.from_log(log, float(extra["latency_s"]), policy)
+    return Record.from_log(log, note="no meta.json beside the log: each command taken to "
+                           "act at its sample")
+
+
+def _meta(path: Path) -> dict[str, Any]:
+    import json
+
+    try:
+        meta = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return meta if isinstance(meta, dict) else {}
+
+
+def _timing(cfg: BenchConfig) -> Any:
+    from bench.timing import loop_latency
+
+    return loop_latency(cfg)
 
 
 TRACE_SUFFIXES = (".asc", ".blf", ".log", ".trc")
 
 
-def record_from_trace(path: str | Path) -> Record:
+def record_from_trace(path: str | Path, cfg: BenchConfig | None = None) -> Record:
     """A CAN trace (python-can's logger: .asc, .blf, candump .log) as a :class:`Record`.
 
-    One tick per ``VALVE_CMD``: its command, and the newest ``POS_FB``, ``PRES_FB`` and
-    ``PRES_TANK_FB`` before it (the sample the command was computed from), at the POS_FB's
-    time stamp. A frame is used once its CRC has passed (the counter check of a trace that
-    starts mid-stream is not held against it). v is the central difference of y: a trace
-    has no estimate, and the fit's shooting nodes correct each segment's start anyway.
+    One tick per ``POS_FB`` (the plant's sample), with the newest ``PRES_FB`` and
+    ``PRES_TANK_FB`` at it; its instant is the frame's stamp less the sensor's and the
+    feedback frames' time (``cfg``'s timing model). The ``VALVE_CMD`` frames act from their
+    stamps as ``cfg``'s ``[timing] valve_policy`` says (``valve_input``). A frame is used once
+    its CRC has passed (the counter check of a trace that starts mid-stream is not held
+    against it). v is the central difference of y: a trace has no estimate, and the fit's
+    shooting nodes correct each segment's start anyway. A tick the trace has no POS_FB for
+    (a stall) is a gap no segment spans.
     """
     import can
 
     from dbc.codec import Codec
 
+    cfg = cfg or load_config()
+    timing = _timing(cfg)
     rx = Codec.load().receiver()
-    y = t_y = p1 = p2 = ps = pt = math.nan
+    p1 = p2 = ps = pt = math.nan
     rows: list[tuple[float, ...]] = []
+    cmds: list[tuple[float, float]] = []
     try:
         reader = can.LogReader(str(path))
         for msg in reader:
@@ -137,30 +265,49 @@ def record_from_trace(path: str | Path) -> Record:
             if not sig:
                 continue
             if d.name == "POS_FB":
-                y, t_y = float(sig["position"]), float(msg.timestamp)
+                rows.append((float(msg.timestamp), float(sig["position"]), p1, p2, ps, pt))
             elif d.name == "PRES_FB":
                 p1, p2, ps = float(sig["p1"]), float(sig["p2"]), float(sig["ps"])
             elif d.name == "PRES_TANK_FB":
                 pt = float(sig["pt"])
             elif d.name == "VALVE_CMD":
-                u = float(sig["command"]) if sig.get("enable") else 0.0
-                rows.append((t_y, u, y, p1, p2, ps, pt))
+                cmds.append((float(msg.timestamp),
+                             float(sig["command"]) if sig.get("enable") else 0.0))
     except (OSError, ValueError) as exc:
         raise ConfigError(f"{path}: not a readable CAN trace: {exc}") from None
     data = np.array([r for r in rows if all(math.isfinite(x) for x in r)], dtype=float)
-    if len(data) < 3:
-        raise ConfigError(f"{path}: fewer than 3 complete ticks (VALVE_CMD after POS_FB, "
-                          "PRES_FB and PRES_TANK_FB)")
-    t, u, yy = data[:, 0] - data[0, 0], data[:, 1], data[:, 2]
-    return Record(t=t, u=u, y=yy, v=np.gradient(yy, t), p1=data[:, 3], p2=data[:, 4],
-                  ps=data[:, 5], pt=data[:, 6])
+    if len(data) < 3 or not cmds:
+        raise ConfigError(f"{path}: fewer than 3 complete ticks (POS_FB after PRES_FB and "
+                          "PRES_TANK_FB) or no VALVE_CMD")
+    tau = data[:, 0] - (timing.sensor_s + timing.feedback_s)
+    dt = _median_dt(tau)
+    c = np.array(cmds, dtype=float)
+    policy = cfg.timing.valve_policy
+    u, lag = valve_input(tau, c[:, 0], c[:, 1], policy, dt)
+    t, yy = tau - tau[0], data[:, 1]
+    # v over the tick, not the stamps' spacing (a backlog read at start-up shares one stamp)
+    return Record(t=t, u=u, y=yy, v=np.gradient(yy, dt), p1=data[:, 2], p2=data[:, 3],
+                  ps=data[:, 4], pt=data[:, 5], lag=lag, valid=one_tick_on(t, dt),
+                  note=f"a CAN trace: each VALVE_CMD acts from its stamp, {policy}")
 
 
-def segments(n: int, length: int, skip: int) -> list[tuple[int, int]]:
-    """Consecutive (k0, k1) tick ranges of ``length`` from ``skip`` on (the last one whole)."""
+def one_tick_on(t: np.ndarray, dt: float) -> np.ndarray:
+    """Rows whose instant is one tick (within half of one) after the row before (the first:
+    True): not after a gap, nor a second row of one instant."""
+    d = np.diff(t)
+    return np.concatenate([[True], (d > 0.5 * dt) & (d < 1.5 * dt)])
+
+
+def segments(n: int, length: int, skip: int,
+             valid: np.ndarray | None = None) -> list[tuple[int, int]]:
+    """Consecutive (k0, k1) tick ranges of ``length`` from ``skip`` on (the last one whole);
+    with ``valid``, only those whose rows k0..k1 are all valid (``Record.valid``)."""
     if length < 2:
         raise ConfigError("a segment needs at least 2 ticks")
-    return [(k0, k0 + length) for k0 in range(skip, n - length, length)]
+    segs = [(k0, k0 + length) for k0 in range(skip, n - length, length)]
+    if valid is None:
+        return segs
+    return [(k0, k1) for k0, k1 in segs if bool(np.all(valid[k0:k1 + 1]))]
 
 
 def simulate(params: PlantParams, rec: Record, segs: Sequence[tuple[int, int]],
@@ -176,6 +323,7 @@ def simulate(params: PlantParams, rec: Record, segs: Sequence[tuple[int, int]],
     pcav = params.cavitation_pressure
     out = np.empty((3, sum(k1 - k0 for k0, k1 in segs)))
     u = rec.u.tolist()
+    lag = rec.lag.tolist() if rec.lag is not None else [0.0] * len(u)
     y, v, p1, p2, ps, pt = (a.tolist() for a in (rec.y, rec.v, rec.p1, rec.p2, rec.ps, rec.pt))
     off = np.zeros((len(segs), 4)) if offsets is None else np.asarray(offsets, dtype=float)
     i = 0
@@ -185,7 +333,10 @@ def simulate(params: PlantParams, rec: Record, segs: Sequence[tuple[int, int]],
                         spool=u[k0 - 1] if k0 else 0.0)
         step, state = plant.step, plant.state
         for k in range(k0, k1):
-            step(u[k], dt)
+            if lag[k] > 0.0:  # the command before still acted for lag[k] into the tick
+                step_split(plant, u[k - 1], u[k], lag[k], dt)
+            else:
+                step(u[k], dt)
             s = state()
             row_y[i] = s[0]
             row_p1[i] = s[2] if s[2] > pcav else pcav
@@ -304,10 +455,11 @@ def fit(rec: Record, base: PlantParams, names: Sequence[str] = FIT_PARAMS,
     if zero:
         raise ConfigError(f"cannot fit {zero}: a fit is relative and needs a value > 0")
     dt = rec.dt
-    segs = segments(len(rec), max(2, round(segment_s / dt)), max(1, round(skip_s / dt)))
+    segs = segments(len(rec), max(2, round(segment_s / dt)), max(1, round(skip_s / dt)),
+                    rec.valid)
     if not segs:
-        raise ConfigError(f"the record ({len(rec) * dt:g} s) is shorter than the skipped "
-                          f"{skip_s:g} s plus one {segment_s:g} s segment")
+        raise ConfigError(f"the record ({len(rec) * dt:g} s) has no {segment_s:g} s segment "
+                          f"of consecutive fresh samples after the skipped {skip_s:g} s")
     data = measured(rec, segs)
     if weights is None:
         sp = base.sensors
@@ -371,7 +523,8 @@ def fit(rec: Record, base: PlantParams, names: Sequence[str] = FIT_PARAMS,
                      nfev, segs, pred, data, params,
                      {"segment_s": segment_s, "skip_s": skip_s, "kind": kind,
                       "weights": list(weights), "ticks": int(data.shape[1]),
-                      "channels": list(channels)})
+                      "channels": list(channels), "segments": len(segs),
+                      "commands": rec.note})
 
 
 def _section(name: str) -> tuple[str, str]:
@@ -425,6 +578,8 @@ def markdown(res: FitResult, truth: PlantParams | None = None) -> str:
     lines.append("Residual RMS, data sheet -> fit: " + ", ".join(
         f"{c} {_fmt_rms(c, res.rms_start[c])} -> {_fmt_rms(c, res.rms[c])}" for c in res.rms))
     ident = ", ".join(res.identifiable) or "none"
+    if "commands" in res.info:
+        lines.append(f"Commands: {res.info['commands']}.")
     lines.append(f"Identifiable from this run: {ident}.")
     if len(res.identifiable) > 1:
         lines.append("")

@@ -8,7 +8,7 @@ import math
 from pathlib import Path
 
 from bench.cli.common import add_config_arg, positive_float
-from bench.config import load_config
+from bench.config import BenchConfig, load_config
 from bench.errors import ConfigError
 from bench.identify import CHANNELS, FIT_PARAMS, figure, fit, load_record, markdown, toml_fragment
 from bench.records import write_json
@@ -25,7 +25,10 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
         "and a TOML fragment --config takes. The starting point (the data sheet) is the "
         "config's [plant].",
     )
-    p.add_argument("run_dir", metavar="DIR", help="a run directory (or its log.csv)")
+    p.add_argument("run_dir", metavar="DIR",
+                   help="a run directory (or its log.csv, or a CAN trace .asc/.blf/.log/.trc); "
+                   "each command is placed where it acted: from the run's meta.json, the "
+                   "config's [timing] for a real-time run's or a trace's")
     p.add_argument("--out", metavar="FILE.toml", default=None,
                    help="the fragment (default DIR/identified.toml); the report and figure "
                    "go next to it")
@@ -46,7 +49,8 @@ def add_subparser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def prepare(args: argparse.Namespace) -> tuple[list[str], PlantParams, Path, tuple[str, ...]]:
+def prepare(args: argparse.Namespace
+            ) -> tuple[list[str], BenchConfig, Path, tuple[str, ...]]:
     """Names to fit, the starting parameters, the fragment's path and the residuals'
     channels; checked before anything runs."""
     names = [n.strip() for n in args.params.split(",") if n.strip()]
@@ -59,15 +63,16 @@ def prepare(args: argparse.Namespace) -> tuple[list[str], PlantParams, Path, tup
         raise ConfigError(f"--channels: a subset of {','.join(CHANNELS)}, not {args.channels!r}")
     if args.max_nfev < 1:
         raise ConfigError("--max-nfev must be >= 1")
-    base = load_config(args.config).plant
+    cfg = load_config(args.config)
     src = Path(args.run_dir)
     out = Path(args.out) if args.out else (src if src.is_dir() else src.parent) / "identified.toml"
-    return names, base, out, tuple(chans)
+    return names, cfg, out, tuple(chans)
 
 
 def run(args: argparse.Namespace) -> int:
-    names, base, out, chans = prepare(args)
-    rec = load_record(args.run_dir)
+    names, cfg, out, chans = prepare(args)
+    base = cfg.plant
+    rec = load_record(args.run_dir, cfg)
     if args.max_seconds is not None:
         rec = rec.head(args.skip + args.max_seconds)
     res = fit(rec, base, names, segment_s=args.segment, skip_s=args.skip,

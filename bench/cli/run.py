@@ -320,6 +320,7 @@ def write_meta(out: Path, cfg, opts: LoopOptions, node: ControllerNode, truth=No
             "log_error": node.writer.error,
             "estimate_bounds": node.step.controller.bounds() if node.step is not None else {},
             **({"latency_s": opts.latency_s} if opts.mode == "lockstep" else {}),
+            "valve_policy": cfg.timing.valve_policy,  # how the valve takes a command
             **({"dither": [list(d) for d in opts.dither]} if opts.dither else {}),
             **(extra or {}),
         },

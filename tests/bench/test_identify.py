@@ -20,6 +20,7 @@ from bench.identify import (
     segments,
     toml_fragment,
 )
+from bench.logfile import read_csv
 from bench.offline import RunSpec, run_offline
 from bench.robustness import config_for
 from sim_bus.params import PlantParams
@@ -167,36 +168,125 @@ def test_the_paper_sine_leaves_all_but_the_flow_gain_and_bulk_modulus_unidentifi
 
 
 def test_a_can_trace_is_read_as_the_loop_saw_it_and_fitted(tmp_path) -> None:
-    """A run's samples and commands as the bus carries them (the DBC's resolution, the tank
-    pressure every 10th tick), written with python-can's logger (.asc): the record read back
-    is the run at that resolution, and the fit of eta and b from it is within 10 %."""
+    """A run whose commands act 0.5 ms after their sample (an on-arrival valve), its frames as
+    the bus carries them (the DBC's resolution, the tank pressure every 10th tick, PRES_FB
+    then POS_FB, stamped when each frame is through at 1 Mbit/s, the command when it reaches
+    the valve), written with python-can's logger (.asc): the record read back is the run at
+    that resolution with each command where it acted, and the fit of eta and b from it is
+    within 10 %."""
     import can
 
     from bench.identify import load_record
+    from bench.timing import loop_latency
     from dbc.codec import Codec
 
-    rec, true = excite_record(Design(), 1.6)
+    arrival = 0.5e-3
+    cfg = config_for({"plant": TRUE, **Design().config_table(),
+                      "timing": {"valve_policy": "on-arrival"}})
+    spec = RunSpec(plant="full", controller="pid", trajectory=Design().trajectory(),
+                   duration=1.6, gains="full", seed=3, dither=Design().dither(),
+                   latency=arrival, valve_policy="on-arrival")
+    log = run_offline(cfg, spec).log.to_log()
+    rec = Record.from_log(log, arrival, "on-arrival")
+    assert rec.lag is not None and np.all(rec.lag[1:] == pytest.approx(arrival))
+    timing = loop_latency(cfg)
     codec = Codec.load()
     path = tmp_path / "run.asc"
     logger = can.Logger(str(path))
-    for k in range(len(rec)):
-        t = float(rec.t[k])
-        frames = [codec.encode_position(float(rec.y[k])),
-                  codec.encode_pressures(float(rec.p1[k]), float(rec.p2[k]), float(rec.ps[k]))]
+    for k in range(len(log)):
+        t = float(log["t"][k])
         if k % 10 == 0:
-            frames.append(codec.encode("PRES_TANK_FB", {"tank_status": 0, "pt": float(rec.pt[k])}))
-        frames.append(codec.encode_valve_command(float(rec.u[k])))
-        for i, msg in enumerate(frames):
-            msg.timestamp = t + 1e-5 * i
+            frame = codec.encode("PRES_TANK_FB", {"tank_status": 0, "pt": float(log["pt"][k])})
+            frame.timestamp = t + 0.1 * timing.feedback_s
+            logger.on_message_received(frame)
+        for msg, at in ((codec.encode_pressures(float(log["p1"][k]), float(log["p2"][k]),
+                                                float(log["ps"][k])), 0.5 * timing.feedback_s),
+                        (codec.encode_position(float(log["y"][k])), timing.feedback_s),
+                        (codec.encode_valve_command(float(log["u"][k])), arrival)):
+            msg.timestamp = t + at
             logger.on_message_received(msg)
     logger.stop()
-    got = load_record(path)
-    assert len(got) == len(rec)
+    got = load_record(path, cfg)
+    assert len(got) == len(rec) and got.valid is not None and got.valid.all()
     assert np.max(np.abs(got.y - rec.y)) <= 0.5e-7 + 1e-12  # 0.1 um steps
     assert np.max(np.abs(got.p1 - rec.p1)) <= 500.0 + 1e-6  # 1000 Pa steps
     assert np.max(np.abs(got.u - rec.u)) <= 0.25e-3 + 1e-9  # 0.5 mV steps
-    assert np.allclose(got.t, rec.t - rec.t[0], atol=1e-5)
-    base = true.with_value("eta", data_sheet().eta).with_value("b", data_sheet().b)
+    assert got.lag is not None and np.allclose(got.lag[1:], arrival, atol=1e-6)
+    assert np.allclose(got.t, rec.t - rec.t[0], atol=1e-6)
+    base = cfg.plant.with_value("eta", data_sheet().eta).with_value("b", data_sheet().b)
     res = fit(got.head(1.1), base, ("eta", "b"), skip_s=0.5, max_nfev=20)
     for n in ("eta", "b"):
-        assert n in res.identifiable and abs(res.values[n] / true.get(n) - 1.0) < 0.10
+        assert n in res.identifiable and abs(res.values[n] / cfg.plant.get(n) - 1.0) < 0.10
+
+
+def test_valve_input_places_each_command_where_it_acted() -> None:
+    """next-cycle: from the first sample instant at or after its arrival; on-arrival: from its
+    arrival, the one before held until then (several in one tick: the last, from the first's
+    instant); before the first command, u0."""
+    from bench.identify import valve_input
+
+    dt = 1e-3
+    tau = np.arange(5) * dt
+    u = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    got, lag = valve_input(tau, tau + 0.4e-3, u, "next-cycle", dt)
+    assert got.tolist() == [0.0, 1.0, 2.0, 3.0, 4.0] and not lag.any()
+    got, lag = valve_input(tau, tau, u, "next-cycle", dt)  # arriving at its sample instant
+    assert got.tolist() == u.tolist() and not lag.any()
+    got, lag = valve_input(tau, tau + 0.4e-3, u, "on-arrival", dt)
+    assert got.tolist() == u.tolist() and lag == pytest.approx([0.4e-3] * 5)
+    late = np.array([0.4, 2.3, 2.6, 3.4, 4.4]) * dt  # command 1 late, 2 in the same tick
+    got, lag = valve_input(tau, late, u, "next-cycle", dt)
+    assert got.tolist() == [0.0, 1.0, 1.0, 3.0, 4.0]
+    got, lag = valve_input(tau, late, u, "on-arrival", dt)
+    assert got.tolist() == [1.0, 1.0, 3.0, 4.0, 5.0]
+    assert lag == pytest.approx([0.4e-3, 0.0, 0.3e-3, 0.4e-3, 0.4e-3])
+
+
+def test_segments_span_valid_rows_only() -> None:
+    valid = np.ones(30, dtype=bool)
+    valid[14] = False  # a gap: row 14 is not one tick after row 13 (or a stale sample)
+    assert segments(30, 5, 2) == [(2, 7), (7, 12), (12, 17), (17, 22), (22, 27)]
+    assert segments(30, 5, 2, valid) == [(2, 7), (7, 12), (17, 22), (22, 27)]
+
+
+@pytest.mark.slow  # 30 s: a 2.5 s run on the bus and three fits
+def test_a_run_on_the_bus_is_identified_from_its_trace_and_from_its_log(
+        tmp_path, monkeypatch) -> None:
+    """`rac run --trace` in real time against `rac sim` on the plant off its data sheet (both
+    nodes in virtual time on python-can's `virtual` bus, the valve taking each command at
+    its next cycle: a tick after its sample), the excitation's multisine and dither: eta and
+    b come back within 10 % from the .blf trace and from log.csv with its meta.json. Taken
+    as acting at its sample, each command a tick early, the fit misses b (measured: 5x, at 36 um
+    and 0.9 bar residual RMS against 0.7 um and 0.055 bar)."""
+    import dataclasses
+
+    from bench.cli.run import write_meta
+    from bench.identify import load_record
+    from bench.trace import CanTrace
+    from tests.support.virtual_bench import run_options, virtual_bench
+
+    design = Design()
+    cfg = config_for(design.config_table())  # the controller's: the data sheet
+    sim_cfg = dataclasses.replace(cfg, plant=config_for({"plant": TRUE}).plant)
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    opts = dataclasses.replace(run_options(2.5, "pid", "bench"), dither=design.dither())
+    with virtual_bench(monkeypatch, sim_cfg, plant="full", tag="test-ident") as vb:
+        trace = CanTrace(run_dir / "trace.blf")
+        node = vb.controller(cfg, opts, run_dir, trace=trace.record)
+        node.run()
+        trace.close()
+    assert node.result.ticks == 2500 and node.sup.fault.name == "NONE", node.sup.message
+    assert write_meta(run_dir, cfg, opts, node)
+    # the rest of the plant as it is (the fit of eta and b alone, as in the trace test above)
+    base = sim_cfg.plant.with_value("eta", cfg.plant.eta).with_value("b", cfg.plant.b)
+    for source in (run_dir / "trace.blf", run_dir):
+        rec = load_record(source, cfg)
+        assert rec.valid is not None and rec.valid[1:].mean() > 0.99
+        res = fit(rec.head(2.2), base, ("eta", "b"), skip_s=1.0, max_nfev=20)
+        for n in ("eta", "b"):
+            assert n in res.identifiable, (source, res.rel_std)
+            assert abs(res.values[n] / sim_cfg.plant.get(n) - 1.0) < 0.10, (source, res.values)
+    early = Record.from_log(read_csv(run_dir / "log.csv"))  # each command at its sample
+    res = fit(early.head(2.2), base, ("eta", "b"), skip_s=1.0, max_nfev=20)
+    assert abs(res.values["b"] / sim_cfg.plant.b - 1.0) > 0.5, res.values
