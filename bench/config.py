@@ -13,6 +13,7 @@ import math
 import tomllib
 import types
 import typing
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
@@ -291,12 +292,12 @@ def default_table() -> dict[str, Any]:
     return copy.deepcopy(_default_table())
 
 
-def load_config(path: str | Path | None = None) -> BenchConfig:
-    """Load the defaults, merge a user file over them, validate everything."""
+def load_config(path: str | Path | Sequence[str | Path] | None = None) -> BenchConfig:
+    """Load the defaults, merge a user file over them (several: each over the ones before,
+    e.g. the bench's, then an identified plant, then tuned gains), validate everything."""
+    paths = [] if path is None else [path] if isinstance(path, str | Path) else list(path)
     table = default_table()
-    source = "defaults"
-    if path is not None:
-        p = Path(path)
+    for p in map(Path, paths):
         try:
             user = tomllib.loads(p.read_text(encoding="utf-8"))
         except FileNotFoundError as exc:
@@ -308,7 +309,7 @@ def load_config(path: str | Path | None = None) -> BenchConfig:
         except tomllib.TOMLDecodeError as exc:
             raise ConfigError(f"{p}: not valid TOML: {exc}") from exc
         table = merge_tables(table, user)
-        source = str(p)
+    source = " + ".join(map(str, paths)) or "defaults"
     try:
         return config_from_table(table, source)
     except ConfigError as exc:  # every message names the file

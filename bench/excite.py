@@ -75,6 +75,24 @@ class Design:
             "base_hz": self.base_hz, "harmonics": list(HARMONICS), "y_max": self.y_max,
             "v_max": self.v_max, "a_max": self.a_max}}}}
 
+    def bench_fragment(self, duration_s: float) -> str:
+        """This experiment for `rac run` on the bench: the ``[reference]`` as a ``--config``
+        fragment (after the bench's own config), with the command line in its header."""
+        ref = self.config_table()["reference"]
+        params = ref["params"][ref["trajectory"]]
+        dither = (f" --dither {self.dither_v:g} --dither-seed {self.seed}" if self.dither()
+                  else "")
+        lines = [f"# rac excite --design {self.design}: the experiment on the bench (the "
+                 "closed loop around the PID, the same reference and dither):",
+                 "#   rac run --config BENCH.toml --config excite.toml --controller pid "
+                 f"--gains bench{dither} --duration {duration_s:g} --trace run.blf",
+                 "# then: rac identify RUN_DIR (its log.csv and meta.json) or rac identify "
+                 "run.blf", "",
+                 "[reference]", f'trajectory = "{ref["trajectory"]}"', "",
+                 f"[reference.params.{ref['trajectory']}]"]
+        lines += [f"{k} = {_toml_value(v)}" for k, v in params.items()]
+        return "\n".join(lines) + "\n"
+
     def dither(self) -> tuple[tuple[float, float, float], ...]:
         """(amplitude [V], frequency [Hz], phase [rad]) of each dither sine (none for the
         paper sine)."""
@@ -93,6 +111,12 @@ class Design:
         if peak > 0.5 * u_max:
             raise ConfigError(f"excite: the dither's peak {peak:g} V is more than half the "
                               f"valve's {u_max:g} V (the PID needs the rest)")
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, list | tuple):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    return repr(float(v)) if isinstance(v, float) else str(v)
 
 
 def peaks(log: Any, u_max: float, stroke: float) -> dict[str, Any]:

@@ -16,7 +16,9 @@ from sim_bus.plant import check_plant_kind
 
 
 def add_config_arg(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", metavar="FILE", help="TOML file merged over the defaults")
+    p.add_argument("--config", metavar="FILE", action="append",
+                   help="TOML file merged over the defaults (repeat: each over the ones "
+                   "before, e.g. the bench's, an identified plant, tuned gains)")
 
 
 def add_run_args(p: argparse.ArgumentParser, *, controller: bool = True) -> None:

@@ -78,11 +78,14 @@ def run(args: argparse.Namespace) -> int:
         write_json(stage / "excite.json", {"design": design.__dict__,
                                            "dither": [list(d) for d in spec.dither],
                                            "reached": reached})
+        (stage / "excite.toml").write_text(design.bench_fragment(spec.duration),
+                                           encoding="utf-8")
         finish_record(stage, rec, exit_code=0)
     retain(target, args)
     verdict = "within the limits" if reached["within_limits"] else "OUTSIDE the limits"
     print(f"excite ({design.design}) {spec.duration:g} s on the {spec.plant} model: max |y| "
           f"{reached['max_abs_y_m'] * 1e3:.1f} mm, max |v| {reached['max_abs_v_m_s']:.3f} m/s, "
           f"max |u| {reached['max_abs_u_v']:.2f} V ({verdict}) -> {final}\n"
-          f"next: rac identify {final}")
+          f"next: rac identify {final}\n"
+          f"on the bench: the run line in {final / 'excite.toml'}")
     return 0 if reached["within_limits"] else 1

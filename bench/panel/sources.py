@@ -459,8 +459,9 @@ def estimate_bounds(meta: dict[str, Any], cfg: BenchConfig) -> dict[str, tuple[f
     from bench.control_step import build_controller
 
     try:
-        if extra.get("config") and Path(extra["config"]).is_file():
-            cfg = load_config(extra["config"])
+        files = [f for f in str(extra.get("config") or "").split(" + ") if f]  # cfg.source
+        if files and files != ["defaults"] and all(Path(f).is_file() for f in files):
+            cfg = load_config(files)
         return dict(build_controller(cfg, kind, gains).bounds())
     except (ValueError, KeyError, OSError, BenchError):
         return {}

@@ -42,6 +42,24 @@ def test_user_file_merges_over_defaults(tmp_path: Path) -> None:
     assert cfg.rac["full"].h == 3500.0
 
 
+def test_several_files_merge_in_order_each_over_the_ones_before(tmp_path: Path) -> None:
+    """The bench's file, then an identified plant, then tuned gains (`--config` repeated)."""
+    from bench.cli.main import build_parser
+
+    a, b = tmp_path / "bench.toml", tmp_path / "identified.toml"
+    a.write_text("[plant]\neta = 2.0e-7\nbeta = 1.2e9\n[supervisor]\nstale_ticks = 7\n")
+    b.write_text("[plant]\neta = 2.8e-7\n")
+    cfg = load_config([a, b])
+    assert cfg.plant.eta == 2.8e-7 and cfg.plant.beta == 1.2e9
+    assert cfg.supervisor.stale_ticks == 7
+    assert cfg.source == f"{a} + {b}"
+    assert load_config([b, a]).plant.eta == 2.0e-7
+    with pytest.raises(ConfigError, match=r"config file not found: .*missing\.toml"):
+        load_config([a, tmp_path / "missing.toml"])
+    args = build_parser().parse_args(["check", "--config", str(a), "--config", str(b)])
+    assert args.config == [str(a), str(b)]
+
+
 @pytest.mark.parametrize(
     ("text", "names"),
     [

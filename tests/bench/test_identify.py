@@ -126,7 +126,21 @@ def test_excite_then_identify_on_the_command_line(tmp_path, capsys) -> None:
     assert "| eta |" in report and "2.8e-07" in report  # the 'true' column from run.json
     cfg = load_config(out)
     assert cfg.plant.eta == pytest.approx(2.8e-7, rel=0.02)
-    assert "Identifiable from this run: eta" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "Identifiable from this run: eta" in printed
+    assert "Commands: each command acts at its sample." in printed  # latency 0 (meta.json)
+    # the experiment for the bench: its reference as a fragment over the bench's config,
+    # and the identified plant over both
+    bench = tmp_path / "bench.toml"
+    bench.write_text("[supervisor]\nstale_ticks = 7\n")
+    cfg = load_config([bench, run / "excite.toml", out])
+    assert cfg.reference.trajectory == "multisine" and cfg.supervisor.stale_ticks == 7
+    assert cfg.reference.params["multisine"] == Design().config_table()["reference"][
+        "params"]["multisine"]
+    assert cfg.plant.eta == pytest.approx(2.8e-7, rel=0.02)
+    header = (run / "excite.toml").read_text().splitlines()[1]
+    assert "rac run --config BENCH.toml --config excite.toml --controller pid" in header
+    assert f"--dither {Design().dither_v:g} --dither-seed 0" in header
 
 
 def test_excite_refuses_a_design_that_leaves_the_stroke() -> None:
