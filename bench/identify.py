@@ -35,6 +35,7 @@ import numpy as np
 from bench.config import BenchConfig, load_config
 from bench.errors import ConfigError
 from bench.logfile import Log, read_csv
+from bench.records import read_json_object
 from sim_bus.latency import step_split
 from sim_bus.params import PlantParams
 from sim_bus.plant import make_plant
@@ -198,7 +199,7 @@ def load_record(path: str | Path, cfg: BenchConfig | None = None) -> Record:
         log = read_csv(p)
     except ValueError as exc:
         raise ConfigError(str(exc)) from None
-    extra = _meta(p.parent / "meta.json").get("extra", {})
+    extra = read_json_object(p.parent / "meta.json").get("extra") or {}
     policy = str(extra.get("valve_policy", cfg.timing.valve_policy))
     if extra.get("mode") == "realtime":
         if "fb_age_s" not in log.columns or "compute_s" not in log.columns:
@@ -214,16 +215,6 @@ def load_record(path: str | Path, cfg: BenchConfig | None = None) -> Record:
         return Record.from_log(log, float(extra["latency_s"]), policy)
     return Record.from_log(log, note="no meta.json beside the log: each command taken to "
                            "act at its sample")
-
-
-def _meta(path: Path) -> dict[str, Any]:
-    import json
-
-    try:
-        meta = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return {}
-    return meta if isinstance(meta, dict) else {}
 
 
 def _timing(cfg: BenchConfig) -> Any:

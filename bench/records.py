@@ -472,7 +472,8 @@ class LiveRun:
 # -- listing -------------------------------------------------------------------------------
 
 
-def _json(path: Path) -> dict[str, Any]:
+def read_json_object(path: Path) -> dict[str, Any]:
+    """A JSON file holding an object, as a dict; {} if it is absent, unreadable or not one."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -485,8 +486,8 @@ def describe_run(run_dir: Path) -> dict[str, Any]:
     fault, second-half RMS, overruns, complete or not (from run.json, meta.json and
     summary.json, whichever are there; log.bin's size for a killed run's ticks)."""
     rec = read_record(run_dir) or {}
-    meta = _json(run_dir / "meta.json").get("extra") or {}
-    summ = _json(run_dir / "summary.json")
+    meta = read_json_object(run_dir / "meta.json").get("extra") or {}
+    summ = read_json_object(run_dir / "summary.json")
     ticks = rec.get("ticks", meta.get("ticks"))
     cols = _json_list(run_dir / "log.columns.json")
     if ticks is None and cols and (run_dir / "log.bin").is_file():

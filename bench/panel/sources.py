@@ -41,6 +41,7 @@ from bench.logfile import CONTROLLER_COLUMNS
 from bench.operator import send_param
 from bench.panel.feed import COLUMNS, INDEX, N_EST, normalise
 from bench.panel.hub import TIMING, Hub, LogRows
+from bench.records import read_json_object
 from bench.tick_timing import FRAMES
 from canbus.receive import BUS_ERRORS
 from dbc.busload import bus_load, frame_bits
@@ -389,7 +390,7 @@ def load_run(path: str | Path, hub: Hub, cfg: BenchConfig | None = None) -> None
     p = Path(path)
     trace = p if p.is_file() else None
     d = p.parent if trace is not None else p
-    meta = _read_meta(d)
+    meta = read_json_object(d / "meta.json")
     has_log = trace is None and ((d / "log.csv").exists() or (d / "log.bin").exists())
     if trace is None:
         trace = run_trace(d, meta)
@@ -465,16 +466,6 @@ def estimate_bounds(meta: dict[str, Any], cfg: BenchConfig) -> dict[str, tuple[f
         return dict(build_controller(cfg, kind, gains).bounds())
     except (ValueError, KeyError, OSError, BenchError):
         return {}
-
-
-def _read_meta(d: Path) -> dict[str, Any]:
-    import json
-
-    try:
-        meta = json.loads((d / "meta.json").read_text())
-    except (OSError, ValueError):
-        return {}
-    return meta if isinstance(meta, dict) else {}
 
 
 def _load_trace(trace: Path, hub: Hub, cfg: BenchConfig, rows_wanted: bool,
