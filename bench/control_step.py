@@ -216,12 +216,14 @@ class ControlStep:
         # no adapting (eq. 17) on an old sample, after skipped ticks, nor on a late tick:
         # a command that never went out, or may never act (nor for a settling time after:
         # it shows in sigma for ~3/K, and adapting on that drives theta1_hat to its bound;
-        # seen at 5% late ticks, and at 5% skipped ones)
+        # seen at 5% late ticks, and at 5% skipped ones), nor on a sample of another instant
+        # than its timestamps said (moved: the bus's timing was off there too)
         late = len(commands) > self.lag_ticks + (1 if self.realtime else 0)
-        if late or repeat or step > dt or ahead:
+        other = late or repeat or ahead or (ahead is not None and self._stamp_off)
+        if other or step > dt:
             hold = self.hold_after_late_s
-            if not (late or repeat or ahead) and self._skip_hold_s is not None:
-                hold = self._skip_hold_s
+            if not other and self._skip_hold_s is not None:
+                hold = self._skip_hold_s  # skipped ticks alone, a law that cancels them says
             self._hold_until = max(self._hold_until, t + hold)
         self.controller.hold_adaptation = t < self._hold_until
         if self.predicts:
