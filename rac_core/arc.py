@@ -106,8 +106,8 @@ class ArcGains:
         damps the hydraulic mode the held command and its make-up ring: Q -= C*kd_skip*dPL/dt
         (0: off; without skips the law is unchanged).
     skip_cancel: instead of the make-up, cancel what held ticks did to the plant on the design
-        model (``deviation_model``, an ideal valve; the `control` and `bench` sets), the law's feedback
-        fed the measurements net of it. skip_weight [-]: the LQ weight of the correction's
+        model (``deviation_model``, an ideal valve; the `control` and `bench` sets), the law's
+        feedback fed the measurements net of it. skip_weight [-]: the LQ weight of the correction's
         steps against the position deviation (``deviation_model``). skip_hold_ticks: the
         adaptation's hold from a skip with it (``skip_hold_s``).
     """
