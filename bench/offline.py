@@ -142,6 +142,11 @@ def run_offline(
     t0 = time.perf_counter()
     changes = sorted(spec.changes)
     dither = Dither(spec.dither)
+    dithering = bool(dither)
+    # no latency and no frames (a sweep's run): the plant steps under the command itself
+    # (DelayedCommand.step does exactly that then), without two calls between
+    direct = plant.step if acting == 0.0 and frames is None else None
+    isfinite = math.isfinite
     for k in range(n):
         while changes and changes[0][0] <= k * dt + 1e-12:  # robustness studies (set_param)
             _, name, value = changes.pop(0)
@@ -152,9 +157,11 @@ def run_offline(
             meas = frames.feedback(k, meas)
         ym, p1m, p2m, psm, ptm = meas
         if plant_state is not None:
-            ty, tv = plant_state()[:2]
+            x_true = plant_state()
+            ty = x_true[0]
+            tv = x_true[1]
             ta = nan
-            if not math.isfinite(ty + tv):
+            if not isfinite(ty + tv):
                 try:
                     check_finite(k, k * dt, y=ty, v=tv)
                 except PlantDiverged as exc:
@@ -164,7 +171,7 @@ def run_offline(
             tr = plant.truth()
             ty, tv, ta = tr.y, tr.v, tr.a
             v = tv if has_v else 0.0  # an FMU may give no true velocity (nan by design)
-            if not math.isfinite(ty + v + tr.p1 + tr.p2 + tr.ps):
+            if not isfinite(ty + v + tr.p1 + tr.p2 + tr.ps):
                 try:
                     check_finite(k, k * dt, y=ty, v=v, p1=tr.p1, p2=tr.p2, ps=tr.ps)
                 except PlantDiverged as exc:  # with the ticks before it
@@ -175,12 +182,15 @@ def run_offline(
         else:
             u = step(k * dt, ym, (p1m, p2m, psm, ptm))
         rec = step.record
-        if dither:
+        if dithering:
             u += dither(k * dt)
             rec = rec._replace(u=u)
         append((*rec[:-1], *rec.telemetry, ty, tv, ta))
         try:
-            delay.step(plant, u if frames is None else frames.command(u))
+            if direct is not None:
+                direct(u, dt)
+            else:
+                delay.step(plant, u if frames is None else frames.command(u))
         except ArithmeticError as exc:  # an overflow in the physics: diverged too
             err = PlantDiverged(k + 1, (k + 1) * dt, f"{type(exc).__name__}: {exc}")
             raise _diverged(err, _result(cfg, spec, plant, step, gains, acting, log, t0)) from exc

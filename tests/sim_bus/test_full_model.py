@@ -132,3 +132,40 @@ def test_valve_is_second_order_and_saturates() -> None:
     p = make_plant("full")
     spools = [tr.spool for tr in run(p, lambda t: 10.0, 0.02, 1e-4)]
     assert max(spools) == 10.0  # the 4.6 % overshoot is clipped at the spool's stop
+
+
+def _random_points(rng: random.Random, n: int):
+    """States and valve inputs over the model's regimes: both valve signs and closed, chambers
+    below the cavitation floor, supply above the relief and below the precharge, the stops."""
+    half = 0.5 * P.stroke
+    for _ in range(n):
+        y = rng.choice((rng.uniform(-half, half), half + rng.uniform(0, 1e-3),
+                        -half - rng.uniform(0, 1e-3)))
+        v = rng.choice((rng.uniform(-0.3, 0.3), rng.uniform(-1e-3, 1e-3), 0.0))
+        z1, z2 = (rng.choice((rng.uniform(-5, 80) * BAR, P.cavitation_pressure - 1e3))
+                  for _ in range(2))
+        zs = rng.choice((rng.uniform(0, 90), 69.0, 80.0, 1.0)) * BAR
+        zt = rng.uniform(-1, 5) * BAR
+        x0, xm, x1 = (rng.choice((rng.uniform(-10, 10), 0.0, 1e-9)) for _ in range(3))
+        yield (y, v, z1, z2, zs, zt), (x0, xm, x1)
+
+
+def test_substep_is_rk4_step_over_rates_bit_for_bit() -> None:
+    """The full model's hot path (its four RK4 stages in one loop, ``substep``) gives exactly
+    the floats of the reference (``rk4_step`` over ``rates``, the base class's ``substep``),
+    the guard's decision included; its first stage is ``rates`` itself."""
+    from sim_bus.integrator import SUBSTEP, Derivative
+
+    f = make_derivative(P)
+    rng = random.Random(7)
+    stiff = 0
+    for state, xs in _random_points(rng, 3000):
+        for h in (2.5e-4, 1e-3 / 7):
+            got = f.substep(h, *state, *xs, SUBSTEP)
+            got_stiff, f.stiff = f.stiff, False
+            want = Derivative.substep(f, h, *state, *xs, SUBSTEP)
+            want_stiff, f.stiff = f.stiff, False
+            assert got_stiff == want_stiff
+            assert repr(got) == repr(want)  # the same floats (nan included)
+            stiff += got_stiff
+    assert 0 < stiff < 6000  # both of the guard's branches ran
