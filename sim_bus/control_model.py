@@ -62,15 +62,15 @@ class ControlModelDerivative(Derivative):
         ps, pt = p.ps_nominal, p.pt_nominal
         self._k = (
             inv_m, area, v0, beta, v_min, eta, alpha, ga2, s_min, ps, pt, pcav, half, ks, cs,
-            lam_stop, b, fc, vt, inv_vt, g_load,
+            lam_stop, b, fc, vt, inv_vt, g_load, -half,
         )
 
     def rates(self, y: float, v: float, z1: float, z2: float, zs: float, zt: float, u: float,
               mode: int) -> Rates:
         (
             inv_m, area, v0, beta, v_min, eta, alpha, ga2, s_min, ps, pt, pcav, half, ks, cs,
-            lam_stop, b, fc, vt, inv_vt, g_load,
-        ) = self._k
+            lam_stop, b, fc, vt, inv_vt, g_load, nhalf,
+        ) = self._k  # nhalf = -half, negated once (the same float)
         p1 = z1 if z1 > pcav else pcav
         p2 = z2 if z2 > pcav else pcav
         # psi1, psi2 of eq. (4) (rac_core.model) inlined: the two calls were a third of f
@@ -82,10 +82,11 @@ class ControlModelDerivative(Derivative):
         s2 = alpha * (sqrt(d2) if d2 >= 0.0 else -sqrt(-d2))
         q1 = eta * s1 * u  # eq. (3)
         q2 = -eta * s2 * u
-        vol1 = v0 + area * y  # eq. (2): V1 = V0 + S*y, V2 = V0 - S*y
+        ay = area * y
+        vol1 = v0 + ay  # eq. (2): V1 = V0 + S*y, V2 = V0 - S*y
         if vol1 < v_min:
             vol1 = v_min
-        vol2 = v0 - area * y
+        vol2 = v0 - ay
         if vol2 < v_min:
             vol2 = v_min
         sv = area * v
@@ -95,7 +96,8 @@ class ControlModelDerivative(Derivative):
         dz2 = bv2 * (q2 + sv)
         th = tanh(v * inv_vt)
         ff = b * v + fc * th  # b*v + h(t), eq. (1)
-        fst = end_stop_force(y, v, half, ks, cs) if (y > half or y < -half) else 0.0
+        stop = y > half or y < nhalf
+        fst = end_stop_force(y, v, half, ks, cs) if stop else 0.0
         a = (area * (p1 - p2) - ff + fst) * inv_m - g_load  # eq. (1)
         if not mode:
             return a, dz1, dz2, 0.0, 0.0, 0.0
@@ -104,7 +106,7 @@ class ControlModelDerivative(Derivative):
         lc = CROSSING_GAIN * (a if a > 0.0 else -a) / ((v if v > 0.0 else -v) + vt)
         if lc > lam:
             lam = lc
-        if (y > half or y < -half) and lam_stop > lam:
+        if stop and lam_stop > lam:
             lam = lam_stop
         if u != 0.0:
             au = ga2 * (u if u > 0.0 else -u)

@@ -99,7 +99,7 @@ class FullModelDerivative(Derivative):
         self._k = (
             inv_m, area, v0, beta, v_min, ga, rl, rt, leak, pcav, half, ks, cs, lam_stop, b, fc,
             dfs, inv_vs, vt, inv_vt, g_load, ps_nominal, qmax, kpump, prel, krel, p0, inv_n,
-            vacc_n, c_line, pt_nominal, inv_rret, c_tank, inv_ct, -ga, -half,
+            vacc_n, c_line, pt_nominal, inv_rret, c_tank, inv_ct, -ga, -half, 4.0 * rt,
         )
 
     def rates(self, y: float, v: float, z1: float, z2: float, zs: float, zt: float, x: float,
@@ -109,10 +109,10 @@ class FullModelDerivative(Derivative):
     def substep(self, h: float, y: float, v: float, z1: float, z2: float, zs: float,
                 zt: float, x0: float, xm: float, x1: float, mode: int = SUBSTEP) -> State:
         (
-            inv_m, area, v0, beta, v_min, ga, rl, rt, leak, pcav, half, ks, cs, lam_stop, b, fc,
+            inv_m, area, v0, beta, v_min, ga, rl, _rt, leak, pcav, half, ks, cs, lam_stop, b, fc,
             dfs, inv_vs, vt, inv_vt, g_load, ps_nominal, qmax, kpump, prel, krel, p0, inv_n,
-            vacc_n, c_line, pt_nominal, inv_rret, c_tank, inv_ct, nga, nhalf,
-        ) = self._k  # nga = -ga, nhalf = -half: negated once here, not per evaluation
+            vacc_n, c_line, pt_nominal, inv_rret, c_tank, inv_ct, nga, nhalf, rt4,
+        ) = self._k  # -ga, -half and 4*rt formed once, not per evaluation (the same floats)
         hh = 0.5 * h
         # the stage's point (rk4_step's arguments of f): the start, then as rk4_step forms them
         sy, sv, sz1, sz2, szs, szt, x = y, v, z1, z2, zs, zt, x0
@@ -128,7 +128,7 @@ class FullModelDerivative(Derivative):
                 g = ga * x if x > 0.0 else nga * x
                 rlg = rl * g
                 rlg2 = rlg * rlg
-                c4 = 4.0 + 4.0 * rt * g * g
+                c4 = 4.0 + rt4 * g * g  # 4.0 * rt * g * g, left to right
                 g2 = 2.0 * g
             if g > 0.0:  # then rl*g > 0, so the denominators below are > 0
                 if x > 0.0:
