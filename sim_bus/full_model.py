@@ -31,8 +31,6 @@ from math import exp, sqrt, tanh
 
 from sim_bus.integrator import (
     CROSSING_GAIN,
-    STIFF_LIMIT,
-    SUBSTEP,
     Derivative,
     PlantBase,
     Rates,
@@ -60,17 +58,8 @@ def series_orifice_flow(g: float, dp: float, rl: float, rt: float) -> float:
 
 class FullModelDerivative(Derivative):
     """The right-hand side of the full model, every constant hoisted into ``_k`` at
-    construction (``sim_bus.integrator.Derivative``).
-
-    One body holds the model's equations: ``substep``, which runs them once per RK4 stage
-    in a loop over the four stages. ``rates(y, v, z1, z2, zs, zt, x, mode)`` -> (a, dz1, dz2,
-    dzs, dzt, lam) is its first stage alone (the guard's micro-steps, ``truth``). Why a loop
-    and not four calls of ``rates`` from ``rk4_step``: the 16 evaluations a simulated ms were
-    most of a pure-Python run, and per evaluation a call, the unpacking of the constants and
-    a result tuple cost about a fifth of it; the loop pays them once per sub-step (its
-    arithmetic is ``rk4_step``'s, operation for operation: the results are the same floats,
-    ``tests/sim_bus/test_full_model.py`` holds them to ``rk4_step`` over ``rates``).
-    """
+    construction: ``rates(y, v, z1, z2, zs, zt, x, mode)`` -> (a, dz1, dz2, dzs, dzt, lam)
+    (``sim_bus.integrator.Derivative``)."""
 
     def __init__(self, p: PlantParams) -> None:
         super().__init__()
@@ -104,183 +93,117 @@ class FullModelDerivative(Derivative):
 
     def rates(self, y: float, v: float, z1: float, z2: float, zs: float, zt: float, x: float,
               mode: int) -> Rates:
-        return self.substep(0.0, y, v, z1, z2, zs, zt, x, x, x, mode)
-
-    def substep(self, h: float, y: float, v: float, z1: float, z2: float, zs: float,
-                zt: float, x0: float, xm: float, x1: float, mode: int = SUBSTEP) -> State:
         (
             inv_m, area, v0, beta, v_min, ga, rl, _rt, leak, pcav, half, ks, cs, lam_stop, b, fc,
             dfs, inv_vs, vt, inv_vt, g_load, ps_nominal, qmax, kpump, prel, krel, p0, inv_n,
             vacc_n, c_line, pt_nominal, inv_rret, c_tank, inv_ct, nga, nhalf, rt4,
         ) = self._k  # -ga, -half and 4*rt formed once, not per evaluation (the same floats)
-        hh = 0.5 * h
-        # the stage's point (rk4_step's arguments of f): the start, then as rk4_step forms them
-        sy, sv, sz1, sz2, szs, szt, x = y, v, z1, z2, zs, zt, x0
-        for stage in range(4):
-            # physical pressures: the cavitation floor (plant module docstring)
-            p1 = sz1 if sz1 > pcav else pcav
-            p2 = sz2 if sz2 > pcav else pcav
-            ps = szs if szs > pcav else pcav
-            pt = szt if szt > pcav else pcav
-            # valve orifices (eqs. (3)-(4) form) in series with the block pipes:
-            # series_orifice_flow; stages 2 and 3 share x (xm), and with it these terms
-            if stage != 2:
-                g = ga * x if x > 0.0 else nga * x
-                rlg = rl * g
-                rlg2 = rlg * rlg
-                c4 = 4.0 + rt4 * g * g  # 4.0 * rt * g * g, left to right
-                g2 = 2.0 * g
-            if g > 0.0:  # then rl*g > 0, so the denominators below are > 0
-                if x > 0.0:
-                    d = ps - p1  # P -> chamber 1
-                    r1 = sqrt(rlg2 + c4 * (d if d >= 0.0 else -d))
-                    q1 = g2 * d / (rlg + r1)
-                    d = p2 - pt  # chamber 2 -> T
-                    r2 = sqrt(rlg2 + c4 * (d if d >= 0.0 else -d))
-                    qt = g2 * d / (rlg + r2)
-                    q2 = -qt
-                    qs = q1
-                    rs = r1
-                else:
-                    d = p1 - pt  # chamber 1 -> T
-                    r1 = sqrt(rlg2 + c4 * (d if d >= 0.0 else -d))
-                    qt = g2 * d / (rlg + r1)
-                    d = ps - p2  # P -> chamber 2
-                    r2 = sqrt(rlg2 + c4 * (d if d >= 0.0 else -d))
-                    q2 = g2 * d / (rlg + r2)
-                    q1 = -qt
-                    qs = q2
-                    rs = r2
+        # physical pressures: the cavitation floor (plant module docstring)
+        p1 = z1 if z1 > pcav else pcav
+        p2 = z2 if z2 > pcav else pcav
+        ps = zs if zs > pcav else pcav
+        pt = zt if zt > pcav else pcav
+        # valve orifices (eqs. (3)-(4) form) in series with the block pipes: series_orifice_flow
+        g = ga * x if x > 0.0 else nga * x
+        if g > 0.0:  # then rl*g > 0, so the denominators below are > 0
+            rlg = rl * g
+            rlg2 = rlg * rlg
+            c4 = 4.0 + rt4 * g * g  # 4.0 * rt * g * g, left to right
+            g2 = 2.0 * g
+            if x > 0.0:
+                d = ps - p1  # P -> chamber 1
+                r1 = sqrt(rlg2 + c4 * (d if d >= 0.0 else -d))
+                q1 = g2 * d / (rlg + r1)
+                d = p2 - pt  # chamber 2 -> T
+                r2 = sqrt(rlg2 + c4 * (d if d >= 0.0 else -d))
+                qt = g2 * d / (rlg + r2)
+                q2 = -qt
+                qs = q1
+                rs = r1
             else:
-                q1 = q2 = qs = qt = 0.0
-            # chambers, eq. (2): V_j/beta*dp_j/dt = Q_j - dV_j/dt, plus the cross-piston leakage
-            ay = area * sy
-            vol1 = v0 + ay
-            if vol1 < v_min:
-                vol1 = v_min
-            vol2 = v0 - ay
-            if vol2 < v_min:
-                vol2 = v_min
-            ql = leak * (p1 - p2)
-            av = area * sv
-            bv1 = beta / vol1
-            bv2 = beta / vol2
-            dz1 = bv1 * (q1 - ql - av)
-            dz2 = bv2 * (q2 + ql + av)
-            # load, eq. (1) with h = Coulomb + Stribeck (smooth), plus end stops
-            th = tanh(sv * inv_vt)
-            w = sv * inv_vs
-            fd = fc + dfs * exp(-w * w)
-            ff = b * sv + fd * th
-            stop = sy > half or sy < nhalf
-            fst = end_stop_force(sy, sv, half, ks, cs) if stop else 0.0
-            a = (area * (p1 - p2) - ff + fst) * inv_m - g_load
-            # supply node: pressure-compensated pump, relief valve, accumulator + line volume
-            if ps < ps_nominal:
-                qp = kpump * (ps_nominal - ps)
-                if qp > qmax:
-                    qp = qmax
-            else:
-                qp = 0.0
-            if ps > prel:
-                qp -= krel * (ps - prel)
-            cap = c_line
-            if ps > p0:
-                cap += vacc_n * (p0 / ps) ** inv_n / ps  # gas V(p)/(n*p), polytropic
-            dzs = (qp - qs) / cap
-            # return node: lumped line compliance, laminar return resistance to the reservoir
-            dzt = (qt - (pt - pt_nominal) * inv_rret) * inv_ct
-            if stage == 0:
-                if not mode:
-                    return a, dz1, dz2, dzs, dzt, 0.0
-                # stiffness estimate for the guard: friction slope, friction reversal, end
-                # stop, chambers and supply node (d(path flow)/d(dp) = g/r, exact from the
-                # closed form)
-                lam = (fd * inv_vt * (1.0 - th * th) + b) * inv_m
-                lc = CROSSING_GAIN * (a if a > 0.0 else -a) / ((v if v > 0.0 else -v) + vt)
-                if lc > lam:
-                    lam = lc
-                if stop and lam_stop > lam:
-                    lam = lam_stop
-                gs = kpump + (krel if ps > prel else 0.0)
-                if g > 0.0:  # path slope g/r (r >= rl*g; the max() only guards an underflow)
-                    lc = bv1 * g / (r1 if r1 > rlg else rlg)
-                    if lc > lam:
-                        lam = lc
-                    lc = bv2 * g / (r2 if r2 > rlg else rlg)
-                    if lc > lam:
-                        lam = lc
-                    gs += g / (rs if rs > rlg else rlg)
-                lc = gs / cap
-                if lc > lam:
-                    lam = lc
-                if mode == 2:
-                    void = 0.0
-                    if z1 < pcav:
-                        void += vol1 / beta * (pcav - z1)
-                    if z2 < pcav:
-                        void += vol2 / beta * (pcav - z2)
-                    if zs < pcav:
-                        void += cap * (pcav - zs)
-                    if zt < pcav:
-                        void += c_tank * (pcav - zt)
-                    self.detail = (p1, p2, ps, pt, q1, q2, qs, qt, ql, ff, fst, void)
-                if mode != SUBSTEP:
-                    return a, dz1, dz2, dzs, dzt, lam
-                if lam * h > STIFF_LIMIT:  # the guard (PlantBase._split_step) takes over
-                    self.stiff = True
-                    return a, dz1, dz2, dzs, dzt, lam
-                # k1 = (a1, c1, d1, s1, t1) = (a, dz1, dz2, dzs, dzt): stage 2 at t + h/2
-                a1 = a
-                c1 = dz1
-                d1 = dz2
-                s1 = dzs
-                t1 = dzt
-                v2 = v + hh * a1
-                sy = y + hh * v
-                sv = v2
-                sz1 = z1 + hh * c1
-                sz2 = z2 + hh * d1
-                szs = zs + hh * s1
-                szt = zt + hh * t1
-                x = xm
-            elif stage == 1:  # k2: stage 3 at t + h/2 (x = xm still)
-                a2 = a
-                c2 = dz1
-                d2 = dz2
-                s2 = dzs
-                t2 = dzt
-                v3 = v + hh * a2
-                sy = y + hh * v2
-                sv = v3
-                sz1 = z1 + hh * c2
-                sz2 = z2 + hh * d2
-                szs = zs + hh * s2
-                szt = zt + hh * t2
-            elif stage == 2:  # k3: stage 4 at t + h
-                a3 = a
-                c3 = dz1
-                d3 = dz2
-                s3 = dzs
-                t3 = dzt
-                v4 = v + h * a3
-                sy = y + h * v3
-                sv = v4
-                sz1 = z1 + h * c3
-                sz2 = z2 + h * d3
-                szs = zs + h * s3
-                szt = zt + h * t3
-                x = x1
-        # k4 = (a, dz1, dz2, dzs, dzt): the RK4 combination, as rk4_step writes it
-        h6 = h / 6.0
-        return (
-            y + h6 * (v + 2.0 * (v2 + v3) + v4),
-            v + h6 * (a1 + 2.0 * (a2 + a3) + a),
-            z1 + h6 * (c1 + 2.0 * (c2 + c3) + dz1),
-            z2 + h6 * (d1 + 2.0 * (d2 + d3) + dz2),
-            zs + h6 * (s1 + 2.0 * (s2 + s3) + dzs),
-            zt + h6 * (t1 + 2.0 * (t2 + t3) + dzt),
-        )
+                d = p1 - pt  # chamber 1 -> T
+                r1 = sqrt(rlg2 + c4 * (d if d >= 0.0 else -d))
+                qt = g2 * d / (rlg + r1)
+                d = ps - p2  # P -> chamber 2
+                r2 = sqrt(rlg2 + c4 * (d if d >= 0.0 else -d))
+                q2 = g2 * d / (rlg + r2)
+                q1 = -qt
+                qs = q2
+                rs = r2
+        else:
+            q1 = q2 = qs = qt = 0.0
+        # chambers, eq. (2): V_j/beta*dp_j/dt = Q_j - dV_j/dt, plus the cross-piston leakage
+        ay = area * y
+        vol1 = v0 + ay
+        if vol1 < v_min:
+            vol1 = v_min
+        vol2 = v0 - ay
+        if vol2 < v_min:
+            vol2 = v_min
+        ql = leak * (p1 - p2)
+        sv = area * v
+        bv1 = beta / vol1
+        bv2 = beta / vol2
+        dz1 = bv1 * (q1 - ql - sv)
+        dz2 = bv2 * (q2 + ql + sv)
+        # load, eq. (1) with h = Coulomb + Stribeck (smooth), plus end stops
+        th = tanh(v * inv_vt)
+        w = v * inv_vs
+        fd = fc + dfs * exp(-w * w)
+        ff = b * v + fd * th
+        stop = y > half or y < nhalf
+        fst = end_stop_force(y, v, half, ks, cs) if stop else 0.0
+        a = (area * (p1 - p2) - ff + fst) * inv_m - g_load
+        # supply node: pressure-compensated pump, relief valve, accumulator + line volume
+        if ps < ps_nominal:
+            qp = kpump * (ps_nominal - ps)
+            if qp > qmax:
+                qp = qmax
+        else:
+            qp = 0.0
+        if ps > prel:
+            qp -= krel * (ps - prel)
+        cap = c_line
+        if ps > p0:
+            cap += vacc_n * (p0 / ps) ** inv_n / ps  # gas V(p)/(n*p), polytropic
+        dzs = (qp - qs) / cap
+        # return node: lumped line compliance, laminar return resistance to the reservoir
+        dzt = (qt - (pt - pt_nominal) * inv_rret) * inv_ct
+        if not mode:
+            return a, dz1, dz2, dzs, dzt, 0.0
+        # stiffness estimate for the guard: friction slope, friction reversal, end stop,
+        # chambers and supply node (d(path flow)/d(dp) = g/r, exact from the closed form)
+        lam = (fd * inv_vt * (1.0 - th * th) + b) * inv_m
+        lc = CROSSING_GAIN * (a if a > 0.0 else -a) / ((v if v > 0.0 else -v) + vt)
+        if lc > lam:
+            lam = lc
+        if stop and lam_stop > lam:
+            lam = lam_stop
+        gs = kpump + (krel if ps > prel else 0.0)
+        if g > 0.0:  # path slope g/r (r >= rl*g; the max() only guards an underflow of r)
+            lc = bv1 * g / (r1 if r1 > rlg else rlg)
+            if lc > lam:
+                lam = lc
+            lc = bv2 * g / (r2 if r2 > rlg else rlg)
+            if lc > lam:
+                lam = lc
+            gs += g / (rs if rs > rlg else rlg)
+        lc = gs / cap
+        if lc > lam:
+            lam = lc
+        if mode == 1:
+            return a, dz1, dz2, dzs, dzt, lam
+        void = 0.0
+        if z1 < pcav:
+            void += vol1 / beta * (pcav - z1)
+        if z2 < pcav:
+            void += vol2 / beta * (pcav - z2)
+        if zs < pcav:
+            void += cap * (pcav - zs)
+        if zt < pcav:
+            void += c_tank * (pcav - zt)
+        self.detail = (p1, p2, ps, pt, q1, q2, qs, qt, ql, ff, fst, void)
+        return a, dz1, dz2, dzs, dzt, lam
 
 
 def make_derivative(p: PlantParams) -> FullModelDerivative:

@@ -38,7 +38,6 @@ CROSSING_GAIN = 2.0 * STIFF_LIMIT
 
 State = tuple[float, float, float, float, float, float]  # (y, v, z1, z2, zs, zt)
 Rates = tuple[float, float, float, float, float, float]  # (a, dz1, dz2, dzs, dzt, lam)
-SUBSTEP = 3  # ``Derivative.substep``'s mode: the whole RK4 sub-step, guarded
 
 
 class Derivative:
@@ -52,37 +51,16 @@ class Derivative:
     result rather than a closure: the native build calls it without boxing a float (the
     closure's boxed call was most of each of the 16 evaluations a simulated ms).
     Calling it gives ``rates`` as a tuple, in mode 2 followed by ``detail`` (18 values).
-
-    ``substep`` is what ``PlantBase.step`` calls once per sub-step: here ``rk4_step`` over
-    ``rates``; a model may run its four stages in one body instead (``sim_bus.full_model``).
     """
 
     detail: tuple[float, ...]
-    stiff: bool
 
     def __init__(self) -> None:
         self.detail = ()
-        self.stiff = False
 
     def rates(self, y: float, v: float, z1: float, z2: float, zs: float, zt: float, x: float,
               mode: int) -> Rates:
         raise NotImplementedError
-
-    def substep(self, h: float, y: float, v: float, z1: float, z2: float, zs: float,
-                zt: float, x0: float, xm: float, x1: float, mode: int = SUBSTEP) -> State:
-        """One RK4 sub-step of h (x0, xm, x1: the valve at t, t + h/2, t + h), guarded.
-
-        mode SUBSTEP: the state at t + h; or, where lambda*h > STIFF_LIMIT at the start,
-        ``rates(..., x0, 1)`` there with ``stiff`` set True (the caller splits the sub-step
-        and clears it). Modes 0-2: ``rates(y, ..., x0, mode)`` alone (h, xm, x1 unused).
-        """
-        k1 = self.rates(y, v, z1, z2, zs, zt, x0, 1 if mode == SUBSTEP else mode)
-        if mode != SUBSTEP:
-            return k1
-        if k1[5] * h > STIFF_LIMIT:
-            self.stiff = True
-            return k1
-        return rk4_step(self, h, y, v, z1, z2, zs, zt, x0, xm, x1, k1)
 
     def __call__(self, y: float, v: float, z1: float, z2: float, zs: float, zt: float,
                  x: float, mode: int = 0) -> tuple[float, ...]:
@@ -353,11 +331,11 @@ class PlantBase:
             xm = umax if xm > umax else (numax if xm < numax else xm)
             x1 = u + e1
             x1 = umax if x1 > umax else (numax if x1 < numax else x1)
-            s = f.substep(h, y, v, z1, z2, zs, zt, x0, xm, x1, SUBSTEP)
-            if f.stiff:  # s is k1 (with lambda): the guard splits the sub-step
-                f.stiff = False
-                s = self._split_step(s, h, (y, v, z1, z2, zs, zt), u, e, ed)
-            y, v, z1, z2, zs, zt = s
+            k1 = f.rates(y, v, z1, z2, zs, zt, x0, 1)
+            if k1[5] * h > STIFF_LIMIT:
+                y, v, z1, z2, zs, zt = self._split_step(k1, h, (y, v, z1, z2, zs, zt), u, e, ed)
+            else:
+                y, v, z1, z2, zs, zt = rk4_step(f, h, y, v, z1, z2, zs, zt, x0, xm, x1, k1)
             e, ed, x0 = e1, ed1, x1
         self._state = (y, v, z1, z2, zs, zt)
         self._xs = u + e
