@@ -88,27 +88,27 @@ class FullModelDerivative(Derivative):
         self._k = (
             inv_m, area, v0, beta, v_min, ga, rl, rt, leak, pcav, half, ks, cs, lam_stop, b, fc,
             dfs, inv_vs, vt, inv_vt, g_load, ps_nominal, qmax, kpump, prel, krel, p0, inv_n,
-            vacc_n, c_line, pt_nominal, inv_rret, c_tank, inv_ct,
+            vacc_n, c_line, pt_nominal, inv_rret, c_tank, inv_ct, -ga, -half, 4.0 * rt,
         )
 
     def rates(self, y: float, v: float, z1: float, z2: float, zs: float, zt: float, x: float,
               mode: int) -> Rates:
         (
-            inv_m, area, v0, beta, v_min, ga, rl, rt, leak, pcav, half, ks, cs, lam_stop, b, fc,
+            inv_m, area, v0, beta, v_min, ga, rl, _rt, leak, pcav, half, ks, cs, lam_stop, b, fc,
             dfs, inv_vs, vt, inv_vt, g_load, ps_nominal, qmax, kpump, prel, krel, p0, inv_n,
-            vacc_n, c_line, pt_nominal, inv_rret, c_tank, inv_ct,
-        ) = self._k
+            vacc_n, c_line, pt_nominal, inv_rret, c_tank, inv_ct, nga, nhalf, rt4,
+        ) = self._k  # -ga, -half and 4*rt formed once, not per evaluation (the same floats)
         # physical pressures: the cavitation floor (plant module docstring)
         p1 = z1 if z1 > pcav else pcav
         p2 = z2 if z2 > pcav else pcav
         ps = zs if zs > pcav else pcav
         pt = zt if zt > pcav else pcav
         # valve orifices (eqs. (3)-(4) form) in series with the block pipes: series_orifice_flow
-        g = ga * x if x > 0.0 else -ga * x
+        g = ga * x if x > 0.0 else nga * x
         if g > 0.0:  # then rl*g > 0, so the denominators below are > 0
             rlg = rl * g
             rlg2 = rlg * rlg
-            c4 = 4.0 + 4.0 * rt * g * g
+            c4 = 4.0 + rt4 * g * g  # 4.0 * rt * g * g, left to right
             g2 = 2.0 * g
             if x > 0.0:
                 d = ps - p1  # P -> chamber 1
@@ -133,10 +133,11 @@ class FullModelDerivative(Derivative):
         else:
             q1 = q2 = qs = qt = 0.0
         # chambers, eq. (2): V_j/beta*dp_j/dt = Q_j - dV_j/dt, plus the cross-piston leakage
-        vol1 = v0 + area * y
+        ay = area * y
+        vol1 = v0 + ay
         if vol1 < v_min:
             vol1 = v_min
-        vol2 = v0 - area * y
+        vol2 = v0 - ay
         if vol2 < v_min:
             vol2 = v_min
         ql = leak * (p1 - p2)
@@ -150,7 +151,8 @@ class FullModelDerivative(Derivative):
         w = v * inv_vs
         fd = fc + dfs * exp(-w * w)
         ff = b * v + fd * th
-        fst = end_stop_force(y, v, half, ks, cs) if (y > half or y < -half) else 0.0
+        stop = y > half or y < nhalf
+        fst = end_stop_force(y, v, half, ks, cs) if stop else 0.0
         a = (area * (p1 - p2) - ff + fst) * inv_m - g_load
         # supply node: pressure-compensated pump, relief valve, accumulator + line volume
         if ps < ps_nominal:
@@ -175,7 +177,7 @@ class FullModelDerivative(Derivative):
         lc = CROSSING_GAIN * (a if a > 0.0 else -a) / ((v if v > 0.0 else -v) + vt)
         if lc > lam:
             lam = lc
-        if (y > half or y < -half) and lam_stop > lam:
+        if stop and lam_stop > lam:
             lam = lam_stop
         gs = kpump + (krel if ps > prel else 0.0)
         if g > 0.0:  # path slope g/r (r >= rl*g; the max() only guards an underflow of r)

@@ -307,10 +307,11 @@ class PlantBase:
         if u != u:
             raise ValueError("command u is NaN")
         umax = self._umax
+        numax = -umax  # negated once a step, not at each clamp
         if u > umax:
             u = umax
-        elif u < -umax:
-            u = -umax
+        elif u < numax:
+            u = numax
         if dt != self._dt:
             self._set_grid(dt)
         f = self._f
@@ -320,16 +321,16 @@ class PlantBase:
         e = 0.0 if self.IDEAL_VALVE else self._xs - u
         ed = self._xsd
         x0 = u + e
-        x0 = umax if x0 > umax else (-umax if x0 < -umax else x0)
+        x0 = umax if x0 > umax else (numax if x0 < numax else x0)
         for _ in range(self._n):
             em = f11 * e + f12 * ed
             edm = f21 * e + f22 * ed
             e1 = f11 * em + f12 * edm
             ed1 = f21 * em + f22 * edm
             xm = u + em
-            xm = umax if xm > umax else (-umax if xm < -umax else xm)
+            xm = umax if xm > umax else (numax if xm < numax else xm)
             x1 = u + e1
-            x1 = umax if x1 > umax else (-umax if x1 < -umax else x1)
+            x1 = umax if x1 > umax else (numax if x1 < numax else x1)
             k1 = f.rates(y, v, z1, z2, zs, zt, x0, 1)
             if k1[5] * h > STIFF_LIMIT:
                 y, v, z1, z2, zs, zt = self._split_step(k1, h, (y, v, z1, z2, zs, zt), u, e, ed)
