@@ -270,8 +270,12 @@ def _vec(a: list[list[float]], x: list[float]) -> list[float]:
     return [sum(r * xi for r, xi in zip(row, x, strict=True)) for row in a]
 
 
+#: ``deviation_model``'s (Phi, Gamma, K).
+DeviationModel = tuple[list[list[float]], list[float], list[float]]
+
+
 def deviation_model(mass: float, area: float, b: float, c_load: float, dt: float,
-                    weight: float) -> tuple[list[list[float]], list[float], list[float]]:
+                    weight: float) -> DeviationModel:
     """ZOH of the design model's deviation (eqs. 1-2 linearised, ideal valve) in (y, v, PL)
     with a load-flow input held over dt: Phi, Gamma; and the row K of the correction's step,
     dc = K @ (dx_next, c_last), the discrete LQ regulator of z = (dx, c) that minimises
@@ -410,7 +414,7 @@ class ArcController(Controller):
         # next sample, the correction in the last command sent [m^3/s], the model in use
         self._dx = (0.0, 0.0, 0.0)
         self._dq = 0.0
-        self._dev: tuple | None = None
+        self._dev: DeviationModel | None = None
         # low-passed (value, rate) of y, p1, p2 and the spool model; None until the first sample
         self._fy = self._fyd = self._f1 = self._f1d = self._f2 = self._f2d = 0.0
         self._fx = self._fxd = self._fs = self._fsd = self._ft = self._ftd = 0.0
@@ -464,24 +468,27 @@ class ArcController(Controller):
             q_comp = c_h * (m * jd + self.prior.b * ad) / s + self.fc_h * phi_fc
         n = 1 if dt < 1.5 * self.dt else min(round(dt / self.dt), MAX_STEP_TICKS)
         y_raw, p1_raw, p2_raw = y, p1, p2
-        dx_next = None
-        if g.skip_cancel and (n > 1 or self._dev is not None):
+        dev = self._dev
+        dx_next: tuple[float, float, float] | None = None
+        if g.skip_cancel and (n > 1 or dev is not None):
             # the plant's deviation from where the commands the law meant would have taken it:
             # the tick after the last command held it (correction _dq), then n - 1 ticks held
             # it where the law, on the feed-forward's trend r, meant r, 2r ... more
-            if self._dev is None:
+            if dev is None:
                 j = min(max(round(y / self._dev_step) + 4, 0), 8)
-                self._dev = self._devs[j]
-            phi, gam, _k = self._dev
+                dev = self._dev = self._devs[j]
+            phi, gam, _k = dev
             r_ff = (s * w_ff + q_comp - self._q_ff) / n
             dx, c = self._dx, self._dq
+            nxt = dx
             for i in range(n):
                 if i:  # the sample's instant reached: it shows dx
-                    dx = dx_next
+                    dx = nxt
                 d = c - i * r_ff
-                dx_next = (phi[0][0] * dx[0] + phi[0][1] * dx[1] + phi[0][2] * dx[2] + gam[0] * d,
-                           phi[1][0] * dx[0] + phi[1][1] * dx[1] + phi[1][2] * dx[2] + gam[1] * d,
-                           phi[2][0] * dx[0] + phi[2][1] * dx[1] + phi[2][2] * dx[2] + gam[2] * d)
+                nxt = (phi[0][0] * dx[0] + phi[0][1] * dx[1] + phi[0][2] * dx[2] + gam[0] * d,
+                       phi[1][0] * dx[0] + phi[1][1] * dx[1] + phi[1][2] * dx[2] + gam[1] * d,
+                       phi[2][0] * dx[0] + phi[2][1] * dx[1] + phi[2][2] * dx[2] + gam[2] * d)
+            dx_next = nxt
             # the feedback answers the plant net of the deviation the correction cancels:
             # answering it too is the make-up's second pulse that rings the mode
             y -= dx[0]
@@ -512,9 +519,9 @@ class ArcController(Controller):
             q -= c_h * g.k3 * ((p1 - p2) - pld)
         q_ff = s * w_ff + q_comp  # the feed-forward flow: the reference's alone
         q_ff_last, self._q_ff = self._q_ff, q_ff
-        if dx_next is not None:
+        if dx_next is not None and dev is not None:
             # the correction's step from the deviation model's row (``deviation_model``)
-            k, c = self._dev[2], self._dq
+            k, c = dev[2], self._dq
             c += k[0] * dx_next[0] + k[1] * dx_next[1] + k[2] * dx_next[2] + k[3] * c
             self._dx, self._dq = dx_next, c
             q += c
