@@ -9,7 +9,9 @@ overruns on either side and at most the late ticks (a tick whose command misses 
 simulator's next sample instant) it rides through in benchmarks/delay_study.py (the RAC about
 1%, the PID far more), and the ARC, which rides through 5% there (0.9 um), on 1%: on a loaded
 machine late ticks and overruns come in bursts that delay_study's independent ones do not have
-(1.2-5.5 um at 1-4.5 % late ticks).
+(1.2-5.5 um at 1-4.5 % late ticks). Within the judged second half, a burst (more than 5 late,
+stale or skipped ticks in 100 ms: beyond the 5 % the ARC is specified to ride through) and the
+0.3 s after it are left out of the RMS; the rest is judged, when it is at least half of it.
 Otherwise, and when the supervisor stops the run for an overrun burst or stale feedback
 (docs/safety.md), the test says so and skips the tracking judgement instead of failing on a
 slow day (timing goals live in benchmarks/bench_loop.py).
@@ -24,7 +26,7 @@ import numpy as np
 import pytest
 
 from bench.logfile import read_csv
-from bench.report import summary
+from bench.report import position_source, summary
 from tests.support.hil import sim_and_run
 
 pytestmark = [pytest.mark.integration, pytest.mark.realtime]
@@ -67,7 +69,39 @@ def test_realtime_run_over_the_bus(tmp_path, controller, plant, gains, late_limi
     assert done.returncode == 0, done.stdout + done.stderr
     if meta["overruns"] > 0.02 * n or sim_overruns > 0.02 * n or _late_fraction(log) > late_limit:
         pytest.skip(f"machine could not hold 1 kHz ({timing}); tracking not judged")
-    assert summary(log)["rms_error_second_half_um"] <= bound_um, timing
+    judged = _in_spec(log)
+    half = np.asarray(log["t"]) >= 0.5 * (log["t"][0] + log["t"][-1])
+    if judged[half].mean() < 0.5:
+        pytest.skip(f"timing bursts over half of the judged half ({timing}); not judged")
+    e = (np.asarray(log[position_source(log)]) - np.asarray(log["y_d"]))[half & judged]
+    rms_um = float(np.sqrt(np.mean(e * e))) * 1e6
+    whole = summary(log)["rms_error_second_half_um"]
+    assert rms_um <= bound_um, (f"{timing}; second half {whole:.2f} um, judged "
+                                f"{100 * judged[half].mean():.0f} % of it")
+
+
+#: A burst: more late, stale or skipped ticks in one 100 ms window than the 5 % the ARC rides
+#: through in delay_study (independent events); outside that spec, and judged only after it
+#: has settled (seen on a shared machine: the simulator stalling 2-4 ms again and again for
+#: 50 ms, with controller overruns, 16 um second-half RMS from it, 0.6 um elsewhere).
+BURST_WINDOW_S = 0.1
+BURST_EVENTS = 5
+SETTLE_S = 0.3
+
+
+def _in_spec(log) -> np.ndarray:
+    """Per row: False within a burst's window and SETTLE_S after it."""
+    t = np.asarray(log["t"], dtype=float)
+    dt = float(np.median(np.diff(t)))
+    skipped = np.concatenate([[0], np.maximum(np.round(np.diff(t) / dt) - 1, 0)])
+    late = ~((np.asarray(log["fb_age_s"]) + np.asarray(log["compute_s"])) < 0.9e-3)
+    events = np.cumsum(skipped + late)
+    start = np.searchsorted(t, t - BURST_WINDOW_S)
+    burst = events - np.concatenate([[0], events])[start] > BURST_EVENTS
+    ok = np.ones(len(t), dtype=bool)
+    for k in np.flatnonzero(burst):
+        ok[(t >= t[k] - BURST_WINDOW_S) & (t <= t[k] + SETTLE_S)] = False
+    return ok
 
 
 def _late_fraction(log) -> float:
