@@ -355,7 +355,10 @@ def read_pipe(conn: Any, hub: Hub, columns: list[str]) -> threading.Thread:
             if kind == "rows":
                 hub.feed.extend(rows.convert(data))
                 last = data[-1]
-                hub.set_state(int(last[state_col]), int(last[fault_col]), float(last[0]))
+                # the supervisor's transitions come as "transitions", with their ticks: a
+                # change seen in the rows (written later, by the log's thread) is not one more
+                hub.set_state(int(last[state_col]), int(last[fault_col]), float(last[0]),
+                              history=False)
             elif kind == "bounds":
                 rows = LogRows(columns, data)
                 hub.set_est_labels(rows.labels)
