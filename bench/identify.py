@@ -36,7 +36,8 @@ from bench.config import BenchConfig, load_config
 from bench.errors import ConfigError
 from bench.logfile import Log, read_csv
 from bench.records import read_json_object
-from sim_bus.latency import step_split
+from bench.timing import loop_latency
+from sim_bus.latency import VALVE_POLICIES, step_split
 from sim_bus.params import PlantParams
 from sim_bus.plant import make_plant
 
@@ -156,8 +157,8 @@ def valve_input(tau: np.ndarray, cmd_t: np.ndarray, cmd_u: np.ndarray, policy: s
     the command held at the end of tick k, lag[k] how long into the tick the one before it
     still held (on-arrival; several arriving in one tick: the last from the first's instant).
     """
-    if policy not in ("on-arrival", "next-cycle"):
-        raise ConfigError(f"valve policy must be on-arrival or next-cycle, not {policy!r}")
+    if policy not in VALVE_POLICIES:
+        raise ConfigError(f"valve policy must be one of {VALVE_POLICIES}, not {policy!r}")
     tau_l, ct, cu = tau.tolist(), cmd_t.tolist(), cmd_u.tolist()
     n, m = len(tau_l), len(ct)
     u, lag = np.empty(n), np.zeros(n)
@@ -204,7 +205,7 @@ def load_record(path: str | Path, cfg: BenchConfig | None = None) -> Record:
     if extra.get("mode") == "realtime":
         if "fb_age_s" not in log.columns or "compute_s" not in log.columns:
             raise ConfigError(f"{p}: a real-time run's log without its timing columns")
-        command_s = _timing(cfg).command_s
+        command_s = loop_latency(cfg).command_s
         age = np.asarray(log["fb_age_s"], dtype=float)
         arrival = age + np.asarray(log["compute_s"], dtype=float) + command_s
         note = (f"a real-time run: each command reaches the valve its row's fb_age_s + "
@@ -215,12 +216,6 @@ def load_record(path: str | Path, cfg: BenchConfig | None = None) -> Record:
         return Record.from_log(log, float(extra["latency_s"]), policy)
     return Record.from_log(log, note="no meta.json beside the log: each command taken to "
                            "act at its sample")
-
-
-def _timing(cfg: BenchConfig) -> Any:
-    from bench.timing import loop_latency
-
-    return loop_latency(cfg)
 
 
 TRACE_SUFFIXES = (".asc", ".blf", ".log", ".trc")
@@ -243,7 +238,7 @@ def record_from_trace(path: str | Path, cfg: BenchConfig | None = None) -> Recor
     from dbc.codec import Codec
 
     cfg = cfg or load_config()
-    timing = _timing(cfg)
+    timing = loop_latency(cfg)
     rx = Codec.load().receiver()
     p1 = p2 = ps = pt = math.nan
     rows: list[tuple[float, ...]] = []

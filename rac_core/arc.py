@@ -316,6 +316,20 @@ def deviation_model(mass: float, area: float, b: float, c_load: float, dt: float
     return phi, gam, [-kz[j] * qs / sc[j] for j in range(4)]
 
 
+_DEVIATION_MODELS: dict[tuple[float, ...], DeviationModel] = {}
+
+
+def _deviation_model_cached(mass: float, area: float, b: float, c_load: float, dt: float,
+                            weight: float) -> DeviationModel:
+    """``deviation_model``, each set of arguments solved once per process (nine Riccati
+    iterations in plain floats take ~45 ms: a sweep builds a controller per run). Read only."""
+    key = (mass, area, b, c_load, dt, weight)
+    found = _DEVIATION_MODELS.get(key)
+    if found is None:
+        found = _DEVIATION_MODELS[key] = deviation_model(mass, area, b, c_load, dt, weight)
+    return found
+
+
 class FlowRegression:
     """The flow equation of one valve path as a linear regression (indirect adaptation).
 
@@ -388,8 +402,8 @@ class ArcController(Controller):
         # skip_cancel's deviation model per 1/8 of the stroke: C, so the mode, moves with y
         self._dev_step = model.stroke / 8.0
         self._devs = [] if not gains.skip_cancel else [
-            deviation_model(model.mass, s, prior.b, (self._v0 ** 2 - (s * yj) ** 2)
-                            / (2.0 * self._v0 * prior.beta), dt, gains.skip_weight)
+            _deviation_model_cached(model.mass, s, prior.b, (self._v0 ** 2 - (s * yj) ** 2)
+                                    / (2.0 * self._v0 * prior.beta), dt, gains.skip_weight)
             for yj in (self._dev_step * (j - 4) for j in range(9))]
         self.reset()
 

@@ -94,8 +94,7 @@ def _in_spec(log) -> np.ndarray:
     t = np.asarray(log["t"], dtype=float)
     dt = float(np.median(np.diff(t)))
     skipped = np.concatenate([[0], np.maximum(np.round(np.diff(t) / dt) - 1, 0)])
-    late = ~((np.asarray(log["fb_age_s"]) + np.asarray(log["compute_s"])) < 0.9e-3)
-    events = np.cumsum(skipped + late)
+    events = np.cumsum(skipped + _late(log))
     start = np.searchsorted(t, t - BURST_WINDOW_S)
     burst = events - np.concatenate([[0], events])[start] > BURST_EVENTS
     ok = np.ones(len(t), dtype=bool)
@@ -104,10 +103,14 @@ def _in_spec(log) -> np.ndarray:
     return ok
 
 
+def _late(log) -> np.ndarray:
+    """Per row: its command went out too late for the simulator's next sample instant."""
+    sent_after_sample = np.asarray(log["fb_age_s"]) + np.asarray(log["compute_s"])
+    return ~(sent_after_sample < 0.9e-3)
+
+
 def _late_fraction(log) -> float:
-    """Ticks whose command went out too late for the simulator's next sample instant."""
-    sent_after_sample = log["fb_age_s"] + log["compute_s"]
-    return float(np.mean(~(sent_after_sample < 0.9e-3)))
+    return float(np.mean(_late(log)))
 
 
 def _sim_overruns(text: str) -> int | None:
